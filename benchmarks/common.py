@@ -1,0 +1,47 @@
+"""What every benchmark result records: versions and the machine."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+import dar_mujoco
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def environment() -> dict[str, Any]:
+    return {
+        "dar_mujoco": dar_mujoco.__version__,
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+    }
+
+
+def write_result(name: str, figures: dict[str, Any]) -> Path:
+    """RESULTS/NAME.json with the figures and the environment, written atomically."""
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / f"{name}.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"benchmark": name, "environment": environment(), **figures}, indent=2) + "\n")
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,105 @@
+"""The `dar` command: parses, calls the library, prints, exits.
+
+Exit codes: 0 success; 1 a check that did not hold; 2 bad input (one line on stderr, nothing
+written); 130 interrupted. `--debug` shows the traceback of an error instead of one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from collections.abc import Sequence
+from typing import Any
+
+from . import __version__
+from .errors import DarError, ParamsError
+from .params import RobotParams
+
+
+def _parse_param(text: str) -> tuple[str, Any]:
+    """'name=value' with a TOML value (a number or a list of numbers)."""
+    name, sep, raw = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise ParamsError(f"--param {text!r}: expected NAME=VALUE, e.g. payload_mass=3.0")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError as exc:
+        raise ParamsError(f"--param {name}: cannot read value {raw.strip()!r} ({exc})") from exc
+    return name, value
+
+
+def robot_params_from(assignments: Sequence[str]) -> RobotParams:
+    """RobotParams with NAME=VALUE assignments applied over Table 1."""
+    params = RobotParams()
+    changes = dict(_parse_param(a) for a in assignments)
+    return params.replace(**changes) if changes else params
+
+
+def _cmd_check_model(args: argparse.Namespace) -> int:
+    from .check import check_model, format_table
+
+    if args.states < 1:
+        raise ParamsError(f"--states: must be >= 1, got {args.states}")
+    params = robot_params_from(args.param)
+    rows = check_model(params, states=args.states, seed=args.seed)
+    print(f"dar-mujoco {__version__}: MuJoCo against the corrected analytic model (seed {args.seed})")
+    print(format_table(rows))
+    failed = [r.quantity for r in rows if not r.passed]
+    if failed:
+        print(f"FAILED: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    print("all rows hold")
+    return 0
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """Usage errors as one line and exit code 2, like every other bad input."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _OneLineParser(prog="dar", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"dar-mujoco {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    check = sub.add_parser(
+        "check-model",
+        help="compare MuJoCo with the corrected analytic model over random states",
+        description="Compare MuJoCo (mj_fullM, qfrc_bias, sites, mj_jacSite, qacc, weld forces) "
+        "with dar_mujoco.analytic over seeded random states; exit 0 only when every row holds.",
+    )
+    check.add_argument("--states", type=int, default=1000, help="random states per row (default 1000)")
+    check.add_argument("--seed", type=int, default=0, help="seed of the random states (default 0)")
+    check.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="change a RobotParams field, e.g. payload_mass=3 or link_mass=[1.5,1.8,1.5,1.8] (repeatable)",
+    )
+    check.set_defaults(func=_cmd_check_model)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except DarError as exc:
+        if args.debug:
+            raise
+        print(f"dar: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("dar: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,192 @@
+"""Load the MJCF dual-arm model with a RobotParams applied (MjSpec edits at load time).
+
+The only module outside the plants that imports mujoco. The bundled model ships inside the
+package (dar_mujoco/models/dual_arm.xml in the wheel, models/ at the repository's top).
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from .errors import ModelError
+from .params import RobotParams, TaskGeometry
+
+#: Names other code and users rely on, by MuJoCo object type.
+REQUIRED_NAMES: dict[str, tuple[str, ...]] = {
+    "joint": ("theta1", "theta2", "theta3", "theta4", "payload_x", "payload_y", "payload_yaw"),
+    "actuator": ("u1", "u2", "u3", "u4"),
+    "site": ("tip1", "tip2", "payload_end1", "payload_end2"),
+    "body": ("payload",),
+    "equality": ("grasp1", "grasp2"),
+    "camera": ("overview",),
+    "geom": ("obstacle",),
+}
+ARM_JOINTS = REQUIRED_NAMES["joint"][:4]
+PAYLOAD_JOINTS = REQUIRED_NAMES["joint"][4:]
+# Bodies and geoms of the links, in the paper's link order 1..4.
+LINK_BODIES = ("arm1_link1", "arm1_link2", "arm2_link1", "arm2_link2")
+BASE_BODIES = ("arm1_base", "arm2_base")
+# Out-of-plane inertia of a link as a share of its in-plane one: it never enters the planar
+# dynamics, it only has to make a valid (triangle-inequality) inertia.
+_OUT_OF_PLANE_SHARE = 0.01
+
+
+def default_model_path() -> Path:
+    """The bundled MJCF, found through importlib.resources from any working directory."""
+    return Path(str(importlib.resources.files("dar_mujoco.models").joinpath("dual_arm.xml")))
+
+
+def _spec_from(path: Path | str) -> mujoco.MjSpec:
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"model file not found: {path}")
+    try:
+        return mujoco.MjSpec.from_file(str(path))
+    except ValueError as exc:  # MuJoCo reports XML and schema errors as ValueError
+        raise ModelError(f"cannot parse model {path}: {_one_line(exc)}") from exc
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+def missing_names(spec_or_model: mujoco.MjSpec | mujoco.MjModel) -> list[str]:
+    """'type name' for each required name the model lacks (empty when complete)."""
+    missing = []
+    for kind, names in REQUIRED_NAMES.items():
+        for name in names:
+            if isinstance(spec_or_model, mujoco.MjModel):
+                found = (
+                    mujoco.mj_name2id(spec_or_model, getattr(mujoco.mjtObj, f"mjOBJ_{kind.upper()}"), name)
+                    >= 0
+                )
+            else:
+                found = getattr(spec_or_model, kind)(name) is not None
+            if not found:
+                missing.append(f"{kind} {name}")
+    return missing
+
+
+def apply_params(spec: mujoco.MjSpec, params: RobotParams, task: TaskGeometry) -> None:
+    """Write every RobotParams and TaskGeometry number into the spec, in place."""
+    half_d2, half_d1 = params.base_distance / 2, params.payload_length / 2
+    for body, x in zip(BASE_BODIES, (half_d2, -half_d2), strict=True):
+        spec.body(body).pos = [x, 0.0, 0.0]
+    for i, name in enumerate(LINK_BODIES):
+        body = spec.body(name)
+        length, inertia = params.link_length[i], params.link_inertia[i]
+        body.explicitinertial = True
+        body.mass = params.link_mass[i]
+        body.ipos = [params.com_distance[i], 0.0, 0.0]
+        body.iquat = [1.0, 0.0, 0.0, 0.0]
+        body.inertia = [_OUT_OF_PLANE_SHARE * inertia, inertia, inertia]
+        spec.geom(name).fromto = [0.0, 0.0, 0.0, length, 0.0, 0.0]
+        spec.joint(ARM_JOINTS[i]).damping = [params.damping[i], 0.0, 0.0]  # linear; no polynomial terms
+        if i % 2 == 0:  # a forearm starts where its upper arm ends
+            spec.body(LINK_BODIES[i + 1]).pos = [length, 0.0, 0.0]
+        else:
+            spec.site(f"tip{i // 2 + 1}").pos = [length, 0.0, 0.0]
+
+    payload = spec.body("payload")
+    centre = task.grasp_center
+    payload.pos = [centre[0], centre[1], 0.0]
+    spec.joint("payload_x").ref = centre[0]
+    spec.joint("payload_y").ref = centre[1]
+    payload.explicitinertial = True
+    payload.mass = params.payload_mass
+    payload.ipos = [0.0, 0.0, 0.0]
+    payload.inertia = [params.payload_inertia] * 3
+    geom = spec.geom("payload")
+    geom.size = [half_d1, geom.size[1], geom.size[2]]
+    spec.site("payload_end1").pos = [half_d1, 0.0, 0.0]
+    spec.site("payload_end2").pos = [-half_d1, 0.0, 0.0]
+    for k, (eq_name, anchor) in enumerate((("grasp1", half_d1), ("grasp2", -half_d1))):
+        eq = spec.equality(eq_name)
+        data = np.array(eq.data, dtype=float)
+        data[0:3] = [anchor, 0.0, 0.0]  # grasp point in the payload's frame
+        data[3:6] = [params.link_length[2 * k + 1], 0.0, 0.0]  # the tip in the forearm's frame
+        data[6:10] = [1.0, 0.0, 0.0, 0.0]
+        data[10] = 0.0  # torquescale: a point grasp
+        eq.data = data
+
+    obstacle = spec.geom("obstacle")
+    obstacle.pos = [task.obstacle_center[0], task.obstacle_center[1], 0.0]
+    obstacle.size = [task.obstacle_radius, obstacle.size[1], obstacle.size[2]]
+    spec.option.gravity = [0.0, 0.0, -params.gravity]
+
+
+def load_spec(
+    params: RobotParams | None = None,
+    task: TaskGeometry | None = None,
+    *,
+    path: Path | str | None = None,
+) -> mujoco.MjSpec:
+    """The MJCF as an MjSpec with params and task applied; raises ModelError on a bad file."""
+    spec = _spec_from(path if path is not None else default_model_path())
+    missing = missing_names(spec)
+    if missing:
+        raise ModelError(f"model {path or default_model_path()} lacks required names: {', '.join(missing)}")
+    apply_params(spec, params or RobotParams(), task or TaskGeometry())
+    return spec
+
+
+def load_model(
+    params: RobotParams | None = None,
+    task: TaskGeometry | None = None,
+    *,
+    path: Path | str | None = None,
+) -> mujoco.MjModel:
+    """Compile the dual-arm MjModel with params (Table 1 by default) and task geometry applied."""
+    return _compile(load_spec(params, task, path=path))
+
+
+def compile_raw(path: Path | str | None = None) -> mujoco.MjModel:
+    """Compile the MJCF exactly as written, with no parameters applied (for consistency checks)."""
+    return _compile(_spec_from(path if path is not None else default_model_path()))
+
+
+def _compile(spec: mujoco.MjSpec) -> mujoco.MjModel:
+    try:
+        return spec.compile()
+    except ValueError as exc:
+        raise ModelError(f"cannot compile model: {_one_line(exc)}") from exc
+
+
+class Indices:
+    """qpos / qvel / ctrl addresses of the named joints and motors of a compiled model."""
+
+    def __init__(self, model: mujoco.MjModel):
+        jnt = lambda n: model.joint(n)  # noqa: E731
+        self.arm_qpos = np.array([jnt(n).qposadr[0] for n in ARM_JOINTS])
+        self.arm_dof = np.array([jnt(n).dofadr[0] for n in ARM_JOINTS])
+        self.payload_qpos = np.array([jnt(n).qposadr[0] for n in PAYLOAD_JOINTS])
+        self.payload_dof = np.array([jnt(n).dofadr[0] for n in PAYLOAD_JOINTS])
+        self.actuators = np.array([model.actuator(f"u{i}").id for i in range(1, 5)])
+        self.tip_sites = np.array([model.site(n).id for n in ("tip1", "tip2")])
+        self.end_sites = np.array([model.site(n).id for n in ("payload_end1", "payload_end2")])
+        self.welds = np.array([model.equality(n).id for n in ("grasp1", "grasp2")])
+
+
+def activate_grasp(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """Switch the grasp welds on where the tips are now, so that activation does not snap.
+
+    Each weld's payload-side anchor (eq_data[0:3]) is set to the tip's current position in
+    the payload's frame; the forearm side (eq_data[3:6]) stays the tip. Needs positions
+    computed for the current qpos (mj_kinematics or mj_forward). Returns the grasp points
+    (2, 3) in the payload's frame. With eq_data[11] = 0 (relpose given in the MJCF),
+    mj_setConst leaves these anchors alone.
+    """
+    ix = Indices(model)
+    payload = model.body("payload").id
+    rot = data.xmat[payload].reshape(3, 3)
+    anchors = np.empty((2, 3))
+    for k, (weld, tip) in enumerate(zip(ix.welds, ix.tip_sites, strict=True)):
+        anchors[k] = rot.T @ (data.site_xpos[tip] - data.xpos[payload])
+        model.eq_data[weld, 0:3] = anchors[k]
+        model.eq_data[weld, 11] = 0.0
+        data.eq_active[weld] = 1
+    return anchors

@@ -1,0 +1,66 @@
+"""The `dar` command through a real subprocess: exit codes, one-line errors."""
+
+import subprocess
+import sys
+
+import pytest
+
+
+def dar(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "dar_mujoco", *args], capture_output=True, text=True, cwd=cwd
+    )
+
+
+def test_check_model_prints_the_table_and_exits_0(tmp_path):
+    out = dar("check-model", "--states", "30", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "| quantity | states | max error" in out.stdout
+    assert out.stdout.count("| ok |") == 9 and "FAIL" not in out.stdout
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_check_model_with_changed_parameters(tmp_path):
+    out = dar(
+        "check-model",
+        "--states",
+        "20",
+        "--param",
+        "payload_mass=3",
+        "--param",
+        "link_mass=[1,2,1.5,1.8]",
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--param", "payload_mass=-1"], "payload_mass: must be > 0"),
+        (["--param", "payload_mas=1"], "unknown robot parameter(s): payload_mas"),
+        (["--param", "payload_mass=abc"], "--param payload_mass: cannot read value"),
+        (["--param", "payload_mass"], "expected NAME=VALUE"),
+        (["--param", "link_mass=[1,2]"], "link_mass: expected a number or a list of 4 numbers"),
+        (["--param", "payload_mass=nan"], "payload_mass: must be finite"),
+        (["--states", "0"], "--states: must be >= 1"),
+        (["--states", "many"], "invalid int value"),
+    ],
+)
+def test_bad_input_gets_one_line_and_exit_2(args, message, tmp_path):
+    out = dar("check-model", *args, cwd=tmp_path)
+    assert out.returncode == 2
+    assert out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in out.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    out = dar("--debug", "check-model", "--param", "payload_mass=-1", cwd=tmp_path)
+    assert out.returncode != 0 and "Traceback" in out.stderr and "ParamsError" in out.stderr
+
+
+def test_unknown_command_is_one_line():
+    out = dar("fly")
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
