@@ -32,3 +32,8 @@ ASYMMETRIC = RobotParams(
     payload_mass=2.4,
     payload_inertia=0.02,
 )
+
+
+@pytest.fixture(scope="session")
+def asym() -> RobotParams:
+    return ASYMMETRIC

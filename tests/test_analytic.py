@@ -8,8 +8,6 @@ from dar_mujoco import KinematicsError, RobotParams, analytic
 from dar_mujoco.check import MujocoProbe, check_model, grasp_tolerance, sample_grasped_states
 from dar_mujoco.model import load_model
 
-from .conftest import ASYMMETRIC
-
 ROWS = {r.quantity: r for r in check_model(states=1000, seed=0)}
 
 
@@ -27,8 +25,8 @@ def test_the_issue_tolerances_are_the_ones_checked():
     assert tol["free-arm accelerations"] <= 1e-9
 
 
-def test_agreement_holds_for_asymmetric_parameters():
-    rows = check_model(ASYMMETRIC, states=200, seed=7)
+def test_agreement_holds_for_asymmetric_parameters(asym):
+    rows = check_model(asym, states=200, seed=7)
     assert all(r.passed for r in rows), [r for r in rows if not r.passed]
 
 
@@ -73,8 +71,8 @@ def test_batch_axis_matches_one_state_at_a_time(rng, params):
             )
 
 
-def test_jacobian_and_bias_acceleration_match_finite_differences(rng):
-    p = ASYMMETRIC
+def test_jacobian_and_bias_acceleration_match_finite_differences(rng, asym):
+    p = asym
     theta, dtheta = rng.uniform(-3, 3, 4), rng.uniform(-2, 2, 4)
     h = 1e-6
     fd = np.stack(
@@ -93,8 +91,8 @@ def test_jacobian_and_bias_acceleration_match_finite_differences(rng):
     np.testing.assert_allclose(analytic.tip_bias_acceleration(theta, dtheta, p), jd @ dtheta, atol=1e-7)
 
 
-def test_inverse_kinematics_round_trip_on_the_elbows_out_branch(rng):
-    p = ASYMMETRIC
+def test_inverse_kinematics_round_trip_on_the_elbows_out_branch(rng, asym):
+    p = asym
     tips = np.array([[0.3, 1.2], [-0.2, 1.1]]) + rng.uniform(-0.2, 0.2, (10, 2, 2))
     theta = analytic.inverse_kinematics(tips, p)
     np.testing.assert_allclose(analytic.tip_positions(theta, p), tips, atol=1e-12)
@@ -147,8 +145,8 @@ def test_tip_forces_and_payload_frame_forces_round_trip(rng):
     np.testing.assert_allclose(analytic.grasp_from_tip_forces(tips, yaw), f, atol=1e-12)
 
 
-def test_closed_chain_keeps_the_constraint_and_newtons_law(rng):
-    p = ASYMMETRIC
+def test_closed_chain_keeps_the_constraint_and_newtons_law(rng, asym):
+    p = asym
     pose = np.array([[0.1, 1.3, 0.2], [-0.3, 1.5, -0.3]])
     rate = rng.uniform(-1, 1, (2, 3))
     theta, dtheta = analytic.closed_chain_state(pose, rate, p)

@@ -7,14 +7,12 @@ from dar_mujoco import analytic, printed
 from dar_mujoco.check import MujocoProbe, sample_free_states
 from dar_mujoco.model import load_model
 
-from .conftest import ASYMMETRIC
-
 N = 200
 
 
 @pytest.fixture(scope="module")
-def probe():
-    return MujocoProbe(load_model(ASYMMETRIC))
+def probe(asym):
+    return MujocoProbe(load_model(asym))
 
 
 @pytest.fixture(scope="module")
@@ -22,8 +20,8 @@ def free_states():
     return list(zip(*sample_free_states(np.random.default_rng(11), N), strict=True))
 
 
-def test_printed_coriolis_misses_the_factor_2_and_counts_friction(probe, free_states):
-    p = ASYMMETRIC  # b2 != b4, so the c41 index slip shows
+def test_printed_coriolis_misses_the_factor_2_and_counts_friction(probe, free_states, asym):
+    p = asym  # b2 != b4, so the c41 index slip shows
     _, _, a3, _, _, a6 = p.dynamic_coefficients
     b1, b2, b3, _ = p.damping
     for theta, dtheta, u in free_states:
@@ -35,8 +33,8 @@ def test_printed_coriolis_misses_the_factor_2_and_counts_friction(probe, free_st
         np.testing.assert_allclose(printed.coriolis(theta, dtheta, p) - mj_c, named, atol=1e-9)
 
 
-def test_printed_dynamics_count_friction_twice(probe, free_states):
-    p = ASYMMETRIC
+def test_printed_dynamics_count_friction_twice(probe, free_states, asym):
+    p = asym
     for theta, dtheta, u in free_states[:50]:
         probe.set_state(theta, dtheta, u)
         mj_acc = probe.data.qacc[probe.ix.arm_dof]
@@ -49,18 +47,16 @@ def test_printed_dynamics_count_friction_twice(probe, free_states):
         assert np.abs(wrong - mj_acc).max() > 1e-3
 
 
-def test_printed_jacobian_is_the_transposed_one_with_signs(probe, free_states):
+def test_printed_jacobian_is_the_transposed_one_with_signs(probe, free_states, asym):
     signs = np.diag([1.0, -1.0, -1.0, -1.0])
     for theta, dtheta, u in free_states:
         probe.set_state(theta, dtheta, u)
-        np.testing.assert_allclose(
-            printed.jacobian(theta, ASYMMETRIC), probe.tip_jacobians().T @ signs, atol=1e-12
-        )
+        np.testing.assert_allclose(printed.jacobian(theta, asym), probe.tip_jacobians().T @ signs, atol=1e-12)
 
 
-def test_printed_jacobian_product_is_wrong_and_j_printed_f_is_right():
+def test_printed_jacobian_product_is_wrong_and_j_printed_f_is_right(asym):
     """With the grasp on (payload horizontal), MuJoCo's weld torque on the joints is J_printed F."""
-    p = ASYMMETRIC
+    p = asym
     probe = MujocoProbe(load_model(p))
     rng = np.random.default_rng(5)
     worst_printed = 0.0
@@ -81,14 +77,14 @@ def test_printed_jacobian_product_is_wrong_and_j_printed_f_is_right():
     assert worst_printed > 1.0  # N m: J_printed^T F is not the grasp torque
 
 
-def test_printed_eq4_and_eq5_miss_by_the_named_terms(probe, free_states):
-    l1, l2, l3, l4 = ASYMMETRIC.link_length
+def test_printed_eq4_and_eq5_miss_by_the_named_terms(probe, free_states, asym):
+    l1, l2, l3, l4 = asym.link_length
     for theta, dtheta, u in free_states:
         probe.set_state(theta, dtheta, u)
         ddtheta = probe.data.qacc[probe.ix.arm_dof]
         tips = probe.tip_accelerations()  # MuJoCo's classical site accelerations
         xdd_true, ydd_true = tips[0, 0], tips[1, 1]
-        xdd_p, ydd_p = printed.payload_acceleration(theta, dtheta, ddtheta, ASYMMETRIC)
+        xdd_p, ydd_p = printed.payload_acceleration(theta, dtheta, ddtheta, asym)
         t1, t12, t3, t34 = theta[0], theta[0] + theta[1], theta[2], theta[2] + theta[3]
         w1, w3, w34 = dtheta[0], dtheta[2], dtheta[2] + dtheta[3]
         a12, a34 = ddtheta[0] + ddtheta[1], ddtheta[2] + ddtheta[3]
@@ -101,7 +97,7 @@ def test_printed_eq4_and_eq5_miss_by_the_named_terms(probe, free_states):
         assert ydd_p - ydd_true == pytest.approx(eq5, abs=scale)
         # and the corrected formulas hit MuJoCo
         np.testing.assert_allclose(
-            analytic.payload_acceleration(theta, dtheta, ddtheta, ASYMMETRIC), [xdd_true, ydd_true], atol=1e-9
+            analytic.payload_acceleration(theta, dtheta, ddtheta, asym), [xdd_true, ydd_true], atol=1e-9
         )
 
 
