@@ -350,13 +350,15 @@ def closed_chain_dynamics(
     *,
     joint_force: np.ndarray | None = None,
     payload_force: np.ndarray | None = None,
+    constraint_acceleration: np.ndarray | None = None,
 ) -> ClosedChainAcceleration:
     """Constrained forward dynamics of the grasped chain by Lagrange multipliers.
 
     Coordinates q = (theta (4), payload x, y, yaw); M_q q_dd = tau - bias + G^T lambda with
     G q_dd = -G_dot q_d for the constraints tip_i - end_i = 0 (4 rows). lambda is the force
     on the tips. joint_force: extra joint torque (..., 4); payload_force: (fx, fy, mz)
-    applied to the payload, (..., 3).
+    applied to the payload, (..., 3); constraint_acceleration: a term added to the right of
+    G q_dd = -G_dot q_d (..., 4), e.g. Baumgarte's -2w G q_d - w^2 (tip - end) for integration.
     """
     theta, dtheta = np.asarray(theta, dtype=float), np.asarray(dtheta, dtype=float)
     pose, pose_rate = np.asarray(pose, dtype=float), np.asarray(pose_rate, dtype=float)
@@ -383,6 +385,8 @@ def closed_chain_dynamics(
     minv_gt = np.linalg.solve(mass, np.swapaxes(g, -1, -2))
     schur = g @ minv_gt
     rhs = -g_dot_qd - np.einsum("...ij,...j->...i", g, acc_free)
+    if constraint_acceleration is not None:
+        rhs = rhs + constraint_acceleration
     lam = np.linalg.solve(schur, rhs[..., None])[..., 0]
     acc = acc_free + np.einsum("...ij,...j->...i", minv_gt, lam)
 

@@ -7,9 +7,11 @@ written); 130 interrupted. `--debug` shows the traceback of an error instead of 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import tomllib
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from . import __version__
@@ -35,6 +37,71 @@ def robot_params_from(assignments: Sequence[str]) -> RobotParams:
     params = RobotParams()
     changes = dict(_parse_param(a) for a in assignments)
     return params.replace(**changes) if changes else params
+
+
+def _scenario_from(args: argparse.Namespace):
+    from .scenario import load_scenario, with_overrides
+
+    return with_overrides(load_scenario(args.scenario), args.set)
+
+
+def _warn_initial(scenario) -> None:
+    from .reference import Reference
+    from .runner import initial_error_warning
+
+    warning = initial_error_warning(scenario, Reference(scenario.reference, scenario.nominal))
+    if warning:
+        print(f"dar: warning: {warning}", file=sys.stderr)
+
+
+def _exit_code(results) -> int:
+    """0 when every run finished, 3 when one diverged, 130 when one was interrupted."""
+    statuses = {r.status for r in results}
+    return 130 if "interrupted" in statuses else 3 if "diverged" in statuses else 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .controllers import create
+    from .experiments import check_output, run, summary_markdown
+    from .plants import plant_class
+
+    scenario = _scenario_from(args)
+    check_output(Path(args.out), args.force)
+    create(args.controller)
+    plant_class(args.plant)
+    _warn_initial(scenario)
+    result = run(scenario, args.controller, args.plant, Path(args.out), force=args.force, progress=True)
+    print(summary_markdown([result]), end="")
+    print(f"wrote {args.out}")
+    return _exit_code([result])
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from .controllers import create
+    from .experiments import check_output, compare, summary_markdown
+    from .plants import plant_class
+
+    scenario = _scenario_from(args)
+    check_output(Path(args.out), args.force)
+    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    if len(set(names)) != len(names) or not names:
+        raise DarError(f"compare: give each controller once ({args.controllers!r} lists one twice or none)")
+    for name in names:
+        create(name)
+    plant_class(args.plant)
+    _warn_initial(scenario)
+    results = compare(scenario, names, args.plant, Path(args.out), force=args.force, progress=True)
+    print(summary_markdown(results), end="")
+    print(f"wrote {args.out}")
+    return _exit_code(results)
+
+
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from .scenario import load_scenario, preset_names
+
+    for name in preset_names():
+        print(f"{name:18s} {load_scenario(name).description}")
+    return 0
 
 
 def _cmd_check_model(args: argparse.Namespace) -> int:
@@ -83,12 +150,43 @@ def build_parser() -> argparse.ArgumentParser:
         help="change a RobotParams field, e.g. payload_mass=3 or link_mass=[1.5,1.8,1.5,1.8] (repeatable)",
     )
     check.set_defaults(func=_cmd_check_model)
+
+    def scenario_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "scenario", nargs="?", default="paper", help="preset name or TOML file (default: paper)"
+        )
+        p.add_argument("--plant", default="mujoco", help="mujoco (default), analytic or paper")
+        p.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            metavar="SECTION.KEY=VALUE",
+            help="override a scenario field, e.g. robot.payload_mass=3 (repeatable)",
+        )
+        p.add_argument("--force", action="store_true", help="replace an existing output directory")
+
+    run_p = sub.add_parser("run", help="run one controller on a scenario and write a run directory")
+    scenario_args(run_p)
+    run_p.add_argument("--controller", default="dsc", help="a registered name or package.module:Class")
+    run_p.add_argument("--out", default="runs/run", help="output directory (default runs/run)")
+    run_p.set_defaults(func=_cmd_run)
+
+    cmp_p = sub.add_parser("compare", help="run several controllers on one scenario (the main job)")
+    scenario_args(cmp_p)
+    cmp_p.add_argument("--controllers", default="dsc,rbfn-dsc", help="comma-separated (default dsc,rbfn-dsc)")
+    cmp_p.add_argument("--out", default="runs/compare", help="output directory (default runs/compare)")
+    cmp_p.set_defaults(func=_cmd_compare)
+
+    scen_p = sub.add_parser("scenarios", help="list the bundled scenario presets")
+    scen_p.set_defaults(func=_cmd_scenarios)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # SIGTERM is handled like Ctrl-C: a run stops, keeps what it simulated and says "interrupted".
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         return args.func(args)
     except DarError as exc:

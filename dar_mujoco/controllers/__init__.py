@@ -1,0 +1,35 @@
+"""Controllers of the dual-arm robot: PD, computed torque, DSC and RBFN-DSC, and plugins.
+
+They see the robot only through dar_mujoco.analytic with the nominal parameters, and work on
+a batch of n simulations at once: q, dq, u are (n, 4).
+"""
+
+from __future__ import annotations
+
+from .base import Controller, ControllerBase, project_out, squeeze_direction, switching
+from .computed_torque import ComputedTorqueController
+from .dsc import DscController, DscFrontEnd, Surface
+from .pd import PdController
+from .rbfn_dsc import RbfnDscController, rbf_activations
+from .registry import ENTRY_POINT_GROUP, ControllerError, available, create
+from .settings import ControllerSettings
+
+__all__ = [
+    "ENTRY_POINT_GROUP",
+    "ComputedTorqueController",
+    "Controller",
+    "ControllerBase",
+    "ControllerError",
+    "ControllerSettings",
+    "DscController",
+    "DscFrontEnd",
+    "PdController",
+    "RbfnDscController",
+    "Surface",
+    "available",
+    "create",
+    "project_out",
+    "rbf_activations",
+    "squeeze_direction",
+    "switching",
+]

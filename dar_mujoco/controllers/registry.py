@@ -1,0 +1,98 @@
+"""Controllers by name: the built-ins, plugins of the entry-point group, or "module:Class".
+
+A plugin is any class whose instances have the Controller protocol's reset, compute and
+extras; it is instantiated with no arguments. Register one in a package's metadata:
+
+    [project.entry-points."dar_mujoco.controllers"]
+    my-law = "my_package.my_module:MyController"
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import EntryPoint, entry_points
+from typing import TYPE_CHECKING, Any
+
+from ..errors import DarError
+
+if TYPE_CHECKING:
+    from .base import Controller
+
+ENTRY_POINT_GROUP = "dar_mujoco.controllers"
+BUILTINS = {
+    "computed-torque": "dar_mujoco.controllers.computed_torque:ComputedTorqueController",
+    "dsc": "dar_mujoco.controllers.dsc:DscController",
+    "pd": "dar_mujoco.controllers.pd:PdController",
+    "rbfn-dsc": "dar_mujoco.controllers.rbfn_dsc:RbfnDscController",
+}
+REQUIRED_METHODS = ("reset", "compute", "extras")
+
+
+class ControllerError(DarError):
+    """A controller cannot be found, imported, built or driven; the message is one line."""
+
+
+def _plugins() -> dict[str, EntryPoint]:
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def available() -> list[str]:
+    """Every controller name create() accepts, sorted: the built-ins and the registered plugins."""
+    return sorted(set(BUILTINS) | set(_plugins()))
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _load_path(spec: str) -> Any:
+    module_name, _, attr = spec.partition(":")
+    if not module_name or not attr:
+        raise ControllerError(f"controller {spec!r}: expected a name or 'package.module:Class'")
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except Exception as exc:  # a plugin may fail in any way; report it, do not crash
+        raise ControllerError(
+            f"controller {spec!r}: cannot import {module_name!r}: {_one_line(exc)}"
+        ) from None
+    for part in attr.split("."):
+        try:
+            obj = getattr(obj, part)
+        except AttributeError:
+            raise ControllerError(f"controller {spec!r}: {module_name!r} has no attribute {attr!r}") from None
+    return obj
+
+
+def create(spec: str) -> Controller:
+    """A new controller from a registered name or "package.module:Class"; ControllerError if not."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise ControllerError(f"controller: expected a name or 'package.module:Class', got {spec!r}")
+    spec = spec.strip()
+    if spec in BUILTINS:
+        factory = _load_path(BUILTINS[spec])
+    elif ":" in spec:
+        factory = _load_path(spec)
+    else:
+        plugins = _plugins()
+        if spec not in plugins:
+            raise ControllerError(f"unknown controller {spec!r}; available: {', '.join(available())}")
+        try:
+            factory = plugins[spec].load()
+        except Exception as exc:  # a plugin may fail in any way
+            raise ControllerError(
+                f"controller {spec!r}: cannot load plugin {plugins[spec].value!r}: {_one_line(exc)}"
+            ) from None
+    if not callable(factory):
+        raise ControllerError(f"controller {spec!r}: {factory!r} is not a class")
+    try:
+        controller = factory()
+    except Exception as exc:  # a plugin may fail in any way
+        raise ControllerError(f"controller {spec!r}: cannot instantiate it: {_one_line(exc)}") from None
+    missing = [m for m in REQUIRED_METHODS if not callable(getattr(controller, m, None))]
+    if missing:
+        raise ControllerError(
+            f"controller {spec!r}: {type(controller).__name__} is not a controller "
+            f"(it lacks {', '.join(missing)})"
+        )
+    return controller

@@ -1,0 +1,132 @@
+"""The controllers' settings: the scenario's [controller] section (Table 1 plus documented choices).
+
+Per-joint gains accept one number (all four joints) or four (joints 1..4) and are stored as
+tuples of four floats. Everything the paper never gives (the filter constant, the network's
+layout, the boundary layer) has a default chosen and documented here; see ERRATA.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import ParamsError
+from ..params import _per_link, _scalar
+
+PER_JOINT_FIELDS = ("lam", "c1", "c2", "c3", "kp", "kd")
+SWITCHING = ("sign", "sat", "tanh")
+RBF_CENTERS = ("reference", "random")
+RBFN_VARIANTS = ("paper", "delta")
+_CHOICES = {"switching": SWITCHING, "rbf_centers": RBF_CENTERS, "rbfn_variant": RBFN_VARIANTS}
+_FLAGS = ("squeeze_projection", "rbfn_grasp_feedforward")
+_INTEGERS = ("rbf_neurons",)
+_POSITIVE = ("lam", "c1", "c3", "filter_tau", "boundary_layer", "rbf_width", "grasp_margin")
+_NON_NEGATIVE = ("c2", "kp", "kd", "rbf_sigma", "rbf_gamma")
+
+Gains = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Gains and design choices of the built-in controllers (SI units; Table 1 defaults).
+
+    DSC and RBFN-DSC (eq. 16-35): lam, c1, c2, c3, filter_tau, switching, boundary_layer.
+    RBFN-DSC only: rbf_* and rbfn_variant ("paper": the network estimates K, eq. 35 as printed;
+    "delta": it estimates delta = M^-1 K, reading B of ERRATA). pd / computed-torque: kp, kd.
+    Grasp: grasp_margin multiplies eq. 8/10's squeeze (1 = exactly on the friction cone);
+    squeeze_projection removes the feedback's component along the squeeze direction while
+    grasped; rbfn_grasp_feedforward adds the nominal grasp feed-forward to RBFN-DSC.
+    """
+
+    lam: Gains = (15.0, 15.0, 15.0, 15.0)  # lambda of eq. 21, 1/s
+    c1: Gains = (122.0, 122.0, 122.0, 122.0)  # eq. 23, 1/s
+    c2: Gains = (122.0, 122.0, 122.0, 122.0)  # switching gain of eq. 27, rad/s^2
+    c3: Gains = (152.0, 152.0, 152.0, 152.0)  # eq. 27, 1/s
+    filter_tau: float = 1e-3  # tau of the first-order filter eq. 20, s (not in the paper)
+    switching: str = "sign"  # sign(s), sat(s/phi) or tanh(s/phi)
+    boundary_layer: float = 0.05  # phi of sat/tanh, rad/s
+    kp: Gains = (400.0, 400.0, 400.0, 400.0)  # pd / computed-torque: N m/rad or 1/s^2
+    kd: Gains = (40.0, 40.0, 40.0, 40.0)  # pd / computed-torque: N m s/rad or 1/s
+    rbf_neurons: int = 25
+    rbf_centers: str = "reference"  # along (q_ref, dq_ref) in time, or uniform in its bounding box
+    rbf_width: float = 1.0  # b_i of eq. 33, the same for every neuron
+    rbf_sigma: float = 0.01  # varsigma of eq. 34
+    rbf_gamma: float = 30.0  # Gamma = gamma I of eq. 34 (Table 1's diag(30, ...))
+    rbfn_variant: str = "paper"
+    grasp_margin: float = 1.0  # kappa
+    squeeze_projection: bool = False
+    rbfn_grasp_feedforward: bool = False
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            name, value = f.name, getattr(self, f.name)
+            if name in PER_JOINT_FIELDS:
+                value = _per_link(name, value)
+            elif name in _CHOICES:
+                if not isinstance(value, str) or value not in _CHOICES[name]:
+                    raise ParamsError(f"{name}: must be one of {', '.join(_CHOICES[name])}, got {value!r}")
+            elif name in _FLAGS:
+                if not isinstance(value, (bool, np.bool_)):
+                    raise ParamsError(f"{name}: must be true or false, got {value!r}")
+                value = bool(value)
+            elif name in _INTEGERS:
+                if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                    raise ParamsError(f"{name}: must be an integer >= 1, got {value!r}")
+                value = int(value)
+            else:
+                value = _scalar(name, value)
+            object.__setattr__(self, name, value)
+        self._validate()
+
+    def _validate(self) -> None:
+        for name in dict.fromkeys([*PER_JOINT_FIELDS, *_POSITIVE, *_NON_NEGATIVE]):
+            if not np.all(np.isfinite(np.atleast_1d(getattr(self, name)))):
+                raise ParamsError(f"{name}: must be finite, got {getattr(self, name)!r}")
+        for name in _POSITIVE:
+            if np.any(np.atleast_1d(getattr(self, name)) <= 0):
+                raise ParamsError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+        for name in _NON_NEGATIVE:
+            if np.any(np.atleast_1d(getattr(self, name)) < 0):
+                raise ParamsError(f"{name}: must be >= 0, got {getattr(self, name)!r}")
+
+    def validate_timing(self, control_period: float) -> None:
+        """Raise ParamsError if the settings cannot work at this control period (s).
+
+        sat/tanh: inside the boundary layer the discrete sliding dynamics have the gain c2/phi,
+        stable only for (c2/phi) dt < 2. The filter: its explicit derivative (alpha - alpha_2f)/tau
+        is held for a whole period, which needs tau >= dt/2.
+        """
+        if not (isinstance(control_period, (int, float, np.number)) and math.isfinite(control_period)):
+            raise ParamsError(f"control_period: must be a finite number, got {control_period!r}")
+        if control_period <= 0:
+            raise ParamsError(f"control_period: must be > 0, got {control_period!r}")
+        if self.switching in ("sat", "tanh"):
+            gain = max(self.c2) / self.boundary_layer * control_period
+            if gain >= 2:
+                raise ParamsError(
+                    f"boundary_layer: (c2/φ)·dt = {gain:.4g} must be < 2 for {self.switching} switching "
+                    f"(c2 = {max(self.c2):g}, φ = {self.boundary_layer:g}, dt = {control_period:g} s); "
+                    "widen the boundary layer or shorten the control period"
+                )
+        if self.filter_tau < control_period / 2:
+            raise ParamsError(
+                f"filter_tau: {self.filter_tau:g} s must be >= control_period/2 = {control_period / 2:g} s"
+            )
+
+    def replace(self, **changes: Any) -> ControllerSettings:
+        """A copy with some fields changed (validated again)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ParamsError(f"unknown controller setting(s): {', '.join(sorted(unknown))}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain numbers, strings and lists, for TOML and JSON."""
+        return {
+            f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+            for f in dataclasses.fields(self)
+        }

@@ -1,0 +1,254 @@
+"""Runs on disk: `run` (one controller) and `compare` (several, same scenario and plant).
+
+A run directory holds scenario.toml (fully resolved), log.npz, metrics.json, summary.md and
+figures/*.png. It is written in a temporary folder beside the target and renamed into place,
+so a run directory is either complete or absent; an existing one is replaced only with
+force=True.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+import shutil
+import tempfile
+import tomllib
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from . import __version__
+from .errors import DarError
+from .runner import RunResult, simulate
+from .scenario import Scenario, ScenarioError, from_dict, to_toml
+
+RUN_FILES = ("scenario.toml", "log.npz", "metrics.json")
+TABLE_KEYS = (
+    "status",
+    "e_max",
+    "e_rms",
+    "payload_path_error_max",
+    "grasp_hold_fraction",
+    "squeeze_min",
+    "squeeze_max",
+    "chattering_index",
+    "torque_peak",
+    "wall_time_s",
+)
+
+
+class RunDirError(DarError):
+    """An output directory that exists or cannot be written, or a run directory that is corrupt."""
+
+
+def versions() -> dict[str, str]:
+    return {
+        "dar_mujoco": __version__,
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def _json_ready(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return None if not math.isfinite(float(value)) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def check_output(out: Path, force: bool) -> None:
+    """RunDirError unless `out` may be (re)written: before any work is done for it."""
+    if Path(out).exists() and not force:
+        raise RunDirError(f"{out}: already exists (use --force to replace it)")
+
+
+def _prepare(out: Path, force: bool) -> Path:
+    """A fresh temporary directory beside `out`, after checking `out` may be (re)written."""
+    out = Path(out)
+    check_output(out, force)
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        return Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    except OSError as exc:
+        raise RunDirError(f"{out}: cannot write here ({exc.strerror})") from None
+
+
+def _commit(tmp: Path, out: Path) -> None:
+    out = Path(out)
+    if out.exists():
+        old = out.with_name(f".{out.name}.old")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def write_run(result: RunResult, folder: Path, *, figures: bool = True) -> None:
+    """The run's files into `folder` (which exists and is empty)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    header = "".join(f"# {k} {v}\n" for k, v in versions().items())
+    (folder / "scenario.toml").write_text(header + to_toml(result.scenario))
+    np.savez_compressed(folder / "log.npz", **result.log)
+    metrics = {**result.metrics, "versions": versions()}
+    (folder / "metrics.json").write_text(json.dumps(_json_ready(metrics), indent=2) + "\n")
+    (folder / "summary.md").write_text(summary_markdown([result]))
+    if figures and result.log:
+        from .figures import run_figures
+
+        run_figures(result, folder / "figures")
+
+
+def run(
+    scenario: Scenario,
+    controller: str,
+    plant: str,
+    out: Path,
+    *,
+    force: bool = False,
+    progress: bool = False,
+    figures: bool = True,
+) -> RunResult:
+    """Simulate and write the run directory `out` atomically."""
+    tmp = _prepare(out, force)
+    try:
+        result = simulate(scenario, controller, plant, progress=progress)
+        write_run(result, tmp, figures=figures)
+        _commit(tmp, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return result
+
+
+def compare(
+    scenario: Scenario,
+    controllers: list[str],
+    plant: str,
+    out: Path,
+    *,
+    force: bool = False,
+    progress: bool = False,
+    figures: bool = True,
+) -> list[RunResult]:
+    """One run per controller in out/<controller>/, overlay figures and a metrics table."""
+    if not controllers:
+        raise DarError("compare: give at least one controller")
+    if len(set(controllers)) != len(controllers):
+        raise DarError(f"compare: a controller is listed twice ({', '.join(controllers)})")
+    tmp = _prepare(out, force)
+    try:
+        results = []
+        for name in controllers:
+            result = simulate(scenario, name, plant, progress=progress)
+            write_run(result, tmp / _safe(name), figures=figures)
+            results.append(result)
+        (tmp / "summary.md").write_text(summary_markdown(results))
+        (tmp / "metrics.csv").write_text(metrics_csv(results))
+        if figures:
+            from .figures import compare_figures
+
+            compare_figures(results, tmp / "figures")
+        _commit(tmp, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return results
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return "" if value is None else str(value)
+
+
+def summary_markdown(results: list[RunResult]) -> str:
+    """A Markdown metrics table, one row per run."""
+    head = "| controller | plant | " + " | ".join(TABLE_KEYS) + " |"
+    lines = [
+        f"# {results[0].scenario.name}: {results[0].scenario.description}".rstrip(": "),
+        "",
+        head,
+        "|" + "---|" * (len(TABLE_KEYS) + 2),
+    ]
+    for r in results:
+        lines.append(
+            f"| {r.controller} | {r.plant} | " + " | ".join(_fmt(r.metrics.get(k)) for k in TABLE_KEYS) + " |"
+        )
+    notes = [f"- {r.controller}: {r.status}: {r.reason}" for r in results if r.status != "ok"]
+    return "\n".join(lines + ([""] + notes if notes else [])) + "\n"
+
+
+def metrics_csv(results: list[RunResult]) -> str:
+    """One row per run; per-joint metrics spread over columns KEY_1..KEY_4."""
+    rows = []
+    for r in results:
+        row: dict[str, Any] = {"controller": r.controller, "plant": r.plant}
+        for key, value in r.metrics.items():
+            if isinstance(value, (list, tuple)):
+                row.update({f"{key}_{i + 1}": v for i, v in enumerate(value)})
+            elif isinstance(value, dict):
+                row.update({f"{key}_{k}": v for k, v in value.items()})
+            else:
+                row[key] = value
+        rows.append(row)
+    fields = list(dict.fromkeys(k for row in rows for k in row))
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def load_run(folder: Path) -> RunResult:
+    """Read a run directory back; RunDirError when it is missing, incomplete or corrupt."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise RunDirError(f"{folder}: not a run directory (it does not exist)")
+    missing = [name for name in RUN_FILES if not (folder / name).is_file()]
+    if missing:
+        raise RunDirError(f"{folder}: incomplete run directory (missing {', '.join(missing)})")
+    try:
+        doc = tomllib.loads((folder / "scenario.toml").read_text())
+        scenario = from_dict(doc)
+        metrics = json.loads((folder / "metrics.json").read_text())
+        with np.load(folder / "log.npz") as npz:
+            log = {k: npz[k] for k in npz.files}
+    except (
+        tomllib.TOMLDecodeError,
+        ScenarioError,
+        json.JSONDecodeError,
+        zipfile.BadZipFile,
+        OSError,
+        ValueError,
+        EOFError,
+    ) as exc:
+        raise RunDirError(f"{folder}: corrupt run directory ({' '.join(str(exc).split())[:200]})") from None
+    return RunResult(
+        scenario,
+        metrics.get("controller", "?"),
+        metrics.get("plant", "?"),
+        log,
+        metrics,
+        metrics.get("status", "?"),
+        metrics.get("reason", ""),
+    )

@@ -1,0 +1,319 @@
+"""The reference trajectories of the paper's protocol: reach (eq. 45), carry round the obstacle, hold.
+
+Three phases, in seconds from the start of the run:
+
+- reach, 0 <= t < grasp_time: each tip follows eq. 45, x(t) = x_f + (x_i - x_f) exp(-a t^2)
+  (the same for y, a = reach_rate), from tip_start to tip_end; the payload waits at the grasp.
+- carry, grasp_time <= t < grasp_time + T_s: the payload centre runs along the circle of radius
+  r_m around the obstacle, c0 + r_m (cos phi, sin phi), phi = -pi + pi q(s), s = (t - t_g) / T_s,
+  from phi = -pi (left) through the bottom to phi = 0 (right), passing below the obstacle. The
+  tips hold the payload's ends, centre +/- (d1/2, 0), the payload level (yaw 0). q is the
+  quintic 10s^3 - 15s^4 + 6s^5 (zero velocity and acceleration at both ends; see ERRATA,
+  "Scenario") or s itself, the paper's literal constant rate, whose velocity jumps at the grasp.
+- hold, t >= grasp_time + T_s: everything at the final pose, at rest.
+
+Joint references come from the tips by the inverse kinematics of dar_mujoco.analytic (elbows
+out), unwrapped to stay continuous; their rates and accelerations from J^-1. Every quantity is
+analytic (no finite differences) and vectorised over any leading axes of t.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from . import analytic
+from .errors import KinematicsError, ParamsError
+from .params import RobotParams, TaskGeometry
+
+CARRY_TIMINGS = ("quintic", "linear")
+# Largest step of the unwrapped joint reference between two check samples, rad.
+MAX_JOINT_STEP = 0.5
+# How far (m) the reach may still be from tip_end at the grasp: exp(-a t_g^2) |x_i - x_f|.
+# Any more is a position jump of the reference when the carry takes over.
+REACH_RESIDUAL_TOL = 1e-6
+# The carry must start where the reach ends (m).
+GRASP_MATCH_TOL = 1e-9
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def _scalar(name: str, value: Any, *, allow_zero: bool = False) -> float:
+    """A finite number > 0 (>= 0 with allow_zero), as a float; ParamsError naming `name` otherwise."""
+    if not _is_number(value):
+        raise ParamsError(f"{name}: expected a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParamsError(f"{name}: must be finite, got {value!r}")
+    if value < 0 or (value == 0 and not allow_zero):
+        raise ParamsError(f"{name}: must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+    return value
+
+
+def _points(name: str, value: Any, shape: tuple[int, ...]) -> Any:
+    """Finite coordinates of the given shape, as (nested) tuples of floats."""
+    try:
+        ok = all(_is_number(v) for v in np.asarray(value, dtype=object).ravel())
+        arr = np.asarray(value, dtype=float) if ok else None
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != shape:
+        raise ParamsError(f"{name}: expected {'x'.join(map(str, shape))} numbers, got {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ParamsError(f"{name}: must be finite, got {value!r}")
+    return tuple(tuple(float(v) for v in row) for row in arr) if arr.ndim == 2 else tuple(map(float, arr))
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """The scenario's [reference] section (SI units): where the tips go and when.
+
+    Positions are [[x1, y1], [x2, y2]] (arm 1's tip first, the payload's right end), m.
+    final_hold may be 0 (the protocol then ends with the carry); the other durations, the rate
+    and the radius must be > 0.
+    """
+
+    tip_start: tuple[tuple[float, float], tuple[float, float]] = TaskGeometry.tip_start  # eq. 45 x_i
+    tip_end: tuple[tuple[float, float], tuple[float, float]] = TaskGeometry.tip_end  # eq. 45 x_f
+    reach_rate: float = 10.0  # the 10 in exp(-10 t^2), 1/s^2
+    grasp_time: float = 2.0  # s: end of the reach, start of the carry
+    obstacle_center: tuple[float, float] = TaskGeometry.obstacle_center  # circle centre (x0, y0), m
+    carry_radius: float = TaskGeometry.carry_radius  # r_m, m
+    carry_duration: float = 4.0  # T_s, s
+    carry_timing: str = "quintic"  # "quintic" or "linear": q(s) of phi = -pi + pi q(s)
+    final_hold: float = 1.0  # s of hold at the end
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("tip_start", "tip_end"):
+                value = _points(f.name, value, (2, 2))
+            elif f.name == "obstacle_center":
+                value = _points(f.name, value, (2,))
+            elif f.name == "carry_timing":
+                if value not in CARRY_TIMINGS:
+                    raise ParamsError(f"carry_timing: expected one of {CARRY_TIMINGS}, got {value!r}")
+            else:
+                value = _scalar(f.name, value, allow_zero=f.name == "final_hold")
+            object.__setattr__(self, f.name, value)
+
+    @property
+    def duration(self) -> float:
+        """The whole protocol, s: reach, carry and hold."""
+        return self.grasp_time + self.carry_duration + self.final_hold
+
+    @property
+    def carry_end(self) -> float:
+        """The time the carry ends and the hold begins, s."""
+        return self.grasp_time + self.carry_duration
+
+
+@dataclass(frozen=True)
+class RefSample:
+    """The reference at time(s) t; leading axes = those of t (scalar t gives no leading axis)."""
+
+    t: np.ndarray  # (...), s
+    q: np.ndarray  # (..., 4) joint angles, rad (continuous/unwrapped)
+    dq: np.ndarray  # (..., 4) rad/s, analytic
+    ddq: np.ndarray  # (..., 4) rad/s^2, analytic
+    tips: np.ndarray  # (..., 2, 2) [[x1, y1], [x2, y2]], m
+    dtips: np.ndarray  # (..., 2, 2) m/s
+    ddtips: np.ndarray  # (..., 2, 2) m/s^2
+    payload: np.ndarray  # (..., 3) payload centre x, y (m) and yaw (rad, 0 throughout)
+    dpayload: np.ndarray  # (..., 3)
+    ddpayload: np.ndarray  # (..., 3)
+    phase: np.ndarray  # (...) int: 0 reach, 1 carry, 2 hold
+    grasped: np.ndarray  # (...) bool: t >= grasp_time
+
+
+def _unwrap(q: np.ndarray, anchor: np.ndarray) -> np.ndarray:
+    """Shift each angle (..., 4) by the multiple of 2 pi that brings it closest to anchor (4,), rad."""
+    return q + 2 * np.pi * np.round((anchor - q) / (2 * np.pi))
+
+
+def _timing(kind: str, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """q(s), q'(s), q''(s) of the carry's time law, each shaped like s (s in [0, 1])."""
+    if kind == "linear":
+        return s, np.ones_like(s), np.zeros_like(s)
+    s2 = s * s
+    return (
+        s2 * s * (10 - 15 * s + 6 * s2),
+        30 * s2 * (1 - 2 * s + s2),
+        60 * s * (1 - 3 * s + 2 * s2),
+    )
+
+
+class Reference:
+    """The protocol's reference for two planar 2-link arms; call it with t (s) for a RefSample.
+
+    Construction samples the whole protocol every check_step seconds and raises KinematicsError
+    if a point is out of reach or singular, or if the unwrapped joint reference jumps by more
+    than 0.5 rad between samples; ParamsError if the carry does not start where the reach ends.
+    """
+
+    def __init__(self, spec: ReferenceSpec, params: RobotParams, *, check_step: float = 1e-3) -> None:
+        self.spec = spec
+        self.params = params
+        check_step = _scalar("check_step", check_step)
+        self._tip_start = np.asarray(spec.tip_start, dtype=float)
+        self._tip_end = np.asarray(spec.tip_end, dtype=float)
+        self._center = np.asarray(spec.obstacle_center, dtype=float)
+        # Tips relative to the payload centre during the carry: tip 1 holds the right end.
+        half = params.payload_length / 2
+        self._grip = np.array([[half, 0.0], [-half, 0.0]])
+        self._check_grasp_match()
+        # The unwrapping anchor: each joint reference is kept within pi of its value at t = 0.
+        self._q0 = self._check_protocol(check_step)
+
+    @property
+    def duration(self) -> float:
+        """The whole protocol, s."""
+        return self.spec.duration
+
+    def __call__(self, t: float | np.ndarray) -> RefSample:
+        """The reference at time(s) t >= 0 (s), any shape; times past the end give the hold."""
+        t = np.asarray(t, dtype=float)
+        if not np.all(np.isfinite(t)) or np.any(t < 0):
+            raise ValueError(f"reference: t must be finite and >= 0, got {t.min()!r} .. {t.max()!r}")
+        tips, dtips, ddtips, payload, dpayload, ddpayload, phase = self._cartesian(t)
+        q = _unwrap(analytic.inverse_kinematics(tips, self.params), self._q0)
+        dq = analytic.joint_velocities(q, dtips, self.params)
+        # ddtips = J ddq + Jdot dq, solved for ddq.
+        rhs = ddtips.reshape(t.shape + (4,)) - analytic.tip_bias_acceleration(q, dq, self.params)
+        ddq = np.linalg.solve(analytic.tip_jacobians(q, self.params), rhs[..., None])[..., 0]
+        return RefSample(
+            t=t,
+            q=q,
+            dq=dq,
+            ddq=ddq,
+            tips=tips,
+            dtips=dtips,
+            ddtips=ddtips,
+            payload=payload,
+            dpayload=dpayload,
+            ddpayload=ddpayload,
+            phase=phase,
+            grasped=t >= self.spec.grasp_time,
+        )
+
+    # -- the Cartesian reference -------------------------------------------------------------
+
+    def _cartesian(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Tips (..., 2, 2) and payload (..., 3) with their first two derivatives, and the phase."""
+        spec = self.spec
+        phase = np.where(t < spec.grasp_time, 0, np.where(t < spec.carry_end, 1, 2))
+        reach = phase[..., None, None] == 0
+
+        # Reach, eq. 45: e = exp(-a t^2) and its time derivatives.
+        a = spec.reach_rate
+        e = np.exp(-a * t * t)[..., None, None]
+        tt = t[..., None, None]
+        gap = self._tip_start - self._tip_end
+        reach_pos = self._tip_end + gap * e
+        reach_vel = gap * (-2 * a * tt * e)
+        reach_acc = gap * ((4 * a * a * tt * tt - 2 * a) * e)
+
+        # Carry along the circle; before it the payload waits at s = 0, after it at s = 1. Only
+        # in the carry does it move (the linear law's q' = 1 would otherwise leak into the hold).
+        s = np.clip((t - spec.grasp_time) / spec.carry_duration, 0.0, 1.0)
+        qs, dqs, ddqs = _timing(spec.carry_timing, s)
+        moving = phase == 1
+        phi = -np.pi + np.pi * qs
+        dphi = np.where(moving, np.pi * dqs / spec.carry_duration, 0.0)
+        ddphi = np.where(moving, np.pi * ddqs / spec.carry_duration**2, 0.0)
+        radial = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+        tangent = np.stack([-np.sin(phi), np.cos(phi)], axis=-1)
+        r = spec.carry_radius
+        centre = self._center + r * radial
+        dcentre = r * dphi[..., None] * tangent
+        ddcentre = r * (ddphi[..., None] * tangent - (dphi * dphi)[..., None] * radial)
+
+        tips = np.where(reach, reach_pos, centre[..., None, :] + self._grip)
+        dtips = np.where(reach, reach_vel, dcentre[..., None, :])
+        ddtips = np.where(reach, reach_acc, ddcentre[..., None, :])
+        # The payload is level throughout (yaw 0); during the reach it waits, so s = 0 there.
+        zero = np.zeros(t.shape + (1,))
+        payload = np.concatenate([centre, zero], axis=-1)
+        dpayload = np.concatenate([dcentre, zero], axis=-1)
+        ddpayload = np.concatenate([ddcentre, zero], axis=-1)
+        return tips, dtips, ddtips, payload, dpayload, ddpayload, phase
+
+    # -- construction-time checks ------------------------------------------------------------
+
+    def _check_grasp_match(self) -> None:
+        """The carry must start where the reach ends: the payload at phi = -pi, held by its ends."""
+        spec = self.spec
+        start = self._center + spec.carry_radius * np.array([-1.0, 0.0])
+        mid = self._tip_end.mean(axis=0)
+        if np.max(np.abs(mid - start)) > GRASP_MATCH_TOL:
+            raise ParamsError(
+                f"tip_end: the reach ends with the payload centre at ({mid[0]:.6g}, {mid[1]:.6g}) but "
+                f"the carry starts at ({start[0]:.6g}, {start[1]:.6g}) (obstacle_center - "
+                f"(carry_radius, 0) = ({self._center[0]:.6g}, {self._center[1]:.6g}) - "
+                f"({spec.carry_radius:.6g}, 0)); move tip_end, carry_radius or obstacle_center"
+            )
+        span = self._tip_end[0] - self._tip_end[1]
+        want = np.array([self.params.payload_length, 0.0])
+        if np.max(np.abs(span - want)) > GRASP_MATCH_TOL:
+            raise ParamsError(
+                f"tip_end: tip 1 - tip 2 = ({span[0]:.6g}, {span[1]:.6g}) m, but the payload's ends "
+                f"are (payload_length, 0) = ({want[0]:.6g}, 0) m apart (tip 1 on the right end)"
+            )
+        distance = float(np.max(np.abs(self._tip_start - self._tip_end)))
+        residual = math.exp(-spec.reach_rate * spec.grasp_time**2) * distance
+        if residual > REACH_RESIDUAL_TOL:
+            raise ParamsError(
+                f"reach_rate: at grasp_time = {spec.grasp_time:.6g} s the reach is still {residual:.3g} m "
+                f"from tip_end (exp(-{spec.reach_rate:.6g} t^2) has not decayed), so the reference "
+                f"would jump at the grasp; raise reach_rate or grasp_time (tolerance "
+                f"{REACH_RESIDUAL_TOL:g} m)"
+            )
+
+    def _check_protocol(self, check_step: float) -> np.ndarray:
+        """Check every point reachable and not singular, the joint reference free of jumps; q(0), (4,)."""
+        n = int(math.ceil(self.duration / check_step)) + 1
+        t = np.linspace(0.0, self.duration, n)
+        tips = self._cartesian(t)[0]
+        try:
+            q = analytic.inverse_kinematics(tips, self.params)
+        except KinematicsError:
+            self._raise_first_bad_point(t, tips)
+            raise  # the per-time search must find it; keep the batch's error if it does not
+        q0 = q[0].copy()  # t[0] = 0
+        q = _unwrap(q, q0)
+        step = np.abs(np.diff(q, axis=0))
+        over = np.argwhere(step > MAX_JOINT_STEP)
+        if over.size:
+            i, j = over[0]  # the first jump in time
+            if abs(step[i, j] - 2 * np.pi) < MAX_JOINT_STEP:
+                why = (
+                    f"theta{j + 1} moves more than pi from its value at t = 0 ({q0[j]:.6g} rad), so it "
+                    f"cannot be unwrapped continuously"
+                )
+            else:
+                why = (
+                    f"theta{j + 1} jumps by {step[i, j]:.3g} rad (more than {MAX_JOINT_STEP} rad: a branch "
+                    f"flip or a near-singular point)"
+                )
+            raise KinematicsError(
+                f"reference: between t = {t[i]:.6g} s and t = {t[i + 1]:.6g} s, {why}; tips there "
+                f"{np.round(tips[i + 1], 6).tolist()}"
+            )
+        return q0
+
+    def _raise_first_bad_point(self, t: np.ndarray, tips: np.ndarray) -> None:
+        """Raise KinematicsError naming the first time whose tips the inverse kinematics rejects.
+
+        Only on the failure path: one time at a time, so the error names the time as well as
+        the point (the batch call only names the point).
+        """
+        for ti, tip in zip(t, tips, strict=True):
+            try:
+                analytic.inverse_kinematics(tip, self.params)
+            except KinematicsError as err:
+                raise KinematicsError(f"reference: at t = {ti:.6g} s, {err}") from None

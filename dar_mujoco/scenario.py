@@ -1,0 +1,439 @@
+"""Scenarios: TOML documents validated once into frozen dataclasses.
+
+A scenario is everything a run needs besides the controller's name and the plant's: the true
+robot, what the controllers believe (nominal), time, reference, initial state, grasp,
+disturbance, actuator, sensor, controller settings and the seed. Deep code never sees raw
+dicts: `load_scenario` and `with_overrides` are the only doors, and every error they raise is a
+ScenarioError whose one-line message names the field ("robot.payload_mass: must be > 0 ...").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import importlib.resources
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .controllers.settings import ControllerSettings
+from .errors import DarError, ParamsError
+from .params import RobotParams, TaskGeometry
+from .reference import ReferenceSpec
+
+
+class ScenarioError(DarError):
+    """A scenario document or override is malformed, mistyped or out of range."""
+
+
+@dataclass(frozen=True)
+class TimeSettings:
+    """[time]: physics step, control period (zero-order hold), duration, logging decimation."""
+
+    timestep: float = 1e-4  # s; sign(s) chatters with an amplitude of about c2 dt
+    control_period: float = 1e-4  # s; a whole multiple of the timestep
+    duration: float = 7.0  # s; reach (2) + carry (4) + hold (1)
+    log_every: int = 10  # control periods between logged rows
+
+    def __post_init__(self) -> None:
+        for name in ("timestep", "control_period", "duration"):
+            _require(name, getattr(self, name) > 0, "must be > 0", getattr(self, name))
+        _require("log_every", self.log_every >= 1, "must be >= 1", self.log_every)
+        _require(
+            "control_period",
+            self.control_period >= self.timestep * (1 - 1e-9),
+            f"must be >= time.timestep = {self.timestep}",
+            self.control_period,
+        )
+        ratio = self.control_period / self.timestep
+        _require(
+            "control_period",
+            abs(ratio - round(ratio)) < 1e-6,
+            f"must be a whole multiple of time.timestep = {self.timestep}",
+            self.control_period,
+        )
+        _require(
+            "duration", self.duration >= self.control_period, "must cover one control period", self.duration
+        )
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control period."""
+        return int(round(self.control_period / self.timestep))
+
+    @property
+    def control_steps(self) -> int:
+        """Control periods in the run."""
+        return int(math.floor(self.duration / self.control_period + 1e-9))
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """[initial]: theta(0) as four angles (rad), or "reference" for IK of the reach start."""
+
+    theta: Any = "reference"
+    dtheta: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.theta, str):
+            _require("theta", self.theta == "reference", 'must be 4 angles or "reference"', self.theta)
+        else:
+            object.__setattr__(self, "theta", _four("theta", self.theta))
+        object.__setattr__(self, "dtheta", _four("dtheta", self.dtheta))
+
+
+@dataclass(frozen=True)
+class GraspSettings:
+    """[grasp]: when the welds switch on and where they hold.
+
+    anchor "current": the weld holds where the tips are at the grasp instant (no snap);
+    "nominal": at the payload's ends (a tracking error at the grasp becomes a snap).
+    time < 0 means the reference's grasp time.
+    """
+
+    time: float = -1.0
+    anchor: str = "current"
+    violation_limit: float = 0.01  # m: a weld stretched further ends the run as diverged
+
+    def __post_init__(self) -> None:
+        _require("anchor", self.anchor in ("current", "nominal"), "must be current or nominal", self.anchor)
+        _require("violation_limit", self.violation_limit > 0, "must be > 0", self.violation_limit)
+
+
+DISTURBANCE_KINDS = ("none", "sine", "step", "payload-sine")
+
+
+@dataclass(frozen=True)
+class DisturbanceSettings:
+    """[disturbance]: the unknown T_d of Fig. 5 (the paper gives neither shape nor size).
+
+    "sine": amplitude sin(2 pi frequency (t - start)) N m added to every joint's torque for
+    start <= t <= end (the sign of T_d in eq. 12 is immaterial for a sine); "step": a constant
+    amplitude N m in that window; "payload-sine": a force of amplitude N along y on the
+    payload (xfrc_applied in MuJoCo). `joints` scales the torque per joint.
+    """
+
+    kind: str = "none"
+    amplitude: float = 10.0
+    start: float = 3.0
+    end: float = 5.0
+    frequency: float = 1.0
+    joints: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+
+    def __post_init__(self) -> None:
+        _require(
+            "kind",
+            self.kind in DISTURBANCE_KINDS,
+            f"must be one of {', '.join(DISTURBANCE_KINDS)}",
+            self.kind,
+        )
+        _require("end", self.end >= self.start, "must be >= disturbance.start", self.end)
+        _require("frequency", self.frequency >= 0, "must be >= 0", self.frequency)
+        object.__setattr__(self, "joints", _four("joints", self.joints))
+
+
+@dataclass(frozen=True)
+class ActuatorSettings:
+    """[actuator]: between the controller's command and the motor. 0 turns each off.
+
+    deadzone: |u| below it gives 0, above it |u| - deadzone (N m); saturation: |u| clipped (N m).
+    """
+
+    deadzone: float = 0.0
+    saturation: float = 0.0
+
+    def __post_init__(self) -> None:
+        _require("deadzone", self.deadzone >= 0, "must be >= 0", self.deadzone)
+        _require("saturation", self.saturation >= 0, "must be >= 0 (0 = no saturation)", self.saturation)
+
+
+@dataclass(frozen=True)
+class SensorSettings:
+    """[sensor]: Gaussian noise on the measured joint angles (rad) and rates (rad/s)."""
+
+    noise_std: float = 0.0
+    velocity_noise_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        _require("noise_std", self.noise_std >= 0, "must be >= 0", self.noise_std)
+        _require("velocity_noise_std", self.velocity_noise_std >= 0, "must be >= 0", self.velocity_noise_std)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole scenario; `nominal` defaults to `robot` field by field."""
+
+    name: str = "custom"
+    description: str = ""
+    seed: int = 0
+    robot: RobotParams = field(default_factory=RobotParams)
+    nominal: RobotParams = field(default_factory=RobotParams)
+    time: TimeSettings = field(default_factory=TimeSettings)
+    reference: ReferenceSpec = field(default_factory=ReferenceSpec)
+    initial: InitialState = field(default_factory=InitialState)
+    grasp: GraspSettings = field(default_factory=GraspSettings)
+    disturbance: DisturbanceSettings = field(default_factory=DisturbanceSettings)
+    actuator: ActuatorSettings = field(default_factory=ActuatorSettings)
+    sensor: SensorSettings = field(default_factory=SensorSettings)
+    controller: ControllerSettings = field(default_factory=ControllerSettings)
+
+    @property
+    def grasp_time(self) -> float:
+        return self.reference.grasp_time if self.grasp.time < 0 else self.grasp.time
+
+    @property
+    def task(self) -> TaskGeometry:
+        """The MJCF's task geometry (payload at the grasp pose, obstacle) for this reference."""
+        ref = self.reference
+        return TaskGeometry(
+            tip_start=ref.tip_start,
+            tip_end=ref.tip_end,
+            obstacle_center=ref.obstacle_center,
+            carry_radius=ref.carry_radius,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every field written out (what `scenario.toml` of a run holds)."""
+        out: dict[str, Any] = {"name": self.name, "description": self.description, "seed": self.seed}
+        for name in SECTIONS:
+            out[name] = _plain(dataclasses.asdict(getattr(self, name)))
+        return out
+
+
+SECTIONS: dict[str, type] = {
+    "robot": RobotParams,
+    "nominal": RobotParams,
+    "time": TimeSettings,
+    "reference": ReferenceSpec,
+    "initial": InitialState,
+    "grasp": GraspSettings,
+    "disturbance": DisturbanceSettings,
+    "actuator": ActuatorSettings,
+    "sensor": SensorSettings,
+    "controller": ControllerSettings,
+}
+TOP_LEVEL = {"name": str, "description": str, "seed": int}
+
+
+def _require(name: str, ok: Any, what: str, value: Any) -> None:
+    if not bool(ok):
+        raise ParamsError(f"{name}: {what}, got {value!r}")
+
+
+def _four(name: str, value: Any) -> tuple[float, float, float, float]:
+    arr = np.asarray(value, dtype=float) if not isinstance(value, str) else None
+    if arr is None or arr.shape not in ((), (4,)) or not np.all(np.isfinite(arr)):
+        raise ParamsError(f"{name}: expected a finite number or 4 numbers, got {value!r}")
+    return tuple(float(v) for v in np.broadcast_to(arr, (4,)))  # type: ignore[return-value]
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    return value
+
+
+# ------------------------------------------------------------------------------------------
+# Type checking of raw values against a dataclass's defaults.
+
+
+def _check_value(path: str, value: Any, default: Any) -> Any:
+    """The value if it has the default's kind (int widens to float; lists for tuples)."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{path}: expected true or false, got {value!r}")
+        return value
+    if isinstance(default, int) and not isinstance(default, bool):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{path}: expected an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(f"{path}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ScenarioError(f"{path}: must be finite, got {value!r}")
+        return float(value)
+    if isinstance(default, str) and not isinstance(value, (str, list)):
+        raise ScenarioError(f"{path}: expected a string, got {value!r}")
+    if isinstance(default, tuple) or isinstance(value, list):
+        flat = np.asarray(value, dtype=object).ravel() if isinstance(value, (list, tuple)) else [value]
+        for v in flat:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ScenarioError(f"{path}: expected numbers, got {value!r}")
+            if not math.isfinite(v):
+                raise ScenarioError(f"{path}: must be finite, got {value!r}")
+    return value
+
+
+def _build(cls: type, path: str, table: Any, base: Any = None) -> Any:
+    """cls from a TOML table over `base` (an instance whose values fill the gaps)."""
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{path}: expected a table of settings, got {table!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    defaults = cls()  # the kinds of value each field takes
+    base = base if base is not None else defaults
+    values = {}
+    for key, value in table.items():
+        if key not in fields:
+            raise ScenarioError(f"{path}.{key}: unknown setting{_did_you_mean(key, fields)}")
+        values[key] = _check_value(f"{path}.{key}", value, getattr(defaults, key))
+    try:
+        return dataclasses.replace(base, **values)
+    except ParamsError as exc:
+        raise ScenarioError(f"{path}.{exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+
+
+def _did_you_mean(key: str, options: Any) -> str:
+    close = difflib.get_close_matches(key, list(options), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def from_dict(doc: dict[str, Any], *, base: Scenario | None = None) -> Scenario:
+    """A Scenario from a parsed document; keys left out keep `base`'s values (the defaults)."""
+    base = base or Scenario()
+    top: dict[str, Any] = {}
+    for key, value in doc.items():
+        if key in TOP_LEVEL:
+            top[key] = _check_value(key, value, getattr(base, key))
+        elif key not in SECTIONS:
+            raise ScenarioError(f"{key}: unknown section{_did_you_mean(key, [*SECTIONS, *TOP_LEVEL])}")
+    if "seed" in top and top["seed"] < 0:
+        raise ScenarioError(f"seed: must be >= 0, got {top['seed']}")
+    robot = _build(RobotParams, "robot", doc.get("robot", {}), base.robot)
+    # nominal: what the controllers believe; a field left out takes the robot's value, unless
+    # the base scenario's nominal differed from its robot there (a preset's explicit belief).
+    nominal_base = robot.replace(
+        **{
+            f.name: getattr(base.nominal, f.name)
+            for f in dataclasses.fields(RobotParams)
+            if getattr(base.nominal, f.name) != getattr(base.robot, f.name)
+        }
+    )
+    nominal = _build(RobotParams, "nominal", doc.get("nominal", {}), nominal_base)
+    sections = {
+        name: _build(cls, name, doc.get(name, {}), getattr(base, name))
+        for name, cls in SECTIONS.items()
+        if name not in ("robot", "nominal")
+    }
+    scenario = dataclasses.replace(base, **top, robot=robot, nominal=nominal, **sections)
+    _cross_check(scenario)
+    return scenario
+
+
+def _cross_check(s: Scenario) -> None:
+    """Checks that need more than one section."""
+    try:
+        s.controller.validate_timing(s.time.control_period)
+    except ParamsError as exc:
+        raise ScenarioError(f"controller.{exc}") from None
+
+
+# ------------------------------------------------------------------------------------------
+# Files, presets and --set overrides.
+
+
+def preset_names() -> list[str]:
+    """Bundled presets, by name."""
+    folder = importlib.resources.files("dar_mujoco.scenarios")
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _read_toml(text: str, origin: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{origin}: malformed TOML: {exc}") from None
+
+
+def load_scenario(name_or_path: str | Path | None = None) -> Scenario:
+    """A bundled preset by name, or a TOML file by path (default: the `paper` preset).
+
+    A file may start from a preset with `base = "uncertain"`; its own keys then override.
+    """
+    name_or_path = "paper" if name_or_path is None else name_or_path
+    path = Path(name_or_path)
+    if str(name_or_path) in preset_names():
+        text = importlib.resources.files("dar_mujoco.scenarios").joinpath(f"{name_or_path}.toml").read_text()
+        origin = f"preset {name_or_path}"
+    elif path.suffix == ".toml" or path.exists():
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror})") from None
+        origin = str(path)
+    else:
+        raise ScenarioError(
+            f"unknown scenario {str(name_or_path)!r}: "
+            f"not a file, and not a preset ({', '.join(preset_names())})"
+        )
+    doc = _read_toml(text, origin)
+    base_name = doc.pop("base", None)
+    base = None
+    if base_name is not None:
+        if base_name not in preset_names() or base_name == str(name_or_path):
+            raise ScenarioError(f"{origin}: base: unknown preset {base_name!r} ({', '.join(preset_names())})")
+        base = load_scenario(base_name)
+    doc.setdefault("name", path.stem if origin == str(path) else str(name_or_path))
+    return from_dict(doc, base=base)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """'section.key=value' (value in TOML syntax; a bare word is read as a string)."""
+    key, sep, raw = text.partition("=")
+    parts = [p.strip() for p in key.strip().split(".")]
+    if not sep or not all(parts) or not raw.strip():
+        raise ScenarioError(f"--set {text!r}: expected SECTION.KEY=VALUE, e.g. robot.payload_mass=3.0")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()  # a bare word: a string setting such as carry_timing=linear
+    return parts, value
+
+
+def with_overrides(scenario: Scenario, assignments: list[str]) -> Scenario:
+    """The scenario with `--set` assignments applied, validated as a whole."""
+    if not assignments:
+        return scenario
+    doc: dict[str, Any] = {}
+    for text in assignments:
+        parts, value = parse_override(text)
+        if len(parts) == 1:
+            doc[parts[0]] = value
+        elif len(parts) == 2:
+            doc.setdefault(parts[0], {})
+            if not isinstance(doc[parts[0]], dict):
+                raise ScenarioError(f"--set {text!r}: {parts[0]} is not a section")
+            doc[parts[0]][parts[1]] = value
+        else:
+            raise ScenarioError(f"--set {text!r}: expected SECTION.KEY=VALUE")
+    return from_dict(doc, base=scenario)
+
+
+def to_toml(scenario: Scenario) -> str:
+    """The fully resolved scenario as TOML (every default written out)."""
+    doc = scenario.to_dict()
+    lines = [f"{k} = {_toml_value(doc[k])}" for k in TOP_LEVEL]
+    for section in SECTIONS:
+        lines.append(f"\n[{section}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in doc[section].items()]
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return str(value)

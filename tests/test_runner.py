@@ -1,0 +1,138 @@
+"""The closed loop on short, coarse runs (the full protocol runs in the benchmarks)."""
+
+import numpy as np
+import pytest
+
+from dar_mujoco.runner import simulate
+from dar_mujoco.scenario import load_scenario, with_overrides
+
+FAST = ["time.timestep=5e-4", "time.control_period=5e-4", "time.duration=2.6", "time.log_every=2"]
+
+
+def fast(name="paper-consistent", *extra):
+    return with_overrides(load_scenario(name), [*FAST, *extra])
+
+
+@pytest.fixture(scope="module")
+def dsc_run():
+    return simulate(fast(), "dsc", "mujoco")
+
+
+def test_a_run_tracks_grasps_and_logs(dsc_run):
+    r = dsc_run
+    assert r.status == "ok", r.reason
+    log = r.log
+    n = len(log["t"])
+    assert n == int(round(2.6 / 5e-4)) // 2
+    for key, shape in {
+        "q": (4,),
+        "e": (4,),
+        "u_cmd": (4,),
+        "payload": (3,),
+        "tips": (2, 2),
+        "grasp_force": (2, 2),
+        "mu_required": (2,),
+        "s": (4,),
+    }.items():
+        assert log[key].shape == (n, *shape), key
+    np.testing.assert_allclose(log["e"], log["q"] - log["q_ref"])
+    assert set(np.unique(log["phase"])) == {0, 1}
+    assert max(r.metrics["e_max"]) < 5e-3
+    carry = log["phase"] == 1
+    assert np.all(log["grasp_violation"][carry] < 1e-3)
+    assert r.metrics["payload_path_error_max"] < 5e-3
+    assert np.abs(log["grasp_force"][carry]).max() > 1.0  # the welds carry load
+    assert r.metrics["status"] == "ok" and r.metrics["wall_time_s"] > 0
+
+
+def test_same_scenario_and_seed_give_bit_identical_logs(dsc_run):
+    again = simulate(fast(), "dsc", "mujoco")
+    for key, value in dsc_run.log.items():
+        np.testing.assert_array_equal(value, again.log[key], err_msg=key)
+
+
+def test_sensor_noise_is_seeded():
+    a = simulate(fast("paper-consistent", "sensor.noise_std=1e-4", "time.duration=0.2"), "pd", "mujoco")
+    b = simulate(fast("paper-consistent", "sensor.noise_std=1e-4", "time.duration=0.2"), "pd", "mujoco")
+    c = simulate(
+        fast("paper-consistent", "sensor.noise_std=1e-4", "time.duration=0.2", "seed=1"), "pd", "mujoco"
+    )
+    np.testing.assert_array_equal(a.log["u_cmd"], b.log["u_cmd"])
+    assert not np.array_equal(a.log["u_cmd"], c.log["u_cmd"])
+
+
+@pytest.mark.parametrize("plant", ["analytic", "paper"])
+def test_other_plants_run_the_same_protocol(plant, dsc_run):
+    r = simulate(fast(), "dsc", plant)
+    assert r.status == "ok", r.reason
+    assert max(r.metrics["e_max"]) < 5e-3
+    # the same reference, and close trajectories on the free-arm part
+    reach = r.log["t"] < 1.9
+    assert np.abs(r.log["q"][reach] - dsc_run.log["q"][reach]).max() < 1e-3
+
+
+def test_disturbance_enters_the_joints():
+    quiet = simulate(fast("paper-consistent", "time.duration=1.2", "disturbance.kind=none"), "pd", "mujoco")
+    loud = simulate(
+        fast(
+            "paper-consistent",
+            "time.duration=1.2",
+            "disturbance.kind=step",
+            "disturbance.amplitude=200",
+            "disturbance.start=0.5",
+            "disturbance.end=1.0",
+        ),
+        "pd",
+        "mujoco",
+    )
+    assert np.abs(loud.log["disturbance"]).max() == pytest.approx(200.0)
+    before = loud.log["t"] < 0.5
+    np.testing.assert_array_equal(loud.log["e"][before], quiet.log["e"][before])
+    assert np.abs(loud.log["e"] - quiet.log["e"]).max() > 0.1  # rad: 200 N m against kp = 400 N m/rad
+
+
+def test_actuator_saturation_and_deadzone_sit_between_command_and_motor():
+    r = simulate(
+        fast("paper", "time.duration=0.1", "actuator.saturation=300", "actuator.deadzone=5"), "dsc", "mujoco"
+    )
+    assert np.abs(r.log["u_cmd"]).max() > 300
+    assert np.abs(r.log["u_applied"]).max() <= 300 + 1e-9
+    small = np.abs(r.log["u_cmd"]) < 5
+    assert np.all(r.log["u_applied"][small] == 0)
+
+
+class _NanAfter:
+    name = "nan-after"
+
+    def reset(self, **kwargs):
+        pass
+
+    def compute(self, t, q, dq, ref):
+        return np.full((1, 4), np.nan if t > 0.05 else 0.0)
+
+    def extras(self):
+        return {}
+
+
+class _InterruptAfter(_NanAfter):
+    def compute(self, t, q, dq, ref):
+        if t > 0.05:
+            raise KeyboardInterrupt
+        return np.zeros((1, 4))
+
+
+def test_a_nan_torque_stops_the_run_as_diverged_and_keeps_the_log():
+    r = simulate(fast(), _NanAfter(), "mujoco")
+    assert r.status == "diverged" and "t = 0.05" in r.reason
+    assert 0 < r.log["t"][-1] <= 0.05
+    assert r.metrics["status"] == "diverged"
+
+
+def test_an_interrupt_stops_the_run_and_keeps_the_log():
+    r = simulate(fast(), _InterruptAfter(), "mujoco")
+    assert r.status == "interrupted" and r.log["t"][-1] <= 0.05
+
+
+def test_a_torn_grasp_is_divergence():
+    r = simulate(fast("paper-consistent", "grasp.violation_limit=1e-9"), "dsc", "mujoco")
+    assert r.status == "diverged" and "grasp constraint violated" in r.reason
