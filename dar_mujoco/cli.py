@@ -61,14 +61,10 @@ def _exit_code(results) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .controllers import create
-    from .experiments import check_output, run, summary_markdown
-    from .plants import plant_class
+    from .experiments import check_inputs, run, summary_markdown
 
     scenario = _scenario_from(args)
-    check_output(Path(args.out), args.force)
-    create(args.controller)
-    plant_class(args.plant)
+    check_inputs([args.controller], args.plant, Path(args.out), args.force)
     _warn_initial(scenario)
     result = run(scenario, args.controller, args.plant, Path(args.out), force=args.force, progress=True)
     print(summary_markdown([result]), end="")
@@ -77,18 +73,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from .controllers import create
-    from .experiments import check_output, compare, summary_markdown
-    from .plants import plant_class
+    from .experiments import check_inputs, compare, summary_markdown
 
     scenario = _scenario_from(args)
-    check_output(Path(args.out), args.force)
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    if len(set(names)) != len(names) or not names:
-        raise DarError(f"compare: give each controller once ({args.controllers!r} lists one twice or none)")
-    for name in names:
-        create(name)
-    plant_class(args.plant)
+    check_inputs(names, args.plant, Path(args.out), args.force)
     _warn_initial(scenario)
     results = compare(scenario, names, args.plant, Path(args.out), force=args.force, progress=True)
     print(summary_markdown(results), end="")

@@ -75,10 +75,24 @@ def check_output(out: Path, force: bool) -> None:
         raise RunDirError(f"{out}: already exists (use --force to replace it)")
 
 
-def _prepare(out: Path, force: bool) -> Path:
-    """A fresh temporary directory beside `out`, after checking `out` may be (re)written."""
-    out = Path(out)
+def check_inputs(controllers: list[str], plant: str, out: Path, force: bool) -> None:
+    """Everything about a run's or comparison's inputs that can fail before simulating."""
+    from .controllers import create
+    from .plants import plant_class
+
+    if not controllers or len(set(controllers)) != len(controllers):
+        raise DarError(
+            f"compare: give each controller once ({', '.join(controllers)!r} lists one twice or none)"
+        )
+    for name in controllers:
+        create(name)
+    plant_class(plant)
     check_output(out, force)
+
+
+def _prepare(out: Path) -> Path:
+    """A fresh temporary directory beside `out` (checked by check_inputs)."""
+    out = Path(out)
     parent = out.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -125,7 +139,8 @@ def run(
     figures: bool = True,
 ) -> RunResult:
     """Simulate and write the run directory `out` atomically."""
-    tmp = _prepare(out, force)
+    check_inputs([controller], plant, out, force)
+    tmp = _prepare(out)
     try:
         result = simulate(scenario, controller, plant, progress=progress)
         write_run(result, tmp, figures=figures)
@@ -146,11 +161,8 @@ def compare(
     figures: bool = True,
 ) -> list[RunResult]:
     """One run per controller in out/<controller>/, overlay figures and a metrics table."""
-    if not controllers:
-        raise DarError("compare: give at least one controller")
-    if len(set(controllers)) != len(controllers):
-        raise DarError(f"compare: a controller is listed twice ({', '.join(controllers)})")
-    tmp = _prepare(out, force)
+    check_inputs(controllers, plant, out, force)
+    tmp = _prepare(out)
     try:
         results = []
         for name in controllers:
