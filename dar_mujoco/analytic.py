@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import formulas
 from .errors import KinematicsError
 from .params import RobotParams
 
@@ -37,28 +38,24 @@ def _arm_angles(theta: np.ndarray, arm: int) -> tuple[np.ndarray, np.ndarray]:
 def mass_matrix(theta: np.ndarray, params: RobotParams) -> np.ndarray:
     """Joint-space inertia M(theta), (..., 4, 4), kg m^2; block-diagonal (one block an arm)."""
     theta = np.asarray(theta, dtype=float)
-    a1, a2, a3, a4, a5, a6 = params.dynamic_coefficients
-    c2, c4 = np.cos(theta[..., 1]), np.cos(theta[..., 3])
+    coef = params.dynamic_coefficients
     m = np.zeros(theta.shape[:-1] + (4, 4))
-    m[..., 0, 0] = a1 + a2 + 2 * a3 * c2
-    m[..., 0, 1] = m[..., 1, 0] = a2 + a3 * c2
-    m[..., 1, 1] = a2
-    m[..., 2, 2] = a4 + a5 + 2 * a6 * c4
-    m[..., 2, 3] = m[..., 3, 2] = a5 + a6 * c4
-    m[..., 3, 3] = a5
+    for arm, (a, b) in enumerate(ARM_JOINTS):
+        m11, m12, m22 = formulas.arm_mass_entries(np.cos(theta[..., b]), *coef[3 * arm : 3 * arm + 3])
+        m[..., a, a], m[..., a, b], m[..., b, a], m[..., b, b] = m11, m12, m12, m22
     return m
 
 
 def coriolis(theta: np.ndarray, dtheta: np.ndarray, params: RobotParams) -> np.ndarray:
     """Coriolis and centripetal torques c(theta, theta_d), (..., 4), N m; no friction."""
     theta, dtheta = np.asarray(theta, dtype=float), np.asarray(dtheta, dtype=float)
-    _, _, a3, _, _, a6 = params.dynamic_coefficients
-    h, hp = a3 * np.sin(theta[..., 1]), a6 * np.sin(theta[..., 3])
-    d1, d2, d3, d4 = (dtheta[..., i] for i in range(4))
-    return np.stack(
-        [-h * (d2**2 + 2 * d1 * d2), h * d1**2, -hp * (d4**2 + 2 * d3 * d4), hp * d3**2],
-        axis=-1,
-    )
+    coef = params.dynamic_coefficients
+    out = np.empty(np.broadcast_shapes(theta.shape, dtheta.shape))
+    for arm, (a, b) in enumerate(ARM_JOINTS):
+        out[..., a], out[..., b] = formulas.arm_coriolis_entries(
+            np.sin(theta[..., b]), coef[3 * arm + 2], dtheta[..., a], dtheta[..., b]
+        )
+    return out
 
 
 def damping_torque(dtheta: np.ndarray, params: RobotParams) -> np.ndarray:
@@ -70,14 +67,13 @@ def tip_positions(theta: np.ndarray, params: RobotParams) -> np.ndarray:
     """Tip positions [[x1, y1], [x2, y2]], (..., 2, 2), m."""
     theta = np.asarray(theta, dtype=float)
     lengths, bases = params.link_length, params.base_positions
-    tips = []
+    tips = np.empty(theta.shape[:-1] + (2, 2))
     for arm in (0, 1):
         q1, q12 = _arm_angles(theta, arm)
-        la, lb = lengths[2 * arm], lengths[2 * arm + 1]
-        x = bases[arm, 0] + la * np.cos(q1) + lb * np.cos(q12)
-        y = bases[arm, 1] + la * np.sin(q1) + lb * np.sin(q12)
-        tips.append(np.stack([x, y], axis=-1))
-    return np.stack(tips, axis=-2)
+        tips[..., arm, 0], tips[..., arm, 1] = formulas.arm_tip(
+            bases[arm, 0], bases[arm, 1], lengths[2 * arm], lengths[2 * arm + 1], q1, q12
+        )
+    return tips
 
 
 def tip_jacobians(theta: np.ndarray, params: RobotParams) -> np.ndarray:
@@ -87,12 +83,10 @@ def tip_jacobians(theta: np.ndarray, params: RobotParams) -> np.ndarray:
     jac = np.zeros(theta.shape[:-1] + (4, 4))
     for arm in (0, 1):
         q1, q12 = _arm_angles(theta, arm)
-        la, lb = lengths[2 * arm], lengths[2 * arm + 1]
-        r, c = 2 * arm, 2 * arm
-        jac[..., r, c] = -la * np.sin(q1) - lb * np.sin(q12)
-        jac[..., r, c + 1] = -lb * np.sin(q12)
-        jac[..., r + 1, c] = la * np.cos(q1) + lb * np.cos(q12)
-        jac[..., r + 1, c + 1] = lb * np.cos(q12)
+        r = 2 * arm
+        jac[..., r, r], jac[..., r, r + 1], jac[..., r + 1, r], jac[..., r + 1, r + 1] = (
+            formulas.arm_jacobian_entries(lengths[r], lengths[r + 1], q1, q12)
+        )
     return jac
 
 
@@ -100,15 +94,15 @@ def tip_bias_acceleration(theta: np.ndarray, dtheta: np.ndarray, params: RobotPa
     """J_dot theta_d: the tips' acceleration at theta_dd = 0, (..., 4), m/s^2."""
     theta, dtheta = np.asarray(theta, dtype=float), np.asarray(dtheta, dtype=float)
     lengths = params.link_length
-    out = []
+    out = np.empty(np.broadcast_shapes(theta.shape, dtheta.shape))
     for arm in (0, 1):
         q1, q12 = _arm_angles(theta, arm)
         a, b = ARM_JOINTS[arm]
-        w1, w12 = dtheta[..., a], dtheta[..., a] + dtheta[..., b]
-        la, lb = lengths[2 * arm], lengths[2 * arm + 1]
-        out.append(-la * np.cos(q1) * w1**2 - lb * np.cos(q12) * w12**2)
-        out.append(-la * np.sin(q1) * w1**2 - lb * np.sin(q12) * w12**2)
-    return np.stack(out, axis=-1)
+        w1 = dtheta[..., a]
+        out[..., 2 * arm], out[..., 2 * arm + 1] = formulas.arm_tip_bias(
+            lengths[2 * arm], lengths[2 * arm + 1], q1, q12, w1, w1 + dtheta[..., b]
+        )
+    return out
 
 
 def tip_accelerations(

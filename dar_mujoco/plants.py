@@ -21,12 +21,11 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from . import analytic
+from . import analytic, kernels
 from .errors import DarError
 from .model import Indices, activate_grasp, load_model
 from .reference import Reference
 from .scenario import Scenario
-from .uncertainty import Disturbance
 
 # Baumgarte stabilisation of the analytic closed chain, rad/s: fast against the motion
 # (the chain's slowest time constant is the damping's, about 5 ms), slow against RK4's step.
@@ -46,6 +45,7 @@ class Plant(ABC):
         self.scenario, self.reference, self.n = scenario, reference, n
         self.params = scenario.robot
         self.dt = scenario.time.timestep
+        self.substeps = scenario.time.substeps
         self.grasped = False
 
     @abstractmethod
@@ -53,8 +53,16 @@ class Plant(ABC):
         """Arms at q0, dq0 (n, 4); payload at rest at the grasp pose; grasp off."""
 
     @abstractmethod
-    def step(self, t: float, u: np.ndarray, disturbance: Disturbance) -> None:
-        """Advance one physics step from time t under motor torques u (n, 4) N m."""
+    def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
+        """Advance one control period (scenario.time.substeps physics steps) from time t (s)
+        under the motor torques in ctrl (see state_views), held; joint (substeps, n, 4) N m and
+        payload (substeps, n, 3) are the disturbance of each physics step (None: zero)."""
+
+    @abstractmethod
+    def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Live (q (n, 4), dq (n, 4), payload pose (n, 3), ctrl (n, 4)) arrays until the next
+        reset: the state follows the plant as it advances (read it, never write it); ctrl is
+        the motor torque (N m) the next advance applies, written by the controller's kernel."""
 
     @abstractmethod
     def grasp(self) -> None:
@@ -83,9 +91,20 @@ class Plant(ABC):
     def grasp_violation(self) -> np.ndarray:
         """(n,): the larger grasp constraint residual, m."""
 
+    def violation(self) -> float:
+        """The largest grasp constraint residual over the simulations, m (0 before the grasp)."""
+        return float(self.grasp_violation.max()) if self.grasped else 0.0
+
     def problem(self) -> str | None:
         """Why the physics cannot be trusted any more (None while it can)."""
         return None
+
+
+def _block(arr: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """arr[idx] as a view: the model's named addresses are consecutive."""
+    if not np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        raise PlantError(f"addresses {idx.tolist()} are not consecutive; the MJCF's joint order changed")
+    return arr[idx[0] : idx[0] + idx.size]
 
 
 class MujocoPlant(Plant):
@@ -104,7 +123,9 @@ class MujocoPlant(Plant):
         self.ix = Indices(self.model)
         self._payload_body = self.model.body("payload").id
         self._default_eq_data = self.model.eq_data.copy()
-        self._weld_rows: list[np.ndarray] = []
+        # A bad acceleration leaves the state non-finite (caught at the next step) instead of
+        # silently resetting the simulation to qpos0.
+        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
 
     def reset(self, q0: np.ndarray, dq0: np.ndarray) -> None:
         m, d, ix = self.model, self.data, self.ix
@@ -113,24 +134,39 @@ class MujocoPlant(Plant):
         d.qpos[ix.arm_qpos], d.qvel[ix.arm_dof] = q0[0], dq0[0]
         d.eq_active[ix.welds] = 0
         self.grasped = False
+        self._nefc = -1
         mujoco.mj_forward(m, d)
+        self._views = (
+            _block(d.qpos, ix.arm_qpos)[None, :],
+            _block(d.qvel, ix.arm_dof)[None, :],
+            _block(d.qpos, ix.payload_qpos)[None, :],
+            _block(d.ctrl, ix.actuators)[None, :],
+        )
+        self._qfrc = _block(d.qfrc_applied, ix.arm_dof)
+
+    def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return self._views
 
     @property
     def q(self) -> np.ndarray:  # type: ignore[override]
-        return self.data.qpos[self.ix.arm_qpos][None, :].copy()
+        return self._views[0].copy()
 
     @property
     def dq(self) -> np.ndarray:  # type: ignore[override]
-        return self.data.qvel[self.ix.arm_dof][None, :].copy()
+        return self._views[1].copy()
 
-    def step(self, t: float, u: np.ndarray, disturbance: Disturbance) -> None:
-        d = self.data
-        d.ctrl[self.ix.actuators] = u[0]
-        d.qfrc_applied[self.ix.arm_dof] = disturbance.joint_torque(t)[0]
-        force = disturbance.payload_force(t)[0]
-        d.xfrc_applied[self._payload_body, 0:2] = force[0:2]
-        d.xfrc_applied[self._payload_body, 5] = force[2]
-        mujoco.mj_step(self.model, d)
+    def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
+        m, d = self.model, self.data
+        if joint is None and payload is None:
+            mujoco.mj_step(m, d, self.substeps)
+            return
+        for j in range(self.substeps):
+            if joint is not None:
+                self._qfrc[:] = joint[j, 0]
+            if payload is not None:
+                d.xfrc_applied[self._payload_body, 0:2] = payload[j, 0, 0:2]
+                d.xfrc_applied[self._payload_body, 5] = payload[j, 0, 2]
+            mujoco.mj_step(m, d)
 
     def grasp(self) -> None:
         mujoco.mj_forward(self.model, self.data)
@@ -145,25 +181,32 @@ class MujocoPlant(Plant):
     def payload_pose(self) -> np.ndarray:
         return self.data.qpos[self.ix.payload_qpos][None, :].copy()
 
-    def _rows(self) -> list[np.ndarray]:
+    def _weld_rows(self) -> np.ndarray | None:
+        """(2, 3): each weld's translational constraint rows (cached while nefc stays), or None
+        before the welds' rows exist (they appear at the step after activation)."""
         d = self.data
-        eq = d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY
-        return [np.flatnonzero(eq & (d.efc_id == weld))[:3] for weld in self.ix.welds]
+        if d.nefc != self._nefc:
+            self._nefc = d.nefc
+            eq = d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+            rows = [np.flatnonzero(eq & (d.efc_id == weld))[:3] for weld in self.ix.welds]
+            self._rows = np.array(rows) if all(r.size == 3 for r in rows) else None
+        return self._rows if self.grasped else None
 
     @property
     def grasp_force(self) -> np.ndarray:
-        rows = self._rows()
-        if not self.grasped or any(r.size < 3 for r in rows):  # the welds' rows appear at the next step
+        rows = self._weld_rows()
+        if rows is None:
             return np.zeros((1, 4))
-        tip_forces = np.array([self.data.efc_force[r[:2]] for r in rows])
+        tip_forces = self.data.efc_force[rows[:, :2]]
         return analytic.grasp_from_tip_forces(tip_forces, self.data.qpos[self.ix.payload_qpos[2]])[None, :]
 
     @property
     def grasp_violation(self) -> np.ndarray:
-        rows = self._rows()
-        if not self.grasped or any(r.size < 3 for r in rows):
-            return np.zeros(1)
-        return np.array([max(float(np.linalg.norm(self.data.efc_pos[r])) for r in rows)])
+        return np.array([self.violation()])
+
+    def violation(self) -> float:
+        rows = self._weld_rows()
+        return 0.0 if rows is None else kernels.weld_violation(self.data.efc_pos, rows)
 
     def problem(self) -> str | None:
         for name in self._WARNINGS:
@@ -189,6 +232,7 @@ class AnalyticPlant(Plant):
         pose = np.zeros((self.n, 3))
         pose[:, :2] = self.scenario.task.grasp_center
         self.x = np.concatenate([q0, pose, dq0, np.zeros((self.n, 3))], axis=1).astype(float)
+        self.u = np.zeros((self.n, 4))
         self.grasped = False
         self._forces = np.zeros((self.n, 4))
 
@@ -199,12 +243,15 @@ class AnalyticPlant(Plant):
     def payload_pose(self) -> np.ndarray:
         return self.x[:, 4:7].copy()
 
-    def _derivative(self, u: np.ndarray, disturbance: Disturbance, record: list) -> Callable:
+    def _derivative(
+        self, u: np.ndarray, joint: np.ndarray | None, payload: np.ndarray | None, record: list
+    ) -> Callable:
         p = self.params
+        if payload is None:
+            payload = np.zeros((self.n, 3))
 
         def f(t: float, x: np.ndarray) -> np.ndarray:
             theta, pose, dtheta, rate = x[:, :4], x[:, 4:7], x[:, 7:11], x[:, 11:]
-            joint, payload = disturbance.joint_torque(t), disturbance.payload_force(t)
             if self.grasped:
                 g = analytic.grasp_constraint_jacobian(theta, pose, p)
                 residual = (analytic.tip_positions(theta, p) - analytic.payload_ends(pose, p)).reshape(-1, 4)
@@ -233,11 +280,18 @@ class AnalyticPlant(Plant):
 
         return f
 
-    def step(self, t: float, u: np.ndarray, disturbance: Disturbance) -> None:
-        record: list = []
-        self.x = _rk4(self._derivative(u, disturbance, record), t, self.x, self.dt)
-        if record:
-            self._forces = record[0]
+    def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
+        for j in range(self.substeps):
+            record: list = []
+            f = self._derivative(
+                self.u, None if joint is None else joint[j], None if payload is None else payload[j], record
+            )
+            self.x[:] = _rk4(f, t + j * self.dt, self.x, self.dt)
+            if record:
+                self._forces = record[0]
+
+    def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return self.x[:, :4], self.x[:, 7:11], self.x[:, 4:7], self.u
 
     def grasp(self) -> None:
         """The payload takes the pose the tips define; an inelastic grasp removes the velocity
@@ -278,8 +332,10 @@ class PaperPlant(Plant):
 
     def reset(self, q0: np.ndarray, dq0: np.ndarray) -> None:
         self.x = np.concatenate([q0, dq0], axis=1).astype(float)
+        self.u = np.zeros((self.n, 4))
         self.grasped = False
         self._forces = np.zeros((self.n, 4))
+        self._pose = self._payload_pose()
 
     q = property(lambda self: self.x[:, :4].copy())  # type: ignore[assignment]
     dq = property(lambda self: self.x[:, 4:].copy())  # type: ignore[assignment]
@@ -290,25 +346,34 @@ class PaperPlant(Plant):
         acc = self.reference(t).ddpayload[:2]
         return np.broadcast_to(analytic.grasp_forces(acc, self.params), (self.n, 4))
 
-    def step(self, t: float, u: np.ndarray, disturbance: Disturbance) -> None:
-        p = self.params
+    def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
+        p, u = self.params, self.u
+        for j in range(self.substeps):
+            extra = np.zeros((self.n, 4)) if joint is None else joint[j]
 
-        def f(tt: float, x: np.ndarray) -> np.ndarray:
-            theta, dtheta = x[:, :4], x[:, 4:]
-            tau_f = analytic.grasp_torque(theta, self._grasp_forces(tt), p)
-            acc = analytic.forward_dynamics(
-                theta, dtheta, u, p, joint_force=tau_f + disturbance.joint_torque(tt)
-            )
-            return np.concatenate([dtheta, acc], axis=1)
+            def f(tt: float, x: np.ndarray, extra=extra) -> np.ndarray:
+                theta, dtheta = x[:, :4], x[:, 4:]
+                tau_f = analytic.grasp_torque(theta, self._grasp_forces(tt), p)
+                acc = analytic.forward_dynamics(theta, dtheta, u, p, joint_force=tau_f + extra)
+                return np.concatenate([dtheta, acc], axis=1)
 
-        self._forces = self._grasp_forces(t)
-        self.x = _rk4(f, t, self.x, self.dt)
+            start = t + j * self.dt
+            self._forces = self._grasp_forces(start)
+            self.x[:] = _rk4(f, start, self.x, self.dt)
+        self._pose[:] = self._payload_pose()
+
+    def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return self.x[:, :4], self.x[:, 4:], self._pose, self.u
 
     def grasp(self) -> None:
         self.grasped = True
+        self._pose[:] = self._payload_pose()
 
     @property
     def payload_pose(self) -> np.ndarray:
+        return self._pose.copy()
+
+    def _payload_pose(self) -> np.ndarray:
         if not self.grasped:
             pose = np.zeros((self.n, 3))
             pose[:, :2] = self.scenario.task.grasp_center

@@ -16,13 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from . import analytic
+from . import analytic, kernels
 from .controllers import create as create_controller
-from .controllers.base import Controller
+from .controllers.base import Controller, ControllerBase
 from .plants import Plant, create_plant
 from .reference import Reference, RefSample
 from .scenario import Scenario
-from .uncertainty import Disturbance, Sensor, apply_actuator
+from .uncertainty import Disturbance, Sensor
 
 
 @dataclass
@@ -73,23 +73,29 @@ def _sample(all_refs: RefSample, k: int) -> RefSample:
     return RefSample(**{f.name: getattr(all_refs, f.name)[k] for f in dataclasses.fields(RefSample)})
 
 
-class _Log:
-    """Rows appended every log_every control steps, stacked at the end."""
+# Control steps whose references, sensor noise and disturbances are computed in one go: large
+# enough that the per-block numpy work is negligible, small enough to keep memory flat.
+BLOCK_STEPS = 4096
 
-    def __init__(self) -> None:
-        self.rows: dict[str, list[np.ndarray]] = {}
+
+class _Log:
+    """Preallocated columns, one row every log_every control steps; created at the first row."""
+
+    def __init__(self, rows: int) -> None:
+        self.capacity, self.count = rows, 0
+        self.columns: dict[str, np.ndarray] = {}
 
     def add(self, **values: Any) -> None:
+        if not self.columns:
+            for key, value in values.items():
+                value = np.asarray(value)
+                self.columns[key] = np.zeros((self.capacity, *value.shape), dtype=value.dtype)
         for key, value in values.items():
-            self.rows.setdefault(key, []).append(np.asarray(value))
+            self.columns[key][self.count] = value
+        self.count += 1
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.stack(v) for k, v in self.rows.items()}
-
-
-def _grasp_columns(force: np.ndarray, params) -> tuple[np.ndarray, np.ndarray]:
-    """(2, 2) [[N1, T1], [N2, T2]] and mu_required (2,) from F (4,)."""
-    return force.reshape(2, 2), analytic.friction_required(force, params)
+        return {k: v[: self.count].copy() for k, v in self.columns.items()}
 
 
 def simulate(
@@ -114,7 +120,6 @@ def simulate(
     plant_obj.reset(q0, dq0)
     steps = tm.control_steps
     times = np.arange(steps) * tm.control_period
-    refs = reference(times)
     ctl.reset(
         n=1,
         nominal=scenario.nominal,
@@ -126,96 +131,129 @@ def simulate(
         duration=tm.duration,
         rng=np.random.default_rng(rng.integers(2**63)),
     )
+    # Built-in controllers: one compiled call per step; any other: compute(), then the same
+    # actuator kernel.
+    compiled = isinstance(ctl, ControllerBase)
+    step = ctl.step if compiled else None
 
-    log, status, reason = _Log(), "ok", ""
-    chatter_sum, chatter_count, u_prev = 0.0, 0, None
+    q, dq, pose, ctrl = plant_obj.state_views()
+    u = np.zeros((1, 4))
+    io = kernels.loop_io(1, scenario.actuator.deadzone, scenario.actuator.saturation)
+    limit, log_every, sub = scenario.grasp.violation_limit, tm.log_every, tm.substeps
+    log = _Log(-(-steps // log_every))
+    status, reason = "ok", ""
     grasp_time = scenario.grasp_time
+    offsets = np.arange(sub) * tm.timestep
     bar = _progress(steps, ctl_name, plant_obj.name) if progress else None
     start = time.perf_counter()
     k = 0
     try:
-        for k in range(steps):
-            t = float(times[k])
-            if not plant_obj.grasped and t >= grasp_time - 1e-12:
-                plant_obj.grasp()
-            q, dq = plant_obj.q, plant_obj.dq
-            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-                status, reason = "diverged", f"non-finite state at t = {t:.6g} s"
-                break
-            ref = _sample(refs, k)
-            qm, dqm = sensor.measure(q, dq)
-            u_cmd = np.asarray(ctl.compute(t, qm, dqm, ref), dtype=float)
-            extras = ctl.extras()
-            if u_cmd.shape != (1, 4) or not np.all(np.isfinite(u_cmd)):
-                status, reason = (
-                    "diverged",
-                    f"non-finite or misshapen torque from the controller at t = {t:.6g} s",
-                )
-                break
-            bad = [name for name, v in extras.items() if not np.all(np.isfinite(v))]
-            if bad:
-                status, reason = "diverged", f"controller state {bad[0]} not finite at t = {t:.6g} s"
-                break
-            u_app = apply_actuator(u_cmd, scenario.actuator)
-            if u_prev is not None:
-                chatter_sum += float(np.abs(u_cmd - u_prev).mean())
-                chatter_count += 1
-            u_prev = u_cmd
-            if k % tm.log_every == 0:
-                normal_tangential, mu_req = _grasp_columns(plant_obj.grasp_force[0], scenario.robot)
-                log.add(
-                    t=t,
-                    q=q[0],
-                    dq=dq[0],
-                    q_ref=ref.q,
-                    dq_ref=ref.dq,
-                    e=q[0] - ref.q,
-                    u_cmd=u_cmd[0],
-                    u_applied=u_app[0],
-                    disturbance=disturbance.joint_torque(t)[0],
-                    payload=plant_obj.payload_pose[0],
-                    payload_ref=ref.payload,
-                    tips=plant_obj.tips[0],
-                    tips_ref=ref.tips,
-                    grasp_force=normal_tangential,
-                    mu_required=mu_req,
-                    phase=ref.phase,
-                    grasp_violation=plant_obj.grasp_violation[0],
-                    **{name: np.asarray(v)[0] for name, v in extras.items()},
-                )
-            for j in range(tm.substeps):
-                plant_obj.step(t + j * tm.timestep, u_app, disturbance)
-            problem = plant_obj.problem()
-            if (
-                problem is None
-                and plant_obj.grasped
-                and plant_obj.grasp_violation[0] > scenario.grasp.violation_limit
-            ):
-                problem = (
-                    f"grasp constraint violated by {plant_obj.grasp_violation[0]:.3g} m at t = {t:.6g} s "
-                    f"(grasp.violation_limit = {scenario.grasp.violation_limit} m)"
-                )
-            if problem is not None:
+        for b0 in range(0, steps, BLOCK_STEPS):
+            b1 = min(b0 + BLOCK_STEPS, steps)
+            refs = reference(times[b0:b1])
+            rows = ctl.reference_rows(refs) if compiled else None
+            noise_q, noise_dq = sensor.block(b1 - b0) if sensor.active else (None, None)
+            joint, payload = disturbance.tables((times[b0:b1, None] + offsets).ravel())
+            for k in range(b0, b1):
+                j = k - b0
+                t = float(times[k])
+                if not plant_obj.grasped and t >= grasp_time - 1e-12:
+                    plant_obj.grasp()
+                qm, dqm = (q, dq) if noise_q is None else (q + noise_q[j], dq + noise_dq[j])
+                if compiled:
+                    code = step(qm, dqm, rows, j, u, io, ctrl)
+                else:
+                    code = _plugin_step(ctl, t, qm, dqm, _sample(refs, j), u, io, ctrl)
+                if code != kernels.OK:
+                    status, reason = "diverged", _reason(code, t, plant_obj)
+                    break
+                joint_j = None if joint is None else joint[j * sub : (j + 1) * sub]
+                if k % log_every == 0:
+                    log.add(
+                        t=t,
+                        q=q[0],
+                        dq=dq[0],
+                        u_cmd=u[0],
+                        u_applied=ctrl[0],
+                        disturbance=_ZERO4 if joint_j is None else joint_j[0, 0],
+                        payload=pose[0],
+                        grasp_force=plant_obj.grasp_force[0].reshape(2, 2),
+                        grasp_violation=plant_obj.violation(),
+                        **{name: value[0] for name, value in ctl.extras().items()},
+                    )
+                plant_obj.advance(t, joint_j, None if payload is None else payload[j * sub : (j + 1) * sub])
+                if plant_obj.grasped and (violation := plant_obj.violation()) > limit:
+                    status, reason = (
+                        "diverged",
+                        (
+                            f"grasp constraint violated by {violation:.3g} m at t = {t:.6g} s "
+                            f"(grasp.violation_limit = {limit} m)"
+                        ),
+                    )
+                    break
+                if bar is not None:
+                    bar.update(1)
+            # MuJoCo's warnings cost a microsecond to read: once a block, and at the end.
+            if status == "ok" and (problem := plant_obj.problem()) is not None:
                 status, reason = "diverged", problem
+            if status != "ok":
                 break
-            if bar is not None:
-                bar.update(1)
     except KeyboardInterrupt:
         status, reason = "interrupted", f"interrupted at t = {float(times[k]):.6g} s"
     finally:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - start
-    arrays = log.arrays() if log.rows else {}
+    arrays = _derived(log.arrays(), reference, scenario) if log.count else {}
     result = RunResult(scenario, ctl_name, plant_obj.name, arrays, status=status, reason=reason)
     simulated = float(times[k]) + tm.control_period if status == "ok" else float(times[k])
+    acted = io[0, kernels.IO_COUNT]
     result.metrics = compute_metrics(
         result,
-        chattering_index=chatter_sum / max(chatter_count, 1),
+        chattering_index=float(io[0, kernels.IO_CHATTER]) / max(acted - 1, 1),
         wall_time=wall,
         simulated_time=simulated,
     )
     return result
+
+
+_ZERO4 = np.zeros(4)
+
+
+def _plugin_step(ctl: Controller, t: float, qm, dqm, ref: RefSample, u, io, ctrl) -> int:
+    """A Controller-protocol object's command into u, then the actuator kernel."""
+    out = np.asarray(ctl.compute(t, np.array(qm), np.array(dqm), ref), dtype=float)
+    if out.shape != u.shape or not np.all(np.isfinite(out)):
+        return kernels.BAD_COMMAND
+    if any(not np.all(np.isfinite(v)) for v in ctl.extras().values()):
+        return kernels.BAD_COMMAND
+    u[:] = out
+    return kernels.actuate(u, io, ctrl)
+
+
+def _reason(code: int, t: float, plant: Plant) -> str:
+    if code == kernels.BAD_STATE:
+        return plant.problem() or f"non-finite state at t = {t:.6g} s"
+    return f"non-finite or misshapen torque, or non-finite controller state, at t = {t:.6g} s"
+
+
+def _derived(log: dict[str, np.ndarray], reference: Reference, scenario: Scenario) -> dict[str, np.ndarray]:
+    """The log's columns computed from the logged state after the run, all rows at once."""
+    ref = reference(log["t"])
+    out = dict(log)
+    out.update(
+        q_ref=ref.q,
+        dq_ref=ref.dq,
+        e=log["q"] - ref.q,
+        payload_ref=ref.payload,
+        tips=analytic.tip_positions(log["q"], scenario.robot),
+        tips_ref=ref.tips,
+        mu_required=analytic.friction_required(log["grasp_force"].reshape(-1, 4), scenario.robot),
+        phase=ref.phase,
+    )
+    order = ["t", "q", "dq", "q_ref", "dq_ref", "e", "u_cmd", "u_applied", "disturbance", "payload"]
+    order += ["payload_ref", "tips", "tips_ref", "grasp_force", "mu_required", "phase", "grasp_violation"]
+    return {key: out[key] for key in order + [k for k in out if k not in order]}
 
 
 def _progress(total: int, controller: str, plant: str):

@@ -8,11 +8,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import formulas
 from .scenario import ActuatorSettings, DisturbanceSettings, SensorSettings
 
 
 class Disturbance:
-    """T_d(t) as joint torques (n, 4) N m and a payload force (n, 3) (fx, fy, mz)."""
+    """T_d(t) as joint torques (n, 4) N m and a payload force (n, 3) (fx, fy, mz).
+
+    Held constant over each physics step (its value at the step's start) on every plant.
+    amplitude_scale (n,) scales each simulation's disturbance (1 by default).
+    """
 
     def __init__(
         self, settings: DisturbanceSettings, n: int = 1, *, amplitude_scale: np.ndarray | None = None
@@ -20,50 +25,76 @@ class Disturbance:
         self.settings = settings
         self.n = n
         self.scale = np.ones(n) if amplitude_scale is None else np.asarray(amplitude_scale, dtype=float)
-        self._joints = np.asarray(settings.joints)
+        self._joints = np.asarray(settings.joints, dtype=float)
 
-    def _wave(self, t: float) -> float:
+    def wave(self, t: np.ndarray) -> np.ndarray:
+        """The unscaled disturbance signal at times t (...), N m or N; 0 outside its window."""
         s = self.settings
-        if s.kind == "none" or not s.start <= t <= s.end:
-            return 0.0
-        if s.kind == "step":
-            return s.amplitude
-        return s.amplitude * np.sin(2 * np.pi * s.frequency * (t - s.start))
+        t = np.asarray(t, dtype=float)
+        if s.kind == "none":
+            return np.zeros_like(t)
+        window = (t >= s.start) & (t <= s.end)
+        shape = (
+            np.full_like(t, s.amplitude)
+            if s.kind == "step"
+            else s.amplitude * np.sin(2 * np.pi * s.frequency * (t - s.start))
+        )
+        return np.where(window, shape, 0.0)
+
+    def tables(self, t: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(joint torques (k, n, 4) N m, payload forces (k, n, 3)) at times t (k,); None for
+        the one the disturbance's kind leaves at zero."""
+        kind = self.settings.kind
+        if kind in ("sine", "step"):
+            w = self.wave(t)[:, None] * self.scale
+            return w[:, :, None] * self._joints, None
+        if kind == "payload-sine":
+            out = np.zeros((np.size(t), self.n, 3))
+            out[:, :, 1] = self.wave(t)[:, None] * self.scale
+            return None, out
+        return None, None
 
     def joint_torque(self, t: float) -> np.ndarray:
-        """(n, 4): torque added to each joint, N m (-T_d of eq. 12)."""
-        if self.settings.kind not in ("sine", "step"):
-            return np.zeros((self.n, 4))
-        return (self.scale * self._wave(t))[:, None] * self._joints
+        """(n, 4): torque added to each joint at time t, N m (-T_d of eq. 12)."""
+        joint, _ = self.tables(np.array([t]))
+        return np.zeros((self.n, 4)) if joint is None else joint[0]
 
     def payload_force(self, t: float) -> np.ndarray:
-        """(n, 3): force on the payload's centre (fx, fy) N and torque mz N m."""
-        out = np.zeros((self.n, 3))
-        if self.settings.kind == "payload-sine":
-            out[:, 1] = self.scale * self._wave(t)
-        return out
+        """(n, 3): force on the payload's centre (fx, fy) N and torque mz N m at time t."""
+        _, payload = self.tables(np.array([t]))
+        return np.zeros((self.n, 3)) if payload is None else payload[0]
 
 
 def apply_actuator(u: np.ndarray, settings: ActuatorSettings) -> np.ndarray:
     """The torque the motors give for command u (..., 4): dead zone, then saturation."""
-    out = np.asarray(u, dtype=float)
-    if settings.deadzone > 0:
-        out = np.sign(out) * np.maximum(np.abs(out) - settings.deadzone, 0.0)
-    if settings.saturation > 0:
-        out = np.clip(out, -settings.saturation, settings.saturation)
-    return out
+    return formulas.actuator_output(np.asarray(u, dtype=float), settings.deadzone, settings.saturation)
 
 
 class Sensor:
-    """Measured q, dq: the true ones plus seeded Gaussian noise."""
+    """Measured q, dq: the true ones plus seeded Gaussian noise, drawn a block of steps at a time.
 
-    def __init__(self, settings: SensorSettings, rng: np.random.Generator):
-        self.settings, self.rng = settings, rng
+    rngs: one generator per simulation; each spawns two streams (angles, rates), so a
+    simulation's noise depends on its own seed only, never on the block size or on the other
+    simulations of a batch.
+    """
 
-    def measure(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        s = self.settings
-        if s.noise_std > 0:
-            q = q + self.rng.normal(0.0, s.noise_std, q.shape)
-        if s.velocity_noise_std > 0:
-            dq = dq + self.rng.normal(0.0, s.velocity_noise_std, dq.shape)
-        return q, dq
+    def __init__(self, settings: SensorSettings, rngs: np.random.Generator | list[np.random.Generator]):
+        self.settings = settings
+        rngs = [rngs] if isinstance(rngs, np.random.Generator) else list(rngs)
+        self._streams = [rng.spawn(2) for rng in rngs]
+        self.n = len(rngs)
+
+    @property
+    def active(self) -> bool:
+        return self.settings.noise_std > 0 or self.settings.velocity_noise_std > 0
+
+    def block(self, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """Noise on q and on dq for the next `steps` control steps, (steps, n, 4) each."""
+        out = []
+        for which, std in enumerate((self.settings.noise_std, self.settings.velocity_noise_std)):
+            arr = np.zeros((steps, self.n, 4))
+            if std > 0:
+                for i, streams in enumerate(self._streams):
+                    arr[:, i, :] = streams[which].normal(0.0, std, (steps, 4))
+            out.append(arr)
+        return out[0], out[1]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from .base import Controller, ControllerBase, project_out, squeeze_direction, switching
 from .computed_torque import ComputedTorqueController
-from .dsc import DscController, DscFrontEnd, Surface
+from .dsc import DscController
 from .pd import PdController
 from .rbfn_dsc import RbfnDscController, rbf_activations
 from .registry import ENTRY_POINT_GROUP, ControllerError, available, create
@@ -22,10 +22,8 @@ __all__ = [
     "ControllerError",
     "ControllerSettings",
     "DscController",
-    "DscFrontEnd",
     "PdController",
     "RbfnDscController",
-    "Surface",
     "available",
     "create",
     "project_out",

@@ -11,12 +11,13 @@ squeeze with the grasp forces F therefore commands u = ... - tau_F(F).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from .. import analytic
+from .. import analytic, kernels
 from ..params import RobotParams
 from .registry import ControllerError
 from .settings import ControllerSettings
@@ -58,13 +59,12 @@ class Controller(Protocol):
 
 def switching(s: np.ndarray, kind: str, boundary_layer: float) -> np.ndarray:
     """sign(s), sat(s/phi) or tanh(s/phi), elementwise; same shape as s, dimensionless."""
-    if kind == "sign":
-        return np.sign(s)
-    if kind == "sat":
-        return np.clip(s / boundary_layer, -1.0, 1.0)
-    if kind == "tanh":
-        return np.tanh(s / boundary_layer)
-    raise ControllerError(f"switching: unknown kind {kind!r}")
+    if kind not in kernels.SWITCH_CODES:
+        raise ControllerError(f"switching: unknown kind {kind!r}")
+    flat = np.ascontiguousarray(s, dtype=float).ravel()
+    out = np.empty_like(flat)
+    kernels.switch_values(flat, kernels.SWITCH_CODES[kind], float(boundary_layer), out)
+    return out.reshape(np.shape(s))
 
 
 def mass_times(q: np.ndarray, acc: np.ndarray, params: RobotParams) -> np.ndarray:
@@ -73,14 +73,17 @@ def mass_times(q: np.ndarray, acc: np.ndarray, params: RobotParams) -> np.ndarra
 
 
 def reference_grasp_force(ref: RefSample, params: RobotParams, *, margin: float) -> np.ndarray:
-    """F_ref = [F1, Fs1y, F2, Fs2y] of eq. 8/10 on the reference payload acceleration, (4,), N.
+    """F_ref = [F1, Fs1y, F2, Fs2y] of eq. 8/10 on the reference payload acceleration, (..., 4), N.
 
     Zero before the grasp. Eq. 8/10 need the payload's acceleration, which depends on q_dd (an
     algebraic loop); the reference's breaks it (ERRATA, "Payload").
     """
-    if not bool(ref.grasped):
-        return np.zeros(4)
-    return analytic.grasp_forces(np.asarray(ref.ddpayload, dtype=float)[:2], params, margin=margin)
+    force = analytic.grasp_forces(np.asarray(ref.ddpayload, dtype=float)[..., :2], params, margin=margin)
+    return np.where(np.asarray(ref.grasped, dtype=bool)[..., None], force, 0.0)
+
+
+def _rows_of(x: Any) -> np.ndarray:
+    return np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=float)))
 
 
 def squeeze_direction(q: np.ndarray, params: RobotParams) -> np.ndarray:
@@ -88,19 +91,17 @@ def squeeze_direction(q: np.ndarray, params: RobotParams) -> np.ndarray:
 
     A torque along g only pushes the tips together or apart; zero where the tips coincide.
     """
-    tips = analytic.tip_positions(q, params)
-    jac = analytic.tip_jacobians(q, params)
-    diff = tips[:, 0, :] - tips[:, 1, :]
-    dist = np.linalg.norm(diff, axis=-1, keepdims=True)
-    unit = np.divide(diff, dist, out=np.zeros_like(diff), where=dist > 0)
-    return np.einsum("ni,nij->nj", unit, jac[:, 0:2, :] - jac[:, 2:4, :])
+    q = _rows_of(q)
+    out = np.empty_like(q)
+    kernels.squeeze_directions(q, kernels.geometry(params), out)
+    return out
 
 
 def project_out(u: np.ndarray, g: np.ndarray) -> np.ndarray:
     """u - (u.g)/(g.g) g row by row, (n, 4); rows with g = 0 are left as they are."""
-    gg = np.sum(g * g, axis=-1, keepdims=True)
-    coef = np.divide(np.sum(u * g, axis=-1, keepdims=True), gg, out=np.zeros_like(gg), where=gg > 0)
-    return u - coef * g
+    out = _rows_of(u).copy()
+    kernels.project_rows(out, _rows_of(g))
+    return out
 
 
 class ControllerBase:
@@ -142,21 +143,39 @@ class ControllerBase:
         self.q0 = self._rows("q0", q0)
         self.dq0 = self._rows("dq0", dq0)
         self._extras = {}
+        self._geo = kernels.geometry(nominal)
+        self._gains = kernels.gains(settings, self.control_period)
         self._on_reset()
         self._ready = True
 
     def _on_reset(self) -> None:
         """Hook: set up the controller's own state after reset stored the common one."""
 
+    def reference_rows(self, ref: RefSample) -> np.ndarray:
+        """The kernels' reference rows (..., REF_SIZE) of a RefSample, F_ref on the nominal model."""
+        force = reference_grasp_force(ref, self.nominal, margin=self.settings.grasp_margin)
+        return kernels.reference_rows(ref, force)
+
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray, ref: RefSample) -> np.ndarray:
         """The command u (n, 4), N m (see Controller.compute)."""
-        raise NotImplementedError
+        q, dq = self._state(q, dq)
+        u = np.empty((self.n, 4))
+        rows = np.atleast_2d(self.reference_rows(ref))
+        io, applied = kernels.loop_io(self.n), np.empty((self.n, 4))
+        self.step(np.ascontiguousarray(q), np.ascontiguousarray(dq), rows, 0, u, io, applied)
+        return u
+
+    def _bind(self, law: Callable, *state: np.ndarray) -> None:
+        """Bind the compiled law to the settings, nominal model and state arrays of this run:
+        self.step(q, dq, rows, j, u, io, ctrl) -> kernels.OK | BAD_STATE | BAD_COMMAND is then
+        the closed loop's one call per control step (see dar_mujoco.kernels)."""
+        self.step = functools.partial(law, self._gains, self._geo, *state)
 
     def extras(self) -> dict[str, np.ndarray]:
         """Copies of the values logged by the last compute."""
         return {key: value.copy() for key, value in self._extras.items()}
 
-    # -- helpers for compute -----------------------------------------------------------------
+    # -- helpers ---------------------------------------------------------------------------------
     def _rows(self, what: str, x: Any) -> np.ndarray:
         arr = np.asarray(x, dtype=float)
         if arr.shape != (self.n, 4):
@@ -167,42 +186,3 @@ class ControllerBase:
         if not self._ready:
             raise ControllerError(f"{self.name}: compute called before reset")
         return self._rows("q", q), self._rows("dq", dq)
-
-    def switch(self, s: np.ndarray) -> np.ndarray:
-        """The settings' switching function of s, (n, 4)."""
-        return switching(s, self.settings.switching, self.settings.boundary_layer)
-
-    def grasp_torque(self, q: np.ndarray, ref: RefSample) -> np.ndarray:
-        """tau_F of the reference grasp forces on the nominal arms, (n, 4), N m; zero before the grasp.
-
-        This is the torque the payload exerts on the arms: command -tau_F to squeeze.
-        """
-        force = reference_grasp_force(ref, self.nominal, margin=self.settings.grasp_margin)
-        if not force.any():
-            return np.zeros_like(q)
-        # The reference payload's yaw (0 in the protocol) is the frame F is written in.
-        yaw = float(np.asarray(ref.payload, dtype=float)[2])
-        return analytic.grasp_torque(q, np.broadcast_to(force, q.shape), self.nominal, payload_yaw=yaw)
-
-    def nominal_k(self, q: np.ndarray, dq: np.ndarray, ref: RefSample) -> np.ndarray:
-        """K of eq. 15 on the nominal model without T_d (unknown) and G (zero in-plane), (n, 4), N m.
-
-        K = tau_F(F_ref) - c(q, dq) - B dq; the law that cancels it commands -K.
-        """
-        return (
-            self.grasp_torque(q, ref)
-            - analytic.coriolis(q, dq, self.nominal)
-            - analytic.damping_torque(dq, self.nominal)
-        )
-
-    def project_feedback(self, u_fb: np.ndarray, q: np.ndarray, ref: RefSample) -> np.ndarray:
-        """u_fb without its component along the squeeze direction g, when squeeze_projection is on
-        and the payload is grasped (otherwise u_fb itself), (n, 4), N m.
-
-        While grasped, a torque along g is a pair of equal and opposite tip forces on the line
-        between the tips: the rigid payload absorbs it, so feedback there moves nothing and only
-        fights the squeeze the feed-forward commands.
-        """
-        if not (self.settings.squeeze_projection and bool(ref.grasped)):
-            return u_fb
-        return project_out(u_fb, squeeze_direction(q, self.nominal))

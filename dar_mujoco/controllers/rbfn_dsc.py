@@ -9,16 +9,13 @@ u = -M (... + W^T h ...)); eq. 34 is the same for both.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
-from .base import ControllerBase, mass_times
-from .dsc import DscFrontEnd
+from .. import kernels
+from .base import ControllerBase
 from .registry import ControllerError
-
-if TYPE_CHECKING:
-    from ..reference import RefSample
 
 # Samples of the reference whose bounding box the "random" centres are drawn in.
 RANDOM_CENTER_SAMPLES = 2001
@@ -31,15 +28,14 @@ def rbf_activations(x: np.ndarray, centers: np.ndarray, width: float) -> np.ndar
     D_i = |x - rho_i|^2. Computed as a softmax with the largest logit subtracted, so h sums to
     1 however far x is from every centre (the nearest one wins); a row whose distances all
     overflow to inf gets the uniform h. A NaN input gives NaN, never a warning.
+    (dar_mujoco.kernels.rbf_layer, the layer the law itself uses.)
     """
     x = np.asarray(x, dtype=float)
-    with np.errstate(over="ignore", invalid="ignore"):
-        diff = x[..., None, :] - centers
-        logits = -np.sum(diff * diff, axis=-1) / width**2
-        top = np.max(logits, axis=-1, keepdims=True)
-        shifted = np.where(np.isneginf(top), 0.0, logits - top)
-        weights = np.exp(shifted)
-        return weights / np.sum(weights, axis=-1, keepdims=True)
+    flat = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))
+    centers = np.ascontiguousarray(centers, dtype=float)
+    h = np.empty((flat.shape[0], centers.shape[0]))
+    kernels.rbf_layer(flat, centers, float(width), h)
+    return h.reshape(x.shape[:-1] + (centers.shape[0],))
 
 
 class RbfnDscController(ControllerBase):
@@ -57,9 +53,21 @@ class RbfnDscController(ControllerBase):
 
     def _on_reset(self) -> None:
         self.settings.validate_timing(self.control_period)
-        self._front = DscFrontEnd(self.settings, control_period=self.control_period)
-        self.centers = self._place_centers()
+        self.centers = np.ascontiguousarray(self._place_centers())
         self.weights = np.zeros((self.n, self.settings.rbf_neurons, 4))
+        self.alpha_f = np.zeros((self.n, 4))
+        self._s, self._output, self._w_norm = np.zeros((self.n, 4)), np.zeros((self.n, 4)), np.zeros(self.n)
+        self._extras = {"s": self._s, "w_norm": self._w_norm, "network_output": self._output}
+        self._bind(
+            kernels.rbfn_dsc_law,
+            self.alpha_f,
+            np.zeros(1),
+            self.centers,
+            self.weights,
+            self._s,
+            self._output,
+            self._w_norm,
+        )
 
     def _place_centers(self) -> np.ndarray:
         """rho (N, 8): (q_ref, dq_ref) at N evenly spaced times, or uniform in their bounding box.
@@ -81,29 +89,3 @@ class RbfnDscController(ControllerBase):
                 f"({times.size}, 4), got {q.shape} and {dq.shape}"
             )
         return np.concatenate([q, dq], axis=-1)
-
-    def compute(self, t: float, q: np.ndarray, dq: np.ndarray, ref: RefSample) -> np.ndarray:
-        """The command u (n, 4), N m; then W moves one control period on."""
-        q, dq = self._state(q, dq)
-        cfg = self.settings
-        surf = self._front.surface(q, dq, ref)
-        h = rbf_activations(np.concatenate([q, dq], axis=-1), self.centers, cfg.rbf_width)
-        w = self.weights
-        output = np.einsum("nij,ni->nj", w, h)
-        feedback = -mass_times(q, self._front.sliding_acceleration(surf), self.nominal)
-        u = self.project_feedback(feedback, q, ref)
-        if cfg.rbfn_variant == "paper":
-            u = u - output
-        else:
-            u = u - mass_times(q, output, self.nominal)
-        if cfg.rbfn_grasp_feedforward:
-            u = u - self.grasp_torque(q, ref)
-
-        s_norm = np.sqrt(np.sum(surf.s * surf.s, axis=-1))
-        w_dot = cfg.rbf_gamma * (
-            h[:, :, None] * surf.s[:, None, :] - cfg.rbf_sigma * s_norm[:, None, None] * w
-        )
-        self.weights = w + self.control_period * w_dot
-        self._front.advance()
-        self._extras = {"s": surf.s, "w_norm": np.sqrt(np.sum(w * w, axis=(1, 2))), "network_output": output}
-        return u

@@ -1,0 +1,58 @@
+"""The arm formulas, written once for numpy arrays and for numba-compiled kernels alike.
+
+Each function is plain elementwise arithmetic (np.sin, np.cos, + - * /) on its arguments and
+returns a tuple, so that the same source serves two callers:
+
+- dar_mujoco.analytic calls them on arrays (any leading axes) to build M, c, J, ...;
+- dar_mujoco.kernels compiles them with numba and calls them on floats, inside the control
+  laws and monitors that run once per physics step.
+
+There is no second copy of these formulas anywhere: a test compiles and runs both paths.
+Angles of one arm: q1 = its first joint (absolute, from +x), q12 = q1 + its second (relative).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def arm_mass_entries(cos_elbow, a_shoulder, a_upper, a_cross):
+    """One arm's 2x2 inertia block (m11, m12, m22), kg m^2, from cos(elbow) and the
+    dynamic coefficients (a1, a2, a3) of that arm (RobotParams.dynamic_coefficients)."""
+    m12 = a_upper + a_cross * cos_elbow
+    return a_shoulder + a_upper + 2.0 * a_cross * cos_elbow, m12, a_upper
+
+
+def arm_coriolis_entries(sin_elbow, a_cross, w1, w2):
+    """One arm's Coriolis and centripetal torques (c1, c2), N m, at joint rates w1, w2 (rad/s)."""
+    h = a_cross * sin_elbow
+    return -h * (w2 * w2 + 2.0 * w1 * w2), h * w1 * w1
+
+
+def arm_tip(base_x, base_y, la, lb, q1, q12):
+    """One arm's tip position (x, y), m, for link lengths la, lb (m)."""
+    return base_x + la * np.cos(q1) + lb * np.cos(q12), base_y + la * np.sin(q1) + lb * np.sin(q12)
+
+
+def arm_jacobian_entries(la, lb, q1, q12):
+    """One arm's tip Jacobian d(x, y)/d(joint 1, joint 2): (jx1, jx2, jy1, jy2), m/rad."""
+    s12, c12 = lb * np.sin(q12), lb * np.cos(q12)
+    return -la * np.sin(q1) - s12, -s12, la * np.cos(q1) + c12, c12
+
+
+def arm_tip_bias(la, lb, q1, q12, w1, w12):
+    """One arm's J_dot q_dot (ax, ay), m/s^2, at absolute link rates w1, w12 (rad/s)."""
+    return (
+        -la * np.cos(q1) * w1 * w1 - lb * np.cos(q12) * w12 * w12,
+        -la * np.sin(q1) * w1 * w1 - lb * np.sin(q12) * w12 * w12,
+    )
+
+
+def actuator_output(u, deadzone, saturation):
+    """The torque a motor gives for command u (N m): dead zone, then saturation (0 = off)."""
+    out = u
+    if deadzone > 0:
+        out = np.sign(out) * np.maximum(np.abs(out) - deadzone, 0.0)
+    if saturation > 0:
+        out = np.minimum(np.maximum(out, -saturation), saturation)
+    return out
