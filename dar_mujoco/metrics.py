@@ -92,18 +92,23 @@ def compute_metrics(
         metrics["payload_path_error_rms"] = float(np.sqrt(np.mean(radial**2)))
         tracking = np.linalg.norm(payload[carry, :2] - log["payload_ref"][carry, :2], axis=-1)
         metrics["payload_tracking_error_max"] = float(tracking.max())
-        normal = log["grasp_force"][carry, :, 0]
-        mu_req = log["mu_required"][carry]
+        # The grasp is judged from the first control step after activation: at the activation
+        # instant the motors still apply the last pre-grasp command, which squeezes nothing.
+        held = carry & (t > scenario.grasp_time + 1e-12)
+        held = held if held.any() else carry
+        normal = log["grasp_force"][held, :, 0]
+        mu_req = log["mu_required"][held]
         mu = scenario.robot.friction_coefficient
         holds = np.all((normal > 0) & (mu_req <= mu), axis=1)
         metrics["grasp_hold_fraction"] = float(holds.mean())
         metrics["squeeze_min"] = float(normal.min())
         metrics["squeeze_max"] = float(normal.max())
+        metrics["grasp_weight_share_n"] = scenario.robot.payload_weight_share
         with np.errstate(divide="ignore"):
             margin = np.where(mu_req > 0, mu / mu_req, np.inf)
         metrics["friction_margin_min"] = float(margin.min())
         slips = np.flatnonzero(~holds)
-        metrics["first_slip_time"] = float(t[carry][slips[0]]) if slips.size else None
+        metrics["first_slip_time"] = float(t[held][slips[0]]) if slips.size else None
     else:
         for key in (
             "payload_path_error_max",

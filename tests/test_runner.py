@@ -136,3 +136,16 @@ def test_an_interrupt_stops_the_run_and_keeps_the_log():
 def test_a_torn_grasp_is_divergence():
     r = simulate(fast("paper-consistent", "grasp.violation_limit=1e-9"), "dsc", "mujoco")
     assert r.status == "diverged" and "grasp constraint violated" in r.reason
+
+
+def test_grasp_aware_holds_the_friction_cone_from_the_first_step_after_activation():
+    r = simulate(fast("grasp-aware"), "dsc", "mujoco")
+    assert r.status == "ok", r.reason
+    m = r.metrics
+    assert m["grasp_hold_fraction"] == 1.0 and m["first_slip_time"] is None
+    assert m["squeeze_min"] > 0 and m["grasp_weight_share_n"] == pytest.approx(
+        r.scenario.robot.payload_mass * r.scenario.robot.gravity / 2
+    )
+    # the paper's own settings do not hold it
+    printed = simulate(fast("paper-consistent"), "dsc", "mujoco").metrics
+    assert printed["grasp_hold_fraction"] < 0.5
