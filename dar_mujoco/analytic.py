@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import formulas
+from . import chain, formulas, kernels
 from .errors import KinematicsError
 from .params import RobotParams
 
@@ -126,11 +126,27 @@ def forward_dynamics(
     """Free-arm accelerations from M theta_dd + c + B theta_d = u (+ joint_force), (..., 4).
 
     joint_force: any further joint torque (e.g. tau_F - T_d), (..., 4), N m.
+    The compiled kernel dar_mujoco.chain.free_arm_accelerations does the work.
     """
-    rhs = np.asarray(u, dtype=float) - coriolis(theta, dtheta, params) - damping_torque(dtheta, params)
+    tau = np.asarray(u, dtype=float)
     if joint_force is not None:
-        rhs = rhs + joint_force
-    return np.linalg.solve(mass_matrix(theta, params), rhs[..., None])[..., 0]
+        tau = tau + joint_force
+    batch, (theta, dtheta, tau) = _flat_rows((theta, 4), (dtheta, 4), (tau, 4))
+    acc = np.empty_like(theta)
+    chain.free_arm_accelerations(theta, dtheta, tau, kernels.geometry(params), acc)
+    return acc.reshape(batch + (4,))
+
+
+def _flat_rows(*arrays: tuple[np.ndarray, int]) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """The broadcast leading axes of (array, last-axis size) pairs, and each array broadcast
+    to them and flattened to contiguous float rows (N, size) for a kernel."""
+    arrs = [np.asarray(a, dtype=float) for a, _ in arrays]
+    batch = np.broadcast_shapes(*(a.shape[:-1] for a in arrs))
+    rows = int(np.prod(batch, dtype=int))
+    return batch, [
+        np.ascontiguousarray(np.broadcast_to(a, batch + (size,))).reshape(rows, size)
+        for a, (_, size) in zip(arrs, arrays, strict=True)
+    ]
 
 
 def _payload_axes(yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -353,41 +369,23 @@ def closed_chain_dynamics(
     on the tips. joint_force: extra joint torque (..., 4); payload_force: (fx, fy, mz)
     applied to the payload, (..., 3); constraint_acceleration: a term added to the right of
     G q_dd = -G_dot q_d (..., 4), e.g. Baumgarte's -2w G q_d - w^2 (tip - end) for integration.
+    The compiled kernel dar_mujoco.chain.closed_chain_accelerations does the work.
     """
-    theta, dtheta = np.asarray(theta, dtype=float), np.asarray(dtheta, dtype=float)
-    pose, pose_rate = np.asarray(pose, dtype=float), np.asarray(pose_rate, dtype=float)
-    batch = np.broadcast_shapes(theta.shape[:-1], dtheta.shape[:-1], pose.shape[:-1], pose_rate.shape[:-1])
-    mass = chain_mass_matrix(theta, params, batch)
-    force = np.zeros(batch + (7,))
-    force[..., :4] = (
-        np.asarray(u, dtype=float) - coriolis(theta, dtheta, params) - damping_torque(dtheta, params)
-    )
+    tau = np.asarray(u, dtype=float)
     if joint_force is not None:
-        force[..., :4] += joint_force
-    if payload_force is not None:
-        force[..., 4:] += payload_force
-
-    g = grasp_constraint_jacobian(theta, pose, params)
-    half, yaw = params.payload_length / 2, pose[..., 2]
-    c, s = np.cos(yaw), np.sin(yaw)
-    ends_bias = (
-        np.stack([-half * c, -half * s, half * c, half * s], axis=-1) * (pose_rate[..., 2] ** 2)[..., None]
+        tau = tau + joint_force
+    wrench = np.zeros(3) if payload_force is None else payload_force
+    extra = np.zeros(4) if constraint_acceleration is None else constraint_acceleration
+    batch, (theta, dtheta, pose, pose_rate, tau, wrench, extra) = _flat_rows(
+        (theta, 4), (dtheta, 4), (pose, 3), (pose_rate, 3), (tau, 4), (wrench, 3), (extra, 4)
     )
-    g_dot_qd = tip_bias_acceleration(theta, dtheta, params) - ends_bias
-
-    acc_free = np.linalg.solve(mass, force[..., None])[..., 0]
-    minv_gt = np.linalg.solve(mass, np.swapaxes(g, -1, -2))
-    schur = g @ minv_gt
-    rhs = -g_dot_qd - np.einsum("...ij,...j->...i", g, acc_free)
-    if constraint_acceleration is not None:
-        rhs = rhs + constraint_acceleration
-    lam = np.linalg.solve(schur, rhs[..., None])[..., 0]
-    acc = acc_free + np.einsum("...ij,...j->...i", minv_gt, lam)
-
-    tip_forces = lam.reshape(batch + (2, 2))
+    acc, lam, force = np.empty((len(theta), 7)), np.empty_like(theta), np.empty_like(theta)
+    chain.closed_chain_accelerations(
+        theta, dtheta, pose, pose_rate, tau, wrench, extra, chain.chain_geometry(params), acc, lam, force
+    )
     return ClosedChainAcceleration(
-        joint_acc=acc[..., :4],
-        payload_acc=acc[..., 4:],
-        tip_forces=tip_forces,
-        grasp_force=grasp_from_tip_forces(tip_forces, yaw),
+        joint_acc=acc[:, :4].reshape(batch + (4,)),
+        payload_acc=acc[:, 4:].reshape(batch + (3,)),
+        tip_forces=lam.reshape(batch + (2, 2)),
+        grasp_force=force.reshape(batch + (4,)),
     )

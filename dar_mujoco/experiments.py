@@ -71,8 +71,24 @@ def _json_ready(value: Any) -> Any:
 
 def check_output(out: Path, force: bool) -> None:
     """RunDirError unless `out` may be (re)written: before any work is done for it."""
-    if Path(out).exists() and not force:
-        raise RunDirError(f"{out}: already exists (use --force to replace it)")
+    out = Path(out)
+    target, cwd = out.resolve(), Path.cwd().resolve()
+    if target == cwd or target in cwd.parents:
+        raise RunDirError(f"{out}: is the current directory or holds it; give a new folder for the run")
+    if out.exists() or out.is_symlink():
+        if not force:
+            raise RunDirError(f"{out}: already exists (use --force to replace it)")
+        if not out.is_dir():
+            raise RunDirError(
+                f"{out}: already exists and is not a directory (--force replaces directories only)"
+            )
+        return
+    # The nearest folder that exists must be a writable directory (the run's parents are made).
+    ancestor = next(p for p in target.parents if p.exists())
+    if not ancestor.is_dir():
+        raise RunDirError(f"{out}: cannot write here ({ancestor} is not a directory)")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise RunDirError(f"{out}: cannot write here ({ancestor} is not writable)")
 
 
 def check_inputs(controllers: list[str], plant: str, out: Path, force: bool) -> None:
@@ -96,9 +112,17 @@ def _prepare(out: Path) -> Path:
     parent = out.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        return Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
     except OSError as exc:
         raise RunDirError(f"{out}: cannot write here ({exc.strerror})") from None
+    # mkdtemp makes the folder private (0700); a run directory gets a plain mkdir's mode.
+    umask = os.umask(0)
+    os.umask(umask)
+    try:
+        tmp.chmod(0o777 & ~umask)
+    except OSError:  # a file system without modes: the folder stays as mkdtemp made it
+        pass
+    return tmp
 
 
 def _commit(tmp: Path, out: Path) -> None:
@@ -107,7 +131,11 @@ def _commit(tmp: Path, out: Path) -> None:
         old = out.with_name(f".{out.name}.old")
         shutil.rmtree(old, ignore_errors=True)
         os.replace(out, old)
-        os.replace(tmp, out)
+        try:
+            os.replace(tmp, out)
+        except BaseException:  # Ctrl-C or SIGTERM between the two renames: put the old one back
+            os.replace(old, out)
+            raise
         shutil.rmtree(old, ignore_errors=True)
     else:
         os.replace(tmp, out)
@@ -169,6 +197,8 @@ def compare(
             result = simulate(scenario, name, plant, progress=progress)
             write_run(result, tmp / _safe(name), figures=figures)
             results.append(result)
+            if result.status == "interrupted":  # Ctrl-C stops the comparison, not just this run
+                break
         (tmp / "summary.md").write_text(summary_markdown(results))
         (tmp / "metrics.csv").write_text(metrics_csv(results))
         if figures:
@@ -231,19 +261,52 @@ def metrics_csv(results: list[RunResult]) -> str:
     return buf.getvalue()
 
 
+STATUSES = ("ok", "diverged", "interrupted")
+LOG_KEYS = ("t", "q", "q_ref", "e", "u_applied")  # what every run logs, and the figures read
+
+
+def _run_dir_problem(doc: dict[str, Any], metrics: Any, log: dict[str, Any]) -> str | None:
+    """What makes parsed run files unusable (None when they hold together)."""
+    from .scenario import SECTIONS, TOP_LEVEL
+
+    absent = [key for key in (*TOP_LEVEL, *SECTIONS) if key not in doc]
+    if absent:  # write_run writes every section: a file cut short, not a run's scenario
+        return f"scenario.toml lacks {', '.join(absent)}"
+    if not isinstance(metrics, dict):
+        return f"metrics.json is not a JSON object (it holds a {type(metrics).__name__})"
+    if metrics.get("status") not in STATUSES:
+        return f"metrics.json: status {metrics.get('status')!r} is not one of {', '.join(STATUSES)}"
+    if not log:  # a run that stopped before its first logged step
+        return None
+    absent = [key for key in LOG_KEYS if key not in log]
+    if absent:
+        return f"log.npz lacks {', '.join(absent)}"
+    bad = [k for k, v in log.items() if not isinstance(v, np.ndarray) or v.ndim == 0]
+    if bad:
+        return f"log.npz: {bad[0]} is not an array"
+    other = next((k for k, v in log.items() if len(v) != len(log["t"])), None)
+    if other is not None:
+        return f"log.npz: {other} has {len(log[other])} rows but t has {len(log['t'])}"
+    return None
+
+
 def load_run(folder: Path) -> RunResult:
     """Read a run directory back; RunDirError when it is missing, incomplete or corrupt."""
     folder = Path(folder)
     if not folder.is_dir():
-        raise RunDirError(f"{folder}: not a run directory (it does not exist)")
+        why = "it is not a directory" if folder.exists() else "it does not exist"
+        raise RunDirError(f"{folder}: not a run directory ({why})")
     missing = [name for name in RUN_FILES if not (folder / name).is_file()]
     if missing:
         raise RunDirError(f"{folder}: incomplete run directory (missing {', '.join(missing)})")
+    name = "scenario.toml"  # the file being read, for the message
     try:
-        doc = tomllib.loads((folder / "scenario.toml").read_text())
+        doc = tomllib.loads((folder / name).read_text(encoding="utf-8"))
         scenario = from_dict(doc)
-        metrics = json.loads((folder / "metrics.json").read_text())
-        with np.load(folder / "log.npz") as npz:
+        name = "metrics.json"
+        metrics = json.loads((folder / name).read_text(encoding="utf-8"))
+        name = "log.npz"
+        with np.load(folder / name) as npz:
             log = {k: npz[k] for k in npz.files}
     except (
         tomllib.TOMLDecodeError,
@@ -253,8 +316,13 @@ def load_run(folder: Path) -> RunResult:
         OSError,
         ValueError,
         EOFError,
+        RecursionError,
     ) as exc:
-        raise RunDirError(f"{folder}: corrupt run directory ({' '.join(str(exc).split())[:200]})") from None
+        why = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise RunDirError(f"{folder}: corrupt run directory ({name}: {why})") from None
+    problem = _run_dir_problem(doc, metrics, log)
+    if problem:
+        raise RunDirError(f"{folder}: corrupt run directory ({problem})")
     return RunResult(
         scenario,
         metrics.get("controller", "?"),

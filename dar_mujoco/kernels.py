@@ -456,15 +456,21 @@ def actuate(u, io, ctrl):
 
 
 @_jit
-def weld_violation(efc_pos, rows):
-    """The larger |residual| (m) of the welds' translational constraint rows (k, 3)."""
+def weld_residual(q, pose, geo, anchors):
+    """The largest |tip_i - grasp point i| (m) over the simulations: tips from q (n, 4) on the
+    geometry geo, grasp points anchors (n, 2, 2) in the payload frame (x, y) moved to the world
+    by pose (n, 3). What a weld's translational residual measures."""
+    tips = np.empty(4)
     worst = 0.0
-    for k in range(rows.shape[0]):
-        total = 0.0
-        for r in range(rows.shape[1]):
-            total += efc_pos[rows[k, r]] ** 2
-        worst = max(worst, total)
-    return math.sqrt(worst)
+    for i in range(q.shape[0]):
+        _tips(q[i], geo, tips)
+        c, s = math.cos(pose[i, 2]), math.sin(pose[i, 2])
+        for k in range(2):
+            ax, ay = anchors[i, k, 0], anchors[i, k, 1]
+            dx = tips[2 * k] - (pose[i, 0] + c * ax - s * ay)
+            dy = tips[2 * k + 1] - (pose[i, 1] + s * ax + c * ay)
+            worst = max(worst, math.sqrt(dx * dx + dy * dy))
+    return worst
 
 
 @_jit

@@ -14,14 +14,14 @@ Every plant holds n simulations (n = 1 for a single run) and exposes (n, ...) ar
 
 from __future__ import annotations
 
+import logging
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from typing import ClassVar
 
 import mujoco
 import numpy as np
 
-from . import analytic, kernels
+from . import analytic, chain, kernels
 from .errors import DarError
 from .model import Indices, activate_grasp, load_model
 from .reference import Reference
@@ -91,13 +91,31 @@ class Plant(ABC):
     def grasp_violation(self) -> np.ndarray:
         """(n,): the larger grasp constraint residual, m."""
 
+    def run_compiled(
+        self, controller, rows, j0: int, count: int, u, io, joint, payload, noise
+    ) -> tuple | None:
+        """Run control steps j0 .. j0 + count - 1 of the current block as one compiled loop, when
+        this plant can (see MujocoPlant.run_compiled); None: the runner steps them one by one."""
+        return None
+
     def violation(self) -> float:
         """The largest grasp constraint residual over the simulations, m (0 before the grasp)."""
         return float(self.grasp_violation.max()) if self.grasped else 0.0
 
-    def problem(self) -> str | None:
-        """Why the physics cannot be trusted any more (None while it can)."""
+    def problem(self, t: float) -> str | None:
+        """Why the physics cannot be trusted any more, found at time t (s); None while it can."""
         return None
+
+
+_LOG = logging.getLogger("dar_mujoco.mujoco")
+_last_warning: list[str] = []  # the first MuJoCo warning since a MujocoPlant's last reset
+
+
+def _on_mujoco_warning(message: str) -> None:
+    """MuJoCo's warnings go to the logger (and the run's reason), not to MUJOCO_LOG.TXT in the cwd."""
+    if not _last_warning:  # the first since the last reset: the one that started the trouble
+        _last_warning.append(message.strip())
+    _LOG.debug("%s", message)
 
 
 def _block(arr: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -123,6 +141,12 @@ class MujocoPlant(Plant):
         self.ix = Indices(self.model)
         self._payload_body = self.model.body("payload").id
         self._default_eq_data = self.model.eq_data.copy()
+        self._true_geo = kernels.geometry(scenario.robot)
+        self._anchors = np.zeros((1, 2, 2))
+        self._fused_key = None
+        self._warning_ids = np.array([int(getattr(mujoco.mjtWarning, w)) for w in self._WARNINGS])
+        if mujoco.get_mju_user_warning() is None:
+            mujoco.set_mju_user_warning(_on_mujoco_warning)
         # A bad acceleration leaves the state non-finite (caught at the next step) instead of
         # silently resetting the simulation to qpos0.
         self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
@@ -135,6 +159,7 @@ class MujocoPlant(Plant):
         d.eq_active[ix.welds] = 0
         self.grasped = False
         self._nefc = -1
+        _last_warning.clear()
         mujoco.mj_forward(m, d)
         self._views = (
             _block(d.qpos, ix.arm_qpos)[None, :],
@@ -143,6 +168,7 @@ class MujocoPlant(Plant):
             _block(d.ctrl, ix.actuators)[None, :],
         )
         self._qfrc = _block(d.qfrc_applied, ix.arm_dof)
+        self._warnings = d.warning.number  # a live view of MuJoCo's warning counters
 
     def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self._views
@@ -175,6 +201,7 @@ class MujocoPlant(Plant):
         else:
             self.data.eq_active[self.ix.welds] = 1
         mujoco.mj_forward(self.model, self.data)  # the welds' constraint rows exist from now on
+        self._anchors = np.ascontiguousarray(self.model.eq_data[self.ix.welds, 0:2])[None]
         self.grasped = True
 
     @property
@@ -205,28 +232,59 @@ class MujocoPlant(Plant):
         return np.array([self.violation()])
 
     def violation(self) -> float:
-        rows = self._weld_rows()
-        return 0.0 if rows is None else kernels.weld_violation(self.data.efc_pos, rows)
+        """|tip - grasp point| of the worse weld, m: the welds' translational residual."""
+        if not self.grasped:
+            return 0.0
+        q, _, pose, _ = self._views
+        return kernels.weld_residual(q, pose, self._true_geo, self._anchors)
 
-    def problem(self) -> str | None:
-        for name in self._WARNINGS:
-            if self.data.warning[getattr(mujoco.mjtWarning, name)].number > 0:
-                return f"MuJoCo warning {name[7:]} at t = {self.data.time:.6g} s"
-        return None
+    def run_compiled(self, controller, rows, j0: int, count: int, u, io, joint, payload, noise) -> tuple:
+        """Control steps j0 .. j0 + count - 1 of the current block in one compiled loop
+        (dar_mujoco.fused.run_steps): the controller's bound law, then mj_step. Returns (steps
+        done, verdict, residual); None when the loop cannot run compiled here."""
+        from . import fused
 
+        if fused.MJ_STEP is None or controller.step.func not in fused.LAW_IDS:
+            return None
+        key = id(controller)
+        if self._fused_key != key:
+            self._fused_key = key
+            self._fused_law = fused.law_arguments(controller.step.func, controller.step.args[2:], 1)
+        q, dq, pose, ctrl = self._views
+        noise_q, noise_dq = noise if noise[0] is not None else (fused._EMPTY3, fused._EMPTY3)
+        return fused.run_steps(
+            fused.MJ_STEP, self.model._address, self.data._address,
+            *self._fused_law[:1], controller.step.args[0], controller.step.args[1], *self._fused_law[1:],
+            q, dq, pose, rows, j0, count, u, io, ctrl,
+            self._qfrc, self.data.xfrc_applied[self._payload_body],
+            fused._EMPTY3 if joint is None else joint, fused._EMPTY3 if payload is None else payload,
+            self.substeps, noise_q, noise_dq,
+            self.grasped, self._anchors, self._true_geo, self.scenario.grasp.violation_limit,
+            self._warnings, self._warning_ids,
+        )  # fmt: skip
 
-def _rk4(f: Callable[[float, np.ndarray], np.ndarray], t: float, x: np.ndarray, h: float) -> np.ndarray:
-    k1 = f(t, x)
-    k2 = f(t + h / 2, x + h / 2 * k1)
-    k3 = f(t + h / 2, x + h / 2 * k2)
-    k4 = f(t + h, x + h * k3)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    def problem(self, t: float) -> str | None:
+        counts = self._warnings[self._warning_ids]
+        if not counts.any():
+            return None
+        raised = [w[7:] for w, c in zip(self._WARNINGS, counts, strict=True) if c > 0]
+        said = _last_warning[0] if _last_warning else ""  # MuJoCo's words for the first one raised
+        first = next((w for w in raised if w[3:] in said), raised[0])
+        return f"MuJoCo warning {first} at t = {t:.6g} s" + (f": {said}" if said else "")
 
 
 class AnalyticPlant(Plant):
-    """The corrected closed chain, fixed-step RK4. State x = (theta, payload pose, rates)."""
+    """The corrected closed chain, fixed-step RK4. State x = (theta, payload pose, rates).
+
+    Each control period is one call of the compiled dar_mujoco.chain.analytic_advance."""
 
     name = "analytic"
+
+    def __init__(self, scenario: Scenario, reference: Reference, n: int = 1):
+        super().__init__(scenario, reference, n)
+        self._cg = chain.chain_geometry(self.params)
+        # the disturbance of a period when there is none
+        self._no_joint, self._no_payload = np.zeros((self.substeps, n, 4)), np.zeros((self.substeps, n, 3))
 
     def reset(self, q0: np.ndarray, dq0: np.ndarray) -> None:
         pose = np.zeros((self.n, 3))
@@ -235,6 +293,7 @@ class AnalyticPlant(Plant):
         self.u = np.zeros((self.n, 4))
         self.grasped = False
         self._forces = np.zeros((self.n, 4))
+        self._violation, self._worst = np.zeros(self.n), 0.0
 
     q = property(lambda self: self.x[:, :4].copy())  # type: ignore[assignment]
     dq = property(lambda self: self.x[:, 7:11].copy())  # type: ignore[assignment]
@@ -243,52 +302,19 @@ class AnalyticPlant(Plant):
     def payload_pose(self) -> np.ndarray:
         return self.x[:, 4:7].copy()
 
-    def _derivative(
-        self, u: np.ndarray, joint: np.ndarray | None, payload: np.ndarray | None, record: list
-    ) -> Callable:
-        p = self.params
-        if payload is None:
-            payload = np.zeros((self.n, 3))
-
-        def f(t: float, x: np.ndarray) -> np.ndarray:
-            theta, pose, dtheta, rate = x[:, :4], x[:, 4:7], x[:, 7:11], x[:, 11:]
-            if self.grasped:
-                g = analytic.grasp_constraint_jacobian(theta, pose, p)
-                residual = (analytic.tip_positions(theta, p) - analytic.payload_ends(pose, p)).reshape(-1, 4)
-                qd = np.concatenate([dtheta, rate], axis=1)
-                w = BAUMGARTE_RATE
-                stab = -2 * w * np.einsum("nij,nj->ni", g, qd) - w**2 * residual
-                chain = analytic.closed_chain_dynamics(
-                    theta,
-                    dtheta,
-                    pose,
-                    rate,
-                    u,
-                    p,
-                    joint_force=joint,
-                    payload_force=payload,
-                    constraint_acceleration=stab,
-                )
-                if not record:
-                    record.append(chain.grasp_force)
-                acc = np.concatenate([chain.joint_acc, chain.payload_acc], axis=1)
-            else:
-                arm = analytic.forward_dynamics(theta, dtheta, u, p, joint_force=joint)
-                body = payload / np.array([p.payload_mass, p.payload_mass, p.payload_inertia])
-                acc = np.concatenate([arm, body], axis=1)
-            return np.concatenate([x[:, 7:], acc], axis=1)
-
-        return f
-
     def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
-        for j in range(self.substeps):
-            record: list = []
-            f = self._derivative(
-                self.u, None if joint is None else joint[j], None if payload is None else payload[j], record
-            )
-            self.x[:] = _rk4(f, t + j * self.dt, self.x, self.dt)
-            if record:
-                self._forces = record[0]
+        self._worst = chain.analytic_advance(
+            self.x,
+            self.u,
+            self._no_joint if joint is None else joint,
+            self._no_payload if payload is None else payload,
+            self.dt,
+            self.grasped,
+            BAUMGARTE_RATE,
+            self._cg,
+            self._forces,
+            self._violation,
+        )
 
     def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self.x[:, :4], self.x[:, 7:11], self.x[:, 4:7], self.u
@@ -307,6 +333,7 @@ class AnalyticPlant(Plant):
         lam = np.linalg.solve(g @ minv_gt, np.einsum("nij,nj->ni", g, qd)[..., None])[..., 0]
         self.x[:, 7:] = qd - np.einsum("nij,nj->ni", minv_gt, lam)
         self.grasped = True
+        self._worst = chain.analytic_violation(self.x, True, self._cg, self._violation)
 
     @property
     def grasp_force(self) -> np.ndarray:
@@ -314,71 +341,94 @@ class AnalyticPlant(Plant):
 
     @property
     def grasp_violation(self) -> np.ndarray:
-        if not self.grasped:
-            return np.zeros(self.n)
-        residual = analytic.tip_positions(self.q, self.params) - analytic.payload_ends(
-            self.payload_pose, self.params
-        )
-        return np.linalg.norm(residual, axis=-1).max(axis=-1)
+        """max_i |tip_i - end_i|, m (0 before the grasp), as of the last advance."""
+        return self._violation.copy()
 
-    def problem(self) -> str | None:
-        return None if np.all(np.isfinite(self.x)) else "the analytic state is not finite"
+    def violation(self) -> float:
+        return self._worst if self.grasped else 0.0
+
+    def problem(self, t: float) -> str | None:
+        return None if np.all(np.isfinite(self.x)) else f"the analytic state is not finite at t = {t:.6g} s"
+
+
+# Control periods whose grasp forces the paper plant tabulates at once.
+PAPER_TABLE_PERIODS = 4096
 
 
 class PaperPlant(Plant):
-    """Eq. 12: free arms driven by u + tau_F(F) - T_d, F from eq. 8/10 on the reference."""
+    """Eq. 12: free arms driven by u + tau_F(F) - T_d, F from eq. 8/10 on the reference.
+
+    Each control period is one call of the compiled dar_mujoco.chain.paper_advance; F at the
+    RK4 stage times (every half physics step) comes from a table of PAPER_TABLE_PERIODS control
+    periods, computed from the reference ahead of the run as it reaches them."""
 
     name = "paper"
+
+    def __init__(self, scenario: Scenario, reference: Reference, n: int = 1):
+        super().__init__(scenario, reference, n)
+        self._geo = kernels.geometry(self.params)
+        self._centre = np.asarray(scenario.task.grasp_center, dtype=float)
+        self._period = scenario.time.control_period  # the runner's t = k control_period
+        self._no_joint = np.zeros((self.substeps, n, 4))
+        self._no_forces = np.zeros((2 * self.substeps + 1, 4))  # before the grasp
+        self._table = np.zeros((0, 2 * self.substeps + 1, 4))
+        self._table_t0 = 0.0
 
     def reset(self, q0: np.ndarray, dq0: np.ndarray) -> None:
         self.x = np.concatenate([q0, dq0], axis=1).astype(float)
         self.u = np.zeros((self.n, 4))
         self.grasped = False
         self._forces = np.zeros((self.n, 4))
-        self._pose = self._payload_pose()
+        self._pose = np.zeros((self.n, 3))
+        self._violation = np.zeros(self.n)
+        self._update_pose()
 
     q = property(lambda self: self.x[:, :4].copy())  # type: ignore[assignment]
     dq = property(lambda self: self.x[:, 4:].copy())  # type: ignore[assignment]
 
     def _grasp_forces(self, t: float) -> np.ndarray:
+        """F of eq. 8/10 at t + m dt / 2, m = 0 .. 2 substeps, (2 substeps + 1, 4), N (zero
+        before the grasp); from the table, recomputed from t on when t is not in it."""
         if not self.grasped:
-            return np.zeros((self.n, 4))
-        acc = self.reference(t).ddpayload[:2]
-        return np.broadcast_to(analytic.grasp_forces(acc, self.params), (self.n, 4))
+            return self._no_forces
+        i = round((t - self._table_t0) / self._period)
+        if not (0 <= i < len(self._table) and abs(self._table_t0 + i * self._period - t) <= 1e-6 * self.dt):
+            self._table_t0, i = t, 0
+            start = t + np.arange(PAPER_TABLE_PERIODS)[:, None] * self._period
+            times = start + np.arange(2 * self.substeps + 1) * (self.dt / 2)
+            acc = self.reference(times).ddpayload[..., :2]
+            self._table = analytic.grasp_forces(acc, self.params)
+        return self._table[i]
 
     def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
-        p, u = self.params, self.u
-        for j in range(self.substeps):
-            extra = np.zeros((self.n, 4)) if joint is None else joint[j]
-
-            def f(tt: float, x: np.ndarray, extra=extra) -> np.ndarray:
-                theta, dtheta = x[:, :4], x[:, 4:]
-                tau_f = analytic.grasp_torque(theta, self._grasp_forces(tt), p)
-                acc = analytic.forward_dynamics(theta, dtheta, u, p, joint_force=tau_f + extra)
-                return np.concatenate([dtheta, acc], axis=1)
-
-            start = t + j * self.dt
-            self._forces = self._grasp_forces(start)
-            self.x[:] = _rk4(f, start, self.x, self.dt)
-        self._pose[:] = self._payload_pose()
+        self._worst = chain.paper_advance(
+            self.x,
+            self.u,
+            self._no_joint if joint is None else joint,
+            self.dt,
+            self._grasp_forces(t),
+            self.grasped,
+            self._geo,
+            self._centre,
+            self._forces,
+            self._pose,
+            self._violation,
+        )
 
     def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self.x[:, :4], self.x[:, 4:], self._pose, self.u
 
     def grasp(self) -> None:
         self.grasped = True
-        self._pose[:] = self._payload_pose()
+        self._update_pose()
+
+    def _update_pose(self) -> None:
+        x, grasped, pose, violation = self.x, self.grasped, self._pose, self._violation
+        self._worst = chain.paper_pose(x, grasped, self._geo, self._centre, pose, violation)
 
     @property
     def payload_pose(self) -> np.ndarray:
         return self._pose.copy()
-
-    def _payload_pose(self) -> np.ndarray:
-        if not self.grasped:
-            pose = np.zeros((self.n, 3))
-            pose[:, :2] = self.scenario.task.grasp_center
-            return pose
-        return analytic.payload_pose(self.q, self.params)
 
     @property
     def grasp_force(self) -> np.ndarray:
@@ -387,14 +437,15 @@ class PaperPlant(Plant):
     @property
     def grasp_violation(self) -> np.ndarray:
         """How far the tips are from holding a payload of length d1: | |p1 - p2| - d1 | / 2."""
-        if not self.grasped:
-            return np.zeros(self.n)
-        tips = self.tips
-        span = np.linalg.norm(tips[:, 0] - tips[:, 1], axis=-1)
-        return np.abs(span - self.params.payload_length) / 2
+        return self._violation.copy()
 
-    def problem(self) -> str | None:
-        return None if np.all(np.isfinite(self.x)) else "the paper-model state is not finite"
+    def violation(self) -> float:
+        return self._worst if self.grasped else 0.0
+
+    def problem(self, t: float) -> str | None:
+        if np.all(np.isfinite(self.x)):
+            return None
+        return f"the paper-model state is not finite at t = {t:.6g} s"
 
 
 PLANTS: dict[str, type[Plant]] = {cls.name: cls for cls in (MujocoPlant, AnalyticPlant, PaperPlant)}

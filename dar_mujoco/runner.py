@@ -19,6 +19,8 @@ import numpy as np
 from . import analytic, kernels
 from .controllers import create as create_controller
 from .controllers.base import Controller, ControllerBase
+from .controllers.registry import ControllerError
+from .errors import DarError
 from .plants import Plant, create_plant
 from .reference import Reference, RefSample
 from .scenario import Scenario
@@ -120,7 +122,9 @@ def simulate(
     plant_obj.reset(q0, dq0)
     steps = tm.control_steps
     times = np.arange(steps) * tm.control_period
-    ctl.reset(
+    _reset_controller(
+        ctl,
+        ctl_name,
         n=1,
         nominal=scenario.nominal,
         settings=scenario.controller,
@@ -142,8 +146,11 @@ def simulate(
     limit, log_every, sub = scenario.grasp.violation_limit, tm.log_every, tm.substeps
     log = _Log(-(-steps // log_every))
     status, reason = "ok", ""
+    failure: list[str] = []  # what a plugin raised, if it did
     grasp_time = scenario.grasp_time
     offsets = np.arange(sub) * tm.timestep
+    grasp_step = int(np.ceil((grasp_time - 1e-12) / tm.control_period))
+    fused_torn, fused_warning = 3, 4  # dar_mujoco.fused's verdicts (it loads MuJoCo's library)
     bar = _progress(steps, ctl_name, plant_obj.name) if progress else None
     start = time.perf_counter()
     k = 0
@@ -154,7 +161,8 @@ def simulate(
             rows = ctl.reference_rows(refs) if compiled else None
             noise_q, noise_dq = sensor.block(b1 - b0) if sensor.active else (None, None)
             joint, payload = disturbance.tables((times[b0:b1, None] + offsets).ravel())
-            for k in range(b0, b1):
+            k = b0
+            while k < b1:
                 j = k - b0
                 t = float(times[k])
                 if not plant_obj.grasped and t >= grasp_time - 1e-12:
@@ -163,9 +171,9 @@ def simulate(
                 if compiled:
                     code = step(qm, dqm, rows, j, u, io, ctrl)
                 else:
-                    code = _plugin_step(ctl, t, qm, dqm, _sample(refs, j), u, io, ctrl)
+                    code = _plugin_step(ctl, t, qm, dqm, _sample(refs, j), u, io, ctrl, failure)
                 if code != kernels.OK:
-                    status, reason = "diverged", _reason(code, t, plant_obj)
+                    status, reason = "diverged", _reason(code, t, plant_obj, failure)
                     break
                 joint_j = None if joint is None else joint[j * sub : (j + 1) * sub]
                 if k % log_every == 0:
@@ -182,31 +190,47 @@ def simulate(
                         **{name: value[0] for name, value in ctl.extras().items()},
                     )
                 plant_obj.advance(t, joint_j, None if payload is None else payload[j * sub : (j + 1) * sub])
-                if plant_obj.grasped and (violation := plant_obj.violation()) > limit:
-                    status, reason = (
-                        "diverged",
-                        (
-                            f"grasp constraint violated by {violation:.3g} m at t = {t:.6g} s "
-                            f"(grasp.violation_limit = {limit} m)"
-                        ),
-                    )
+                if (problem := plant_obj.problem(t)) is not None:
+                    status, reason = "diverged", problem
                     break
+                if plant_obj.grasped and (violation := plant_obj.violation()) > limit:
+                    status, reason = "diverged", _torn(violation, t, limit)
+                    break
+                k += 1
+                # Up to the next logged row (and not past the grasp), the plant may run the law and
+                # its physics in one compiled loop; the results are the same as step by step.
+                end = min(b1, k + (-k) % log_every, grasp_step if k <= grasp_step else b1)
+                if compiled and end > k:
+                    done = plant_obj.run_compiled(
+                        ctl, rows, k - b0, end - k, u, io, joint, payload, (noise_q, noise_dq)
+                    )
+                    if done is not None:
+                        count, verdict, residual = done
+                        k += count
+                        if verdict != kernels.OK:
+                            done_step = verdict in (fused_torn, fused_warning)
+                            t = float(times[k - 1 if done_step else k])
+                            status = "diverged"
+                            if verdict == fused_torn:
+                                reason = _torn(residual, t, limit)
+                            elif verdict == fused_warning:
+                                reason = plant_obj.problem(t)
+                            else:
+                                reason = _reason(verdict, t, plant_obj, failure)
+                            break
                 if bar is not None:
-                    bar.update(1)
-            # MuJoCo's warnings cost a microsecond to read: once a block, and at the end.
-            if status == "ok" and (problem := plant_obj.problem()) is not None:
-                status, reason = "diverged", problem
+                    bar.update(k - bar.n)
             if status != "ok":
                 break
     except KeyboardInterrupt:
-        status, reason = "interrupted", f"interrupted at t = {float(times[k]):.6g} s"
+        status, reason = "interrupted", f"interrupted at t = {float(times[min(k, steps - 1)]):.6g} s"
     finally:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - start
     arrays = _derived(log.arrays(), reference, scenario) if log.count else {}
     result = RunResult(scenario, ctl_name, plant_obj.name, arrays, status=status, reason=reason)
-    simulated = float(times[k]) + tm.control_period if status == "ok" else float(times[k])
+    simulated = steps * tm.control_period if status == "ok" else float(times[min(k, steps - 1)])
     acted = io[0, kernels.IO_COUNT]
     result.metrics = compute_metrics(
         result,
@@ -220,20 +244,53 @@ def simulate(
 _ZERO4 = np.zeros(4)
 
 
-def _plugin_step(ctl: Controller, t: float, qm, dqm, ref: RefSample, u, io, ctrl) -> int:
+def _plugin_step(ctl: Controller, t: float, qm, dqm, ref: RefSample, u, io, ctrl, failure: list) -> int:
     """A Controller-protocol object's command into u, then the actuator kernel."""
-    out = np.asarray(ctl.compute(t, np.array(qm), np.array(dqm), ref), dtype=float)
+    try:
+        out = np.asarray(ctl.compute(t, np.array(qm), np.array(dqm), ref), dtype=float)
+        extras = ctl.extras()
+    except (KeyboardInterrupt, DarError):
+        raise
+    except Exception as exc:  # a plugin's own failure ends its run, keeping what was simulated
+        failure.append(_short(exc))
+        return PLUGIN_RAISED
     if out.shape != u.shape or not np.all(np.isfinite(out)):
         return kernels.BAD_COMMAND
-    if any(not np.all(np.isfinite(v)) for v in ctl.extras().values()):
+    if any(not np.all(np.isfinite(v)) for v in extras.values()):
         return kernels.BAD_COMMAND
     u[:] = out
     return kernels.actuate(u, io, ctrl)
 
 
-def _reason(code: int, t: float, plant: Plant) -> str:
+PLUGIN_RAISED = 9
+
+
+def _short(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text[:200]}" if text else type(exc).__name__
+
+
+def _reset_controller(ctl: Controller, name: str, **kwargs: Any) -> None:
+    """ctl.reset(**kwargs); a plugin's own exception becomes a one-line ControllerError."""
+    try:
+        ctl.reset(**kwargs)
+    except (KeyboardInterrupt, DarError):
+        raise
+    except Exception as exc:
+        raise ControllerError(f"controller {name}: reset failed: {_short(exc)}") from exc
+
+
+def _torn(violation: float, t: float, limit: float) -> str:
+    return (
+        f"grasp constraint violated by {violation:.3g} m at t = {t:.6g} s (grasp.violation_limit = {limit} m)"
+    )
+
+
+def _reason(code: int, t: float, plant: Plant, failure: list) -> str:
+    if code == PLUGIN_RAISED:
+        return f"the controller raised {failure[0] if failure else 'an error'} at t = {t:.6g} s"
     if code == kernels.BAD_STATE:
-        return plant.problem() or f"non-finite state at t = {t:.6g} s"
+        return plant.problem(t) or f"non-finite state at t = {t:.6g} s"
     return f"non-finite or misshapen torque, or non-finite controller state, at t = {t:.6g} s"
 
 

@@ -30,6 +30,11 @@ class ScenarioError(DarError):
     """A scenario document or override is malformed, mistyped or out of range."""
 
 
+# The most control periods one run may take: far beyond any protocol (7 s at 1e-4 s is 7e4), and
+# below the sizes at which the per-step arrays of a run could not even be allocated.
+MAX_CONTROL_STEPS = 10**9
+
+
 @dataclass(frozen=True)
 class TimeSettings:
     """[time]: physics step, control period (zero-order hold), duration, logging decimation."""
@@ -42,6 +47,14 @@ class TimeSettings:
     def __post_init__(self) -> None:
         for name in ("timestep", "control_period", "duration"):
             _require(name, getattr(self, name) > 0, "must be > 0", getattr(self, name))
+        periods = self.duration / self.control_period
+        _require(
+            "duration",
+            periods <= MAX_CONTROL_STEPS,
+            f"must be at most {MAX_CONTROL_STEPS:.0e} control periods of {self.control_period} s "
+            f"(that is {periods:.3g})",
+            self.duration,
+        )
         _require("log_every", self.log_every >= 1, "must be >= 1", self.log_every)
         _require(
             "control_period",
@@ -302,6 +315,8 @@ def from_dict(doc: dict[str, Any], *, base: Scenario | None = None) -> Scenario:
     top: dict[str, Any] = {}
     for key, value in doc.items():
         if key in TOP_LEVEL:
+            if TOP_LEVEL[key] is str and not isinstance(value, str):
+                raise ScenarioError(f"{key}: expected a string, got {value!r}")
             top[key] = _check_value(key, value, getattr(base, key))
         elif key not in SECTIONS:
             raise ScenarioError(f"{key}: unknown section{_did_you_mean(key, [*SECTIONS, *TOP_LEVEL])}")
@@ -351,6 +366,8 @@ def _read_toml(text: str, origin: str) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{origin}: malformed TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{origin}: malformed TOML: arrays or tables nested too deeply") from None
 
 
 def load_scenario(name_or_path: str | Path | None = None) -> Scenario:
@@ -365,9 +382,14 @@ def load_scenario(name_or_path: str | Path | None = None) -> Scenario:
         origin = f"preset {name_or_path}"
     elif path.suffix == ".toml" or path.exists():
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror})") from None
+        except UnicodeDecodeError as exc:
+            byte = exc.object[exc.start]
+            raise ScenarioError(
+                f"{path}: cannot read scenario (not UTF-8 text: byte {exc.start} is {byte:#04x})"
+            ) from None
         origin = str(path)
     else:
         raise ScenarioError(
@@ -392,9 +414,14 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if not sep or not all(parts) or not raw.strip():
         raise ScenarioError(f"--set {text!r}: expected SECTION.KEY=VALUE, e.g. robot.payload_mass=3.0")
     try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        parsed = tomllib.loads(f"v = {raw.strip()}")
+        if set(parsed) != {"v"}:  # more than one value ("3\nx = 1"): not one setting's value
+            raise ScenarioError(f"--set {text!r}: expected one value after '='")
+        value = parsed["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()  # a bare word: a string setting such as carry_timing=linear
+    except RecursionError:
+        raise ScenarioError(f"--set {key.strip()}: value nested too deeply") from None
     return parts, value
 
 

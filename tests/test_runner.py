@@ -149,3 +149,28 @@ def test_grasp_aware_holds_the_friction_cone_from_the_first_step_after_activatio
     # the paper's own settings do not hold it
     printed = simulate(fast("paper-consistent"), "dsc", "mujoco").metrics
     assert printed["grasp_hold_fraction"] < 0.5
+
+
+@pytest.mark.parametrize(
+    "name, controller, extra",
+    [
+        ("paper-consistent", "dsc", ()),
+        ("uncertain", "rbfn-dsc", ("disturbance.start=2.1", "disturbance.end=2.4", "time.control_period=1e-3")),
+        ("uncertain", "pd", ("disturbance.kind=payload-sine", "disturbance.start=2.1")),
+    ],
+)
+def test_the_compiled_loop_gives_the_run_step_by_step_does(monkeypatch, name, controller, extra):
+    from dar_mujoco import fused
+
+    scenario = fast(name, "time.duration=2.3", *extra)
+    calls, original = [], fused.run_steps
+    monkeypatch.setattr(fused, "run_steps", lambda *a: calls.append(1) or original(*a))
+    compiled = simulate(scenario, controller, "mujoco")
+    assert len(calls) > 100  # the compiled loop did run
+    monkeypatch.setattr(fused, "MJ_STEP", None)
+    stepwise = simulate(scenario, controller, "mujoco")
+    assert compiled.status == stepwise.status == "ok", (compiled.reason, stepwise.reason)
+    assert compiled.log.keys() == stepwise.log.keys()
+    for key, value in compiled.log.items():
+        np.testing.assert_array_equal(value, stepwise.log[key], err_msg=key)
+    assert compiled.metrics["chattering_index"] == stepwise.metrics["chattering_index"]

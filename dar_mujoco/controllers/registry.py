@@ -52,7 +52,7 @@ def _load_path(spec: str) -> Any:
         raise ControllerError(f"controller {spec!r}: expected a name or 'package.module:Class'")
     try:
         obj: Any = importlib.import_module(module_name)
-    except Exception as exc:  # a plugin may fail in any way; report it, do not crash
+    except (Exception, SystemExit) as exc:  # a plugin may fail in any way (even sys.exit); report it
         raise ControllerError(
             f"controller {spec!r}: cannot import {module_name!r}: {_one_line(exc)}"
         ) from None
@@ -79,7 +79,7 @@ def create(spec: str) -> Controller:
             raise ControllerError(f"unknown controller {spec!r}; available: {', '.join(available())}")
         try:
             factory = plugins[spec].load()
-        except Exception as exc:  # a plugin may fail in any way
+        except (Exception, SystemExit) as exc:  # a plugin may fail in any way (even sys.exit)
             raise ControllerError(
                 f"controller {spec!r}: cannot load plugin {plugins[spec].value!r}: {_one_line(exc)}"
             ) from None

@@ -1,0 +1,130 @@
+"""The closed loop's inner steps as one compiled loop: a built-in law and MuJoCo's mj_step.
+
+Between two logged rows the runner has nothing to do but call the law and step the physics;
+`run_steps` does that in numba, calling the law kernels of dar_mujoco.kernels (the same ones
+the numpy API and the batch use) and MuJoCo's C function mj_step through ctypes, on the
+MjModel/MjData addresses of the plant. It stops early at a non-finite state or command, or at
+a grasp stretched past its limit, and says which step.
+
+If MuJoCo's shared library cannot be found (an unusual build), MJ_STEP is None and the runner
+steps from Python instead: slower, with the same results.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import os
+
+import mujoco
+import numpy as np
+from numba import njit
+
+from . import kernels
+
+LAW_IDS = {kernels.pd_law: 0, kernels.computed_torque_law: 1, kernels.dsc_law: 2, kernels.rbfn_dsc_law: 3}
+# run_steps's verdicts beyond kernels.OK / BAD_STATE / BAD_COMMAND
+GRASP_TORN, MUJOCO_WARNING = 3, 4
+
+
+def _load_mj_step():
+    """mj_step(const mjModel*, mjData*) from the libmujoco the mujoco package loaded, or None."""
+    folder = os.path.dirname(mujoco.__file__)
+    for path in sorted(
+        glob.glob(os.path.join(folder, "*mujoco*.so*"))
+        + glob.glob(os.path.join(folder, "*mujoco*.dylib"))
+        + glob.glob(os.path.join(folder, "mujoco*.dll"))
+    ):
+        if os.path.basename(path).startswith("_"):
+            continue
+        try:
+            fn = ctypes.CDLL(path).mj_step
+        except (OSError, AttributeError):
+            continue
+        fn.argtypes = (ctypes.c_void_p, ctypes.c_void_p)
+        fn.restype = None
+        return fn
+    return None
+
+
+MJ_STEP = _load_mj_step()
+_EMPTY2 = np.zeros((0, 0))
+_EMPTY3 = np.zeros((0, 0, 0))
+
+
+def law_arguments(law, state: tuple[np.ndarray, ...], n: int):
+    """(law id, alpha_f, flags, centers, weights, s, output, w_norm) for run_steps, with
+    placeholders for what the law does not have."""
+    law_id = LAW_IDS[law]
+    if law_id <= 1:
+        return (
+            law_id,
+            np.zeros((n, 4)),
+            np.zeros(1),
+            np.zeros((1, 8)),
+            np.zeros((n, 1, 4)),
+            np.zeros((n, 4)),
+            np.zeros((n, 4)),
+            np.zeros(n),
+        )
+    if law_id == 2:
+        alpha_f, flags, s = state
+        return law_id, alpha_f, flags, np.zeros((1, 8)), np.zeros((n, 1, 4)), s, np.zeros((n, 4)), np.zeros(n)
+    alpha_f, flags, centers, weights, s, output, w_norm = state
+    return law_id, alpha_f, flags, centers, weights, s, output, w_norm
+
+
+@njit(cache=True)
+def run_steps(
+    mj_step, model, data,
+    law_id, gains, geo, alpha_f, flags, centers, weights, s, output, w_norm,
+    q, dq, pose, rows, j0, count, u, io, ctrl,
+    qfrc, xfrc, joint, payload, substeps, noise_q, noise_dq,
+    grasped, anchors, true_geo, limit, warnings, warning_ids,
+):  # fmt: skip
+    """Control steps j0 .. j0 + count - 1 of a block: law, then `substeps` mj_step calls with
+    that step's disturbance (joint (k*substeps, 1, 4) into qfrc (4,), payload (k*substeps, 1,
+    3) into xfrc (6,); empty: none). q, dq, pose, ctrl are views of the MjData. Returns (steps
+    done, verdict, grasp residual m): verdict kernels.OK, BAD_STATE, BAD_COMMAND (that step
+    not done), GRASP_TORN (done, then the residual exceeded limit) or MUJOCO_WARNING (done,
+    and one of MuJoCo's warning counters `warnings` at `warning_ids` went up)."""
+    qm, dqm = np.empty_like(q), np.empty_like(dq)
+    noisy = noise_q.shape[0] > 0
+    for c in range(count):
+        j = j0 + c
+        if noisy:
+            for i in range(q.shape[0]):
+                for k in range(4):
+                    qm[i, k] = q[i, k] + noise_q[j, i, k]
+                    dqm[i, k] = dq[i, k] + noise_dq[j, i, k]
+        else:
+            qm[:, :] = q
+            dqm[:, :] = dq
+        if law_id == 0:
+            code = kernels.pd_law(gains, geo, qm, dqm, rows, j, u, io, ctrl)
+        elif law_id == 1:
+            code = kernels.computed_torque_law(gains, geo, qm, dqm, rows, j, u, io, ctrl)
+        elif law_id == 2:
+            code = kernels.dsc_law(gains, geo, alpha_f, flags, s, qm, dqm, rows, j, u, io, ctrl)
+        else:
+            code = kernels.rbfn_dsc_law(
+                gains, geo, alpha_f, flags, centers, weights, s, output, w_norm, qm, dqm, rows, j, u, io, ctrl
+            )
+        if code != kernels.OK:
+            return c, code, 0.0
+        for sub in range(substeps):
+            row = j * substeps + sub
+            if joint.shape[0] > 0:
+                for k in range(4):
+                    qfrc[k] = joint[row, 0, k]
+            if payload.shape[0] > 0:
+                xfrc[0], xfrc[1], xfrc[5] = payload[row, 0, 0], payload[row, 0, 1], payload[row, 0, 2]
+            mj_step(model, data)
+        for w in warning_ids:
+            if warnings[w] > 0:
+                return c + 1, MUJOCO_WARNING, 0.0
+        if grasped:
+            residual = kernels.weld_residual(q, pose, true_geo, anchors)
+            if residual > limit:
+                return c + 1, GRASP_TORN, residual
+    return count, kernels.OK, 0.0
