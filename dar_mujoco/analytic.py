@@ -167,10 +167,11 @@ def tip_forces_from_grasp(grasp_force: np.ndarray, payload_yaw: np.ndarray | flo
 def grasp_from_tip_forces(tip_forces: np.ndarray, payload_yaw: np.ndarray | float = 0.0) -> np.ndarray:
     """F = [F1, Fs1y, F2, Fs2y] in the payload frame, (..., 4), from tip forces (..., 2, 2)."""
     tf = np.asarray(tip_forces, dtype=float)
-    axis, normal = _payload_axes(np.asarray(payload_yaw, dtype=float))
-    dot = lambda a, b: np.sum(a * b, axis=-1)  # noqa: E731
-    t1, t2 = tf[..., 0, :], tf[..., 1, :]
-    return np.stack([dot(t1, axis), -dot(t1, normal), -dot(t2, axis), -dot(t2, normal)], axis=-1)
+    yaw = np.asarray(payload_yaw, dtype=float)
+    entries = formulas.grasp_from_tip_force_entries(
+        tf[..., 0, 0], tf[..., 0, 1], tf[..., 1, 0], tf[..., 1, 1], np.cos(yaw), np.sin(yaw)
+    )
+    return np.stack(np.broadcast_arrays(*entries), axis=-1)
 
 
 def grasp_torque(
@@ -274,11 +275,30 @@ def inverse_kinematics(
     return out
 
 
+def solve_tip_jacobian(theta: np.ndarray, rhs: np.ndarray, params: RobotParams) -> np.ndarray:
+    """x with J(theta) x = rhs, (..., 4), for rhs (..., 4) in tip coordinates (x1, y1, x2, y2).
+
+    J is block-diagonal (one 2x2 block an arm), so each block is inverted in closed form; a
+    singular arm (straight or folded) gives inf or nan.
+    """
+    theta, rhs = np.asarray(theta, dtype=float), np.asarray(rhs, dtype=float)
+    lengths = params.link_length
+    out = np.empty(np.broadcast_shapes(theta.shape, rhs.shape))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for arm in (0, 1):
+            q1, q12 = _arm_angles(theta, arm)
+            a, b = 2 * arm, 2 * arm + 1
+            jx1, jx2, jy1, jy2 = formulas.arm_jacobian_entries(lengths[a], lengths[b], q1, q12)
+            det = jx1 * jy2 - jx2 * jy1
+            out[..., a] = (jy2 * rhs[..., a] - jx2 * rhs[..., b]) / det
+            out[..., b] = (jx1 * rhs[..., b] - jy1 * rhs[..., a]) / det
+    return out
+
+
 def joint_velocities(theta: np.ndarray, tip_velocities: np.ndarray, params: RobotParams) -> np.ndarray:
     """theta_d = J^-1 v_tips for tip velocities (..., 2, 2), (..., 4), rad/s."""
     v = np.asarray(tip_velocities, dtype=float)
-    flat = v.reshape(v.shape[:-2] + (4,))
-    return np.linalg.solve(tip_jacobians(theta, params), flat[..., None])[..., 0]
+    return solve_tip_jacobian(theta, v.reshape(v.shape[:-2] + (4,)), params)
 
 
 # ---------------------------------------------------------------------------------------

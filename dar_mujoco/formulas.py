@@ -48,6 +48,18 @@ def arm_tip_bias(la, lb, q1, q12, w1, w12):
     )
 
 
+def grasp_from_tip_force_entries(t1x, t1y, t2x, t2y, cos_yaw, sin_yaw):
+    """F = (F1, Fs1y, F2, Fs2y) in the payload frame from the world-frame forces (N) the payload
+    exerts on tip 1 and tip 2; the payload's long axis is (cos, sin) of its yaw, its normal
+    (-sin, cos). F1, F2 > 0 squeeze."""
+    return (
+        t1x * cos_yaw + t1y * sin_yaw,
+        t1x * sin_yaw - t1y * cos_yaw,
+        -(t2x * cos_yaw + t2y * sin_yaw),
+        t2x * sin_yaw - t2y * cos_yaw,
+    )
+
+
 def actuator_output(u, deadzone, saturation):
     """The torque a motor gives for command u (N m): dead zone, then saturation (0 = off)."""
     out = u

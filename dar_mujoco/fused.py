@@ -81,14 +81,20 @@ def run_steps(
     q, dq, pose, rows, j0, count, u, io, ctrl,
     qfrc, xfrc, joint, payload, substeps, noise_q, noise_dq,
     grasped, anchors, true_geo, limit, warnings, warning_ids,
+    times, k0, log_every, log_buf, arm_constraint,
 ):  # fmt: skip
     """Control steps j0 .. j0 + count - 1 of a block: law, then `substeps` mj_step calls with
     that step's disturbance (joint (k*substeps, 1, 4) into qfrc (4,), payload (k*substeps, 1,
     3) into xfrc (6,); empty: none). q, dq, pose, ctrl are views of the MjData. Returns (steps
     done, verdict, grasp residual m): verdict kernels.OK, BAD_STATE, BAD_COMMAND (that step
     not done), GRASP_TORN (done, then the residual exceeded limit) or MUJOCO_WARNING (done,
-    and one of MuJoCo's warning counters `warnings` at `warning_ids` went up)."""
+    and one of MuJoCo's warning counters `warnings` at `warning_ids` went up).
+
+    Steps whose global index k0 + j is a multiple of log_every write log row (k0 + j) //
+    log_every of log_buf, after the law and before the physics, as the runner does
+    (dar_mujoco.kernels.log_row; grasp force from arm_constraint, MjData.qfrc_constraint)."""
     qm, dqm = np.empty_like(q), np.empty_like(dq)
+    force, no_dist = np.zeros(4), np.zeros(0)
     noisy = noise_q.shape[0] > 0
     for c in range(count):
         j = j0 + c
@@ -112,6 +118,29 @@ def run_steps(
             )
         if code != kernels.OK:
             return c, code, 0.0
+        k = k0 + j
+        if k % log_every == 0:
+            violation = 0.0
+            if grasped:
+                kernels.grasp_force_from_constraint(q[0], arm_constraint, pose[0, 2], true_geo, force)
+                violation = kernels.weld_residual(q, pose, true_geo, anchors)
+            dist = joint[j * substeps, 0] if joint.shape[0] > 0 else no_dist
+            kernels.log_row(
+                log_buf,
+                k // log_every,
+                times[j],
+                q,
+                dq,
+                u,
+                ctrl,
+                dist,
+                pose,
+                force,
+                violation,
+                s,
+                w_norm,
+                output,
+            )
         for sub in range(substeps):
             row = j * substeps + sub
             if joint.shape[0] > 0:

@@ -41,6 +41,7 @@ _coriolis = _jit(formulas.arm_coriolis_entries)
 _tip = _jit(formulas.arm_tip)
 _jacobian = _jit(formulas.arm_jacobian_entries)
 _actuator = _jit(formulas.actuator_output)
+_grasp_from_tips = _jit(formulas.grasp_from_tip_force_entries)
 
 # geo: dynamic coefficients a1..a6, damping (4), link lengths (4), base x, y of arm 1 then 2,
 # half the payload length.
@@ -54,6 +55,15 @@ G_LAM, G_C1, G_C2, G_C3, G_KP, G_KD = 0, 4, 8, 12, 16, 20
 G_TAU, G_DECAY, G_SWITCH, G_PHI, G_PROJECT, G_VARIANT, G_FEEDFORWARD = 24, 25, 26, 27, 28, 29, 30
 G_GAMMA, G_SIGMA, G_WIDTH, G_PERIOD = 31, 32, 33, 34
 GAINS_SIZE = 35
+# log row columns (LOG_SIZE,): t, q, dq, u_cmd, u_applied, disturbance, payload (x, y, yaw),
+# grasp force [N1, T1, N2, T2], grasp violation, and the built-in laws' extras s, |W|, W^T h
+LOG_COLUMNS = {
+    "t": (0, ()), "q": (1, (4,)), "dq": (5, (4,)), "u_cmd": (9, (4,)), "u_applied": (13, (4,)),
+    "disturbance": (17, (4,)), "payload": (21, (3,)), "grasp_force": (24, (2, 2)),
+    "grasp_violation": (28, ()), "s": (29, (4,)), "w_norm": (33, ()), "network_output": (34, (4,)),
+}  # fmt: skip
+LOG_SIZE = 38
+LOG_EXTRAS = ("s", "w_norm", "network_output")
 # io columns
 IO_PREV, IO_APPLIED, IO_CHATTER, IO_COUNT, IO_DEADZONE, IO_SATURATION = 0, 4, 8, 9, 10, 11
 IO_SIZE = 12
@@ -239,6 +249,13 @@ def state_finite(q, dq):
     return _all_finite(q) and _all_finite(dq)
 
 
+@_jit
+def _scratch():
+    """Work arrays of a law call from one allocation: jac (4, 4) and five (4,) vectors."""
+    work = np.empty(36)
+    return (work[0:16].reshape((4, 4)), work[16:20], work[20:24], work[24:28], work[28:32], work[32:36])
+
+
 # -- the laws, n simulations ------------------------------------------------------------------
 
 
@@ -248,7 +265,7 @@ def pd_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl):
     if not state_finite(q, dq):
         return BAD_STATE
     ref = rows[j_ref]
-    jac, tips, g = np.empty((4, 4)), np.empty(4), np.empty(4)
+    jac, tips, g, _, _, _ = _scratch()
     for i in range(q.shape[0]):
         for j in range(4):
             u[i, j] = -gains[G_KP + j] * (q[i, j] - ref[REF_Q + j]) - gains[G_KD + j] * (
@@ -264,14 +281,7 @@ def computed_torque_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl):
     if not state_finite(q, dq):
         return BAD_STATE
     ref = rows[j_ref]
-    jac, tips, g, acc, tau, k = (
-        np.empty((4, 4)),
-        np.empty(4),
-        np.empty(4),
-        np.empty(4),
-        np.empty(4),
-        np.empty(4),
-    )
+    jac, tips, g, acc, tau, k = _scratch()
     for i in range(q.shape[0]):
         for j in range(4):
             e, de = q[i, j] - ref[REF_Q + j], dq[i, j] - ref[REF_DQ + j]
@@ -295,14 +305,7 @@ def dsc_law(gains, geo, alpha_f, flags, s, q, dq, rows, j_ref, u, io, ctrl):
         return BAD_STATE
     ref = rows[j_ref]
     started = flags[0] != 0.0
-    jac, tips, g, acc, tau, k = (
-        np.empty((4, 4)),
-        np.empty(4),
-        np.empty(4),
-        np.empty(4),
-        np.empty(4),
-        np.empty(4),
-    )
+    jac, tips, g, acc, tau, k = _scratch()
     for i in range(q.shape[0]):
         _surface(q[i], dq[i], ref, gains, alpha_f[i], started, s[i], acc)
         _mass_times(q[i], acc, geo, u[i])
@@ -360,9 +363,8 @@ def rbfn_dsc_law(
         return BAD_STATE
     ref = rows[j_ref]
     started = flags[0] != 0.0
-    jac, tips, g, acc = np.empty((4, 4)), np.empty(4), np.empty(4), np.empty(4)
+    jac, tips, g, acc, extra, _ = _scratch()
     x, h = np.empty(8), np.empty(centers.shape[0])
-    extra = np.empty(4)
     rate, sigma = gains[G_PERIOD] * gains[G_GAMMA], gains[G_SIGMA]
     for i in range(q.shape[0]):
         w = weights[i]
@@ -471,6 +473,38 @@ def weld_residual(q, pose, geo, anchors):
             dy = tips[2 * k + 1] - (pose[i, 1] + s * ax + c * ay)
             worst = max(worst, math.sqrt(dx * dx + dy * dy))
     return worst
+
+
+@_jit
+def grasp_force_from_constraint(q, arm_force, yaw, geo, out):
+    """out (4,) = F = [F1, Fs1y, F2, Fs2y] in the payload frame from the joint-space constraint
+    force on the arms arm_force (4,) (MjData.qfrc_constraint at the arm joints): each arm's
+    J^T f_tip = arm_force gives the force f_tip the payload exerts on its tip."""
+    jac = np.empty((4, 4))
+    _jacobian_rows(q, geo, jac)
+    tip = np.empty(4)
+    for arm in range(2):
+        a, b = 2 * arm, 2 * arm + 1
+        # [jxa jya; jxb jyb] f = [arm_force a, b]: the arm's transposed 2x2 block
+        m11, m12, m21, m22 = jac[a, a], jac[b, a], jac[a, b], jac[b, b]
+        det = m11 * m22 - m12 * m21
+        tip[a] = (m22 * arm_force[a] - m12 * arm_force[b]) / det
+        tip[b] = (m11 * arm_force[b] - m21 * arm_force[a]) / det
+    c, s = math.cos(yaw), math.sin(yaw)
+    out[0], out[1], out[2], out[3] = _grasp_from_tips(tip[0], tip[1], tip[2], tip[3], c, s)
+
+
+@_jit
+def log_row(buf, r, t, q, dq, u, ctrl, dist, pose, force, violation, s, w_norm, output):
+    """Write log row r of buf (rows, LOG_SIZE) for simulation 0; dist: (4,) or empty (none)."""
+    row = buf[r]
+    row[0] = t
+    for k in range(4):
+        row[1 + k], row[5 + k], row[9 + k], row[13 + k] = q[0, k], dq[0, k], u[0, k], ctrl[0, k]
+        row[17 + k] = dist[k] if dist.shape[0] > 0 else 0.0
+        row[24 + k], row[29 + k], row[34 + k] = force[k], s[0, k], output[0, k]
+    row[21], row[22], row[23] = pose[0, 0], pose[0, 1], pose[0, 2]
+    row[28], row[33] = violation, w_norm[0]
 
 
 @_jit

@@ -92,7 +92,7 @@ class Plant(ABC):
         """(n,): the larger grasp constraint residual, m."""
 
     def run_compiled(
-        self, controller, rows, j0: int, count: int, u, io, joint, payload, noise
+        self, controller, rows, j0: int, count: int, u, io, joint, payload, noise, log
     ) -> tuple | None:
         """Run control steps j0 .. j0 + count - 1 of the current block as one compiled loop, when
         this plant can (see MujocoPlant.run_compiled); None: the runner steps them one by one."""
@@ -158,7 +158,6 @@ class MujocoPlant(Plant):
         d.qpos[ix.arm_qpos], d.qvel[ix.arm_dof] = q0[0], dq0[0]
         d.eq_active[ix.welds] = 0
         self.grasped = False
-        self._nefc = -1
         _last_warning.clear()
         mujoco.mj_forward(m, d)
         self._views = (
@@ -169,6 +168,7 @@ class MujocoPlant(Plant):
         )
         self._qfrc = _block(d.qfrc_applied, ix.arm_dof)
         self._warnings = d.warning.number  # a live view of MuJoCo's warning counters
+        self._arm_constraint = _block(d.qfrc_constraint, ix.arm_dof)
 
     def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self._views
@@ -208,24 +208,16 @@ class MujocoPlant(Plant):
     def payload_pose(self) -> np.ndarray:
         return self.data.qpos[self.ix.payload_qpos][None, :].copy()
 
-    def _weld_rows(self) -> np.ndarray | None:
-        """(2, 3): each weld's translational constraint rows (cached while nefc stays), or None
-        before the welds' rows exist (they appear at the step after activation)."""
-        d = self.data
-        if d.nefc != self._nefc:
-            self._nefc = d.nefc
-            eq = d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY
-            rows = [np.flatnonzero(eq & (d.efc_id == weld))[:3] for weld in self.ix.welds]
-            self._rows = np.array(rows) if all(r.size == 3 for r in rows) else None
-        return self._rows if self.grasped else None
-
     @property
     def grasp_force(self) -> np.ndarray:
-        rows = self._weld_rows()
-        if rows is None:
-            return np.zeros((1, 4))
-        tip_forces = self.data.efc_force[rows[:, :2]]
-        return analytic.grasp_from_tip_forces(tip_forces, self.data.qpos[self.ix.payload_qpos[2]])[None, :]
+        """F from the welds' force on the arms (qfrc_constraint at the arm joints, J^T f_tip) at
+        the last forward pass, in the payload frame; zero before the grasp."""
+        out = np.zeros((1, 4))
+        if self.grasped:
+            q, _, pose, _ = self._views
+            geo, arm = self._true_geo, self._arm_constraint
+            kernels.grasp_force_from_constraint(q[0], arm, pose[0, 2], geo, out[0])
+        return out
 
     @property
     def grasp_violation(self) -> np.ndarray:
@@ -238,7 +230,7 @@ class MujocoPlant(Plant):
         q, _, pose, _ = self._views
         return kernels.weld_residual(q, pose, self._true_geo, self._anchors)
 
-    def run_compiled(self, controller, rows, j0: int, count: int, u, io, joint, payload, noise) -> tuple:
+    def run_compiled(self, controller, rows, j0: int, count: int, u, io, joint, payload, noise, log) -> tuple:
         """Control steps j0 .. j0 + count - 1 of the current block in one compiled loop
         (dar_mujoco.fused.run_steps): the controller's bound law, then mj_step. Returns (steps
         done, verdict, residual); None when the loop cannot run compiled here."""
@@ -261,6 +253,7 @@ class MujocoPlant(Plant):
             self.substeps, noise_q, noise_dq,
             self.grasped, self._anchors, self._true_geo, self.scenario.grasp.violation_limit,
             self._warnings, self._warning_ids,
+            log.times, log.k0, log.every, log.buf, self._arm_constraint,
         )  # fmt: skip
 
     def problem(self, t: float) -> str | None:

@@ -185,7 +185,7 @@ class Reference:
         dq = analytic.joint_velocities(q, dtips, self.params)
         # ddtips = J ddq + Jdot dq, solved for ddq.
         rhs = ddtips.reshape(t.shape + (4,)) - analytic.tip_bias_acceleration(q, dq, self.params)
-        ddq = np.linalg.solve(analytic.tip_jacobians(q, self.params), rhs[..., None])[..., 0]
+        ddq = analytic.solve_tip_jacobian(q, rhs, self.params)
         return RefSample(
             t=t,
             q=q,

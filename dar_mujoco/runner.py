@@ -81,23 +81,28 @@ BLOCK_STEPS = 4096
 
 
 class _Log:
-    """Preallocated columns, one row every log_every control steps; created at the first row."""
+    """The log: one row (kernels.LOG_COLUMNS) every `every` control steps, preallocated and
+    written by kernels.log_row, from Python or from the compiled loop; a plugin's own extras
+    beside it. `times` and `k0` are the current block's control instants and first index."""
 
-    def __init__(self, rows: int) -> None:
-        self.capacity, self.count = rows, 0
-        self.columns: dict[str, np.ndarray] = {}
-
-    def add(self, **values: Any) -> None:
-        if not self.columns:
-            for key, value in values.items():
-                value = np.asarray(value)
-                self.columns[key] = np.zeros((self.capacity, *value.shape), dtype=value.dtype)
-        for key, value in values.items():
-            self.columns[key][self.count] = value
-        self.count += 1
+    def __init__(self, rows: int, every: int, extras: list[str]) -> None:
+        self.buf = np.zeros((rows, kernels.LOG_SIZE))
+        self.every, self.count = every, 0
+        self.extras = extras  # built-in extras kept (columns of buf)
+        self.plugin: dict[str, list[np.ndarray]] = {}
+        self.times, self.k0 = np.zeros(0), 0
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: v[: self.count].copy() for k, v in self.columns.items()}
+        out = {}
+        for key, (col, shape) in kernels.LOG_COLUMNS.items():
+            if key in kernels.LOG_EXTRAS and key not in self.extras:
+                continue
+            width = int(np.prod(shape)) if shape else 1
+            block = self.buf[: self.count, col : col + width]
+            out[key] = block.reshape((self.count, *shape)).copy()
+        rows = min([self.count, *(len(v) for v in self.plugin.values())])
+        out.update({k: np.stack(v[:rows]) for k, v in self.plugin.items()})
+        return out
 
 
 def simulate(
@@ -144,7 +149,9 @@ def simulate(
     u = np.zeros((1, 4))
     io = kernels.loop_io(1, scenario.actuator.deadzone, scenario.actuator.saturation)
     limit, log_every, sub = scenario.grasp.violation_limit, tm.log_every, tm.substeps
-    log = _Log(-(-steps // log_every))
+    builtin = list(ctl.extras()) if compiled else []
+    log = _Log(-(-steps // log_every), log_every, builtin)
+    outputs = _law_outputs(ctl)
     status, reason = "ok", ""
     failure: list[str] = []  # what a plugin raised, if it did
     grasp_time = scenario.grasp_time
@@ -161,6 +168,7 @@ def simulate(
             rows = ctl.reference_rows(refs) if compiled else None
             noise_q, noise_dq = sensor.block(b1 - b0) if sensor.active else (None, None)
             joint, payload = disturbance.tables((times[b0:b1, None] + offsets).ravel())
+            log.times, log.k0 = times[b0:b1], b0
             k = b0
             while k < b1:
                 j = k - b0
@@ -177,18 +185,15 @@ def simulate(
                     break
                 joint_j = None if joint is None else joint[j * sub : (j + 1) * sub]
                 if k % log_every == 0:
-                    log.add(
-                        t=t,
-                        q=q[0],
-                        dq=dq[0],
-                        u_cmd=u[0],
-                        u_applied=ctrl[0],
-                        disturbance=_ZERO4 if joint_j is None else joint_j[0, 0],
-                        payload=pose[0],
-                        grasp_force=plant_obj.grasp_force[0].reshape(2, 2),
-                        grasp_violation=plant_obj.violation(),
-                        **{name: value[0] for name, value in ctl.extras().items()},
+                    dist = _NO_DIST if joint_j is None else joint_j[0, 0]
+                    force, violation = plant_obj.grasp_force[0], plant_obj.violation()
+                    kernels.log_row(
+                        log.buf, k // log_every, t, q, dq, u, ctrl, dist, pose, force, violation, *outputs
                     )
+                    if not compiled:
+                        for name, value in ctl.extras().items():
+                            log.plugin.setdefault(name, []).append(np.asarray(value)[0].copy())
+                    log.count = k // log_every + 1
                 plant_obj.advance(t, joint_j, None if payload is None else payload[j * sub : (j + 1) * sub])
                 if (problem := plant_obj.problem(t)) is not None:
                     status, reason = "diverged", problem
@@ -197,19 +202,21 @@ def simulate(
                     status, reason = "diverged", _torn(violation, t, limit)
                     break
                 k += 1
-                # Up to the next logged row (and not past the grasp), the plant may run the law and
-                # its physics in one compiled loop; the results are the same as step by step.
-                end = min(b1, k + (-k) % log_every, grasp_step if k <= grasp_step else b1)
+                # Up to the block's end (and not past the grasp), the plant may run the law, the
+                # log and its physics in one compiled loop: the same results as step by step.
+                end = min(b1, grasp_step if k <= grasp_step else b1)
                 if compiled and end > k:
                     done = plant_obj.run_compiled(
-                        ctl, rows, k - b0, end - k, u, io, joint, payload, (noise_q, noise_dq)
+                        ctl, rows, k - b0, end - k, u, io, joint, payload, (noise_q, noise_dq), log
                     )
                     if done is not None:
                         count, verdict, residual = done
                         k += count
+                        log.count = -(-k // log_every)
                         if verdict != kernels.OK:
-                            done_step = verdict in (fused_torn, fused_warning)
-                            t = float(times[k - 1 if done_step else k])
+                            if verdict in (fused_torn, fused_warning):
+                                k -= 1  # that step ran; its physics went wrong (as step by step)
+                            t = float(times[k])
                             status = "diverged"
                             if verdict == fused_torn:
                                 reason = _torn(residual, t, limit)
@@ -241,7 +248,17 @@ def simulate(
     return result
 
 
-_ZERO4 = np.zeros(4)
+_NO_DIST = np.zeros(0)
+
+
+def _law_outputs(ctl) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s, w_norm, network_output) arrays a built-in law writes (zeros where it has none)."""
+    extras = ctl._extras if isinstance(ctl, ControllerBase) else {}
+    return (
+        extras.get("s", np.zeros((1, 4))),
+        extras.get("w_norm", np.zeros(1)),
+        extras.get("network_output", np.zeros((1, 4))),
+    )
 
 
 def _plugin_step(ctl: Controller, t: float, qm, dqm, ref: RefSample, u, io, ctrl, failure: list) -> int:

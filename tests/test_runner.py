@@ -155,7 +155,11 @@ def test_grasp_aware_holds_the_friction_cone_from_the_first_step_after_activatio
     "name, controller, extra",
     [
         ("paper-consistent", "dsc", ()),
-        ("uncertain", "rbfn-dsc", ("disturbance.start=2.1", "disturbance.end=2.4", "time.control_period=1e-3")),
+        (
+            "uncertain",
+            "rbfn-dsc",
+            ("disturbance.start=2.1", "disturbance.end=2.4", "time.control_period=1e-3"),
+        ),
         ("uncertain", "pd", ("disturbance.kind=payload-sine", "disturbance.start=2.1")),
     ],
 )
@@ -164,9 +168,9 @@ def test_the_compiled_loop_gives_the_run_step_by_step_does(monkeypatch, name, co
 
     scenario = fast(name, "time.duration=2.3", *extra)
     calls, original = [], fused.run_steps
-    monkeypatch.setattr(fused, "run_steps", lambda *a: calls.append(1) or original(*a))
+    monkeypatch.setattr(fused, "run_steps", lambda *a: calls.append(a[18]) or original(*a))
     compiled = simulate(scenario, controller, "mujoco")
-    assert len(calls) > 100  # the compiled loop did run
+    assert sum(calls) > 0.99 * scenario.time.control_steps  # nearly every step ran compiled
     monkeypatch.setattr(fused, "MJ_STEP", None)
     stepwise = simulate(scenario, controller, "mujoco")
     assert compiled.status == stepwise.status == "ok", (compiled.reason, stepwise.reason)
