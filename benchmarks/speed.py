@@ -47,9 +47,11 @@ def _median(values: list[float]) -> float:
 
 
 def run(quick: bool = False) -> str:
-    duration = 2.5 if quick else 10.0
     repeats = 3 if quick else 5
-    scenario = with_overrides(load_scenario("paper"), [f"time.duration={duration}"])
+    scenario = load_scenario("paper")
+    if quick:
+        scenario = with_overrides(scenario, ["time.duration=2.5"])
+    duration = scenario.time.duration
     steps = scenario.time.control_steps * scenario.time.substeps
     warm = with_overrides(scenario, ["time.duration=0.01"])
     for name in CONTROLLERS:  # compile (or load) the kernels before timing
@@ -87,6 +89,7 @@ def run(quick: bool = False) -> str:
         "real_time_factor_dsc": duration / mujoco_dsc,
         "targets": {"dsc": 1.5, "rbfn-dsc": 2.0, "analytic_to_mujoco": 5.0},
     }
+    figures["scaling"] = scaling(quick)
     write_result("speed", figures)
     lines = [
         f"### Speed (`paper`, {duration:g} s = {steps} physics steps, median of {repeats} repeats)",
@@ -107,4 +110,44 @@ def run(quick: bool = False) -> str:
         f"{analytic_wall / mujoco_dsc:.1f}x the MuJoCo plant (target < 5x). "
         f"Real-time factor of `paper` under `dsc` on MuJoCo: {duration / mujoco_dsc:.1f}.",
     ]
+    sc = figures["scaling"]
+    lines += [
+        "",
+        "Scaling (cost per physics step, ratio to raw stepping of the same run, medians):",
+        "",
+        "| run | us/step | ratio to raw |",
+        "|---|---:|---:|",
+    ]
+    lines += [
+        f"| `dsc`, {k} | {v['us_per_step']:.2f} | {v['ratio_to_raw']:.2f} |" for k, v in sc["length"].items()
+    ]
+    lines += [
+        f"| `rbfn-dsc`, {k} neurons | {v['us_per_step']:.2f} | {v['ratio_to_raw']:.2f} |"
+        for k, v in sc["neurons"].items()
+    ]
     return "\n".join(lines)
+
+
+def scaling(quick: bool) -> dict:
+    """Cost per step against the episode length (dsc) and the RBF neuron count (rbfn-dsc)."""
+    repeats = 2 if quick else 3
+    base = load_scenario("paper")
+    lengths = (2.5, 5.0) if quick else (2.5, 5.0, 10.0, 20.0)
+    out: dict = {"length": {}, "neurons": {}}
+
+    def measure(scenario, name):
+        steps = scenario.time.control_steps * scenario.time.substeps
+        walls, ratios = [], []
+        for _ in range(repeats):
+            raw = raw_stepping(scenario)
+            wall = simulate(scenario, name).metrics["wall_time_s"]
+            walls.append(wall)
+            ratios.append(wall / raw)
+        return {"us_per_step": _median(walls) / steps * 1e6, "ratio_to_raw": _median(ratios)}
+
+    for length in lengths:
+        out["length"][f"{length:g} s"] = measure(with_overrides(base, [f"time.duration={length}"]), "dsc")
+    for count in (25, 100, 400):
+        sc = with_overrides(base, ["time.duration=2.5", f"controller.rbf_neurons={count}"])
+        out["neurons"][str(count)] = measure(sc, "rbfn-dsc")
+    return out

@@ -31,10 +31,11 @@ COMMON_GRID = 0.01  # s: every log of every timestep has a row at these times
 UPPER_LINKS = (0, 2)
 
 
-def _scenario(base: str, dt: float, duration: float, *extra: str):
+def _scenario(base: str, dt: float, duration: float | None, *extra: str):
+    """The preset at timestep = control period = dt; its own duration unless one is given."""
+    length = [] if duration is None else [f"time.duration={duration}"]
     return with_overrides(
-        load_scenario(base),
-        [f"time.timestep={dt}", f"time.control_period={dt}", f"time.duration={duration}", *extra],
+        load_scenario(base), [f"time.timestep={dt}", f"time.control_period={dt}", *length, *extra]
     )
 
 
@@ -107,8 +108,12 @@ def _summary(result) -> dict:
     }
 
 
+def _length(duration: float | None) -> str:
+    return "the preset's duration" if duration is None else f"{duration:g} s"
+
+
 def run(quick: bool = False) -> str:
-    duration = 4.0 if quick else 10.0
+    duration = 4.0 if quick else None  # None: the presets' own (7 s for `paper`)
     timesteps = (1e-3, 1e-4) if quick else TIMESTEPS
     runs = {}
     for dt in timesteps:
@@ -119,7 +124,7 @@ def run(quick: bool = False) -> str:
 
     between = {}
     lines = [
-        f"### Trajectory agreement (`paper`, {duration:g} s, dt = {finest:g} s)",
+        f"### Trajectory agreement (`paper`, {_length(duration)}, dt = {finest:g} s)",
         "",
         "| controller | plants | max joint deviation (rad) | payload deviation, carry (m) "
         "| RMS torque difference (N m) |",
@@ -178,7 +183,7 @@ def run(quick: bool = False) -> str:
     configs = [(g, 25) for g in gammas] + [(30.0, n) for n in neurons if n != 25]
     lines += [
         "",
-        f"### Ablation: RBFN-DSC's network (dt = 1e-4 s, {duration:g} s)",
+        f"### Ablation: RBFN-DSC's network (dt = 1e-4 s, {_length(duration)})",
         "",
         "| scenario | Gamma | neurons | max e_max (rad) | max e_rms (rad) | grasp hold | RMS W^T h (N m) "
         "| RMS K (N m) | RMS(W^T h - K)/RMS(K) |",

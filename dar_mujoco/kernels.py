@@ -15,14 +15,17 @@ Layouts (float64 arrays, so that one dispatch passes everything):
 - gains (GAINS_SIZE,): the controller settings, see `gains`.
 - io (n, IO_SIZE): the closed loop's per-simulation slots, see `loop_io`: the previous
   command, the motors' output for the current one (what the plant applies), the chattering
-  sum and count, and each simulation's actuator dead zone and saturation.
+  sum and count, each simulation's actuator dead zone and saturation, and its status (OK
+  until it fails, then the failure's code: a failed simulation is skipped, its command 0).
 
 Every law has the signature law(gains, geo, *state, q, dq, rows, j, u, io, ctrl) -> int: it
 reads reference row j of rows (k, REF_SIZE), writes the command into u (n, 4), passes it
 through the actuator into io and into ctrl (n, 4), the plant's actuator input, and returns
-OK, BAD_STATE (q or dq not finite: nothing computed) or BAD_COMMAND (the command or the
-law's state is not finite). The fixed arguments come first so that a controller binds them once
-(functools.partial) and the loop pays one dispatch per step.
+OK, or, when a simulation failed in this call, a failure code: BAD_STATE (its q or dq not
+finite: nothing computed for it) or BAD_COMMAND (its command or the law's state for it is not
+finite); io's status column says which. The others go on, so that one bad simulation of a
+batch does not stop the rest. The fixed arguments come first so that a controller binds them
+once (functools.partial) and the loop pays one dispatch per step.
 """
 
 from __future__ import annotations
@@ -65,8 +68,8 @@ LOG_COLUMNS = {
 LOG_SIZE = 38
 LOG_EXTRAS = ("s", "w_norm", "network_output")
 # io columns
-IO_PREV, IO_APPLIED, IO_CHATTER, IO_COUNT, IO_DEADZONE, IO_SATURATION = 0, 4, 8, 9, 10, 11
-IO_SIZE = 12
+IO_PREV, IO_APPLIED, IO_CHATTER, IO_COUNT, IO_DEADZONE, IO_SATURATION, IO_STATUS = 0, 4, 8, 9, 10, 11, 12
+IO_SIZE = 13
 OK, BAD_STATE, BAD_COMMAND = 0, 1, 2
 SWITCH_CODES = {"sign": 0.0, "sat": 1.0, "tanh": 2.0}
 VARIANT_CODES = {"paper": 0.0, "delta": 1.0}
@@ -260,29 +263,43 @@ def _scratch():
 
 
 @_jit
+def _skip(i, q, dq, u, io):
+    """True when simulation i is not to be computed: it failed before, or its state is not
+    finite now (marked BAD_STATE); its command is then 0."""
+    if io[i, IO_STATUS] == OK and not (_all_finite(q[i]) and _all_finite(dq[i])):
+        io[i, IO_STATUS] = BAD_STATE
+    if io[i, IO_STATUS] != OK:
+        u[i, :] = 0.0
+        return True
+    return False
+
+
+@_jit
 def pd_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl):
     """u = -kp (q - q_ref) - kd (dq - dq_ref), squeeze-projected when asked; (n, 4) N m."""
-    if not state_finite(q, dq):
-        return BAD_STATE
+    before = _failed(io)
     ref = rows[j_ref]
     jac, tips, g, _, _, _ = _scratch()
     for i in range(q.shape[0]):
+        if _skip(i, q, dq, u, io):
+            continue
         for j in range(4):
             u[i, j] = -gains[G_KP + j] * (q[i, j] - ref[REF_Q + j]) - gains[G_KD + j] * (
                 dq[i, j] - ref[REF_DQ + j]
             )
         _project_feedback(u[i], q[i], ref, gains, geo, jac, tips, g)
-    return _finish(u, io, ctrl, OK)
+    return _finish(u, io, ctrl, before)
 
 
 @_jit
 def computed_torque_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl):
     """u = M (ddq_ref - kp e - kd e_dot) - K, nominal model; (n, 4) N m."""
-    if not state_finite(q, dq):
-        return BAD_STATE
+    before = _failed(io)
     ref = rows[j_ref]
     jac, tips, g, acc, tau, k = _scratch()
     for i in range(q.shape[0]):
+        if _skip(i, q, dq, u, io):
+            continue
         for j in range(4):
             e, de = q[i, j] - ref[REF_Q + j], dq[i, j] - ref[REF_DQ + j]
             acc[j] = ref[REF_DDQ + j] - gains[G_KP + j] * e - gains[G_KD + j] * de
@@ -291,7 +308,7 @@ def computed_torque_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl):
         _model_k(q[i], dq[i], ref, geo, jac, tau, k)
         for j in range(4):
             u[i, j] -= k[j]
-    return _finish(u, io, ctrl, OK)
+    return _finish(u, io, ctrl, before)
 
 
 @_jit
@@ -301,12 +318,13 @@ def dsc_law(gains, geo, alpha_f, flags, s, q, dq, rows, j_ref, u, io, ctrl):
     alpha_f (n, 4) is the filter state, taken as alpha at the first call (flags[0] == 0, set
     to 1 after it) and advanced one period; s (n, 4) receives the sliding surface.
     """
-    if not state_finite(q, dq):
-        return BAD_STATE
+    before = _failed(io)
     ref = rows[j_ref]
     started = flags[0] != 0.0
     jac, tips, g, acc, tau, k = _scratch()
     for i in range(q.shape[0]):
+        if _skip(i, q, dq, u, io):
+            continue
         _surface(q[i], dq[i], ref, gains, alpha_f[i], started, s[i], acc)
         _mass_times(q[i], acc, geo, u[i])
         for j in range(4):
@@ -315,8 +333,10 @@ def dsc_law(gains, geo, alpha_f, flags, s, q, dq, rows, j_ref, u, io, ctrl):
         _model_k(q[i], dq[i], ref, geo, jac, tau, k)
         for j in range(4):
             u[i, j] -= k[j]
+        if not (_all_finite(s[i]) and _all_finite(alpha_f[i])):
+            io[i, IO_STATUS] = BAD_COMMAND
     flags[0] = 1.0
-    return _finish(u, io, ctrl, OK if _all_finite(s) and _all_finite(alpha_f) else BAD_COMMAND)
+    return _finish(u, io, ctrl, before)
 
 
 @_jit
@@ -359,14 +379,15 @@ def rbfn_dsc_law(
     variant 0 ("paper"): u = -M acc - W^T h; 1 ("delta"): u = -M (acc + W^T h); feed-forward
     flag: u -= tau_F(F_ref). alpha_f and flags as in dsc_law.
     """
-    if not state_finite(q, dq):
-        return BAD_STATE
+    before = _failed(io)
     ref = rows[j_ref]
     started = flags[0] != 0.0
     jac, tips, g, acc, extra, _ = _scratch()
     x, h = np.empty(8), np.empty(centers.shape[0])
     rate, sigma = gains[G_PERIOD] * gains[G_GAMMA], gains[G_SIGMA]
     for i in range(q.shape[0]):
+        if _skip(i, q, dq, u, io):
+            continue
         w = weights[i]
         _surface(q[i], dq[i], ref, gains, alpha_f[i], started, s[i], acc)
         x[:4], x[4:] = q[i], dq[i]
@@ -397,9 +418,10 @@ def rbfn_dsc_law(
         for c in range(h.shape[0]):
             for j in range(4):
                 w[c, j] += rate * (h[c] * s[i, j] - sigma * s_norm * w[c, j])
+        if not (_all_finite(s[i]) and _all_finite(alpha_f[i]) and _all_finite(w)):
+            io[i, IO_STATUS] = BAD_COMMAND
     flags[0] = 1.0
-    state_ok = _all_finite(s) and _all_finite(alpha_f) and _all_finite(weights)
-    return _finish(u, io, ctrl, OK if state_ok else BAD_COMMAND)
+    return _finish(u, io, ctrl, before)
 
 
 # -- helpers for the numpy API ------------------------------------------------------------------
@@ -431,14 +453,29 @@ def switch_values(s, kind, phi, out):
 
 
 @_jit
-def _finish(u, io, ctrl, code):
-    """The loop's part of a step: the motors' output for u into ctrl (n, 4) (the plant's
+def _failed(io):
+    """How many simulations had failed before this call (io's status column)."""
+    count = 0
+    for i in range(io.shape[0]):
+        if io[i, IO_STATUS] != OK:
+            count += 1
+    return count
+
+
+@_jit
+def _finish(u, io, ctrl, before):
+    """The loop's part of a step, simulation by simulation: a non-finite command fails it
+    (BAD_COMMAND); for the others, the motors' output for u into ctrl (n, 4) (the plant's
     actuator input, e.g. MjData.ctrl) and io, the chattering sum (mean |u - u_prev| over the
-    joints, from the second step on), u_prev = u; passes code on, or BAD_COMMAND when u is not
-    finite."""
-    if code == OK and not _all_finite(u):
-        code = BAD_COMMAND
+    joints, from the second step on), u_prev = u. A failed simulation gets ctrl 0. Returns OK,
+    or a failed simulation's code when more than `before` (those failed earlier) have failed."""
+    code = OK
     for i in range(u.shape[0]):
+        if io[i, IO_STATUS] == OK and not _all_finite(u[i]):
+            io[i, IO_STATUS] = BAD_COMMAND
+        if io[i, IO_STATUS] != OK:
+            ctrl[i, :] = 0.0
+            continue
         total = 0.0
         for j in range(4):
             total += abs(u[i, j] - io[i, IO_PREV + j])
@@ -448,13 +485,18 @@ def _finish(u, io, ctrl, code):
         if io[i, IO_COUNT] > 0:
             io[i, IO_CHATTER] += total / 4.0
         io[i, IO_COUNT] += 1.0
+    if _failed(io) > before:
+        for i in range(io.shape[0]):
+            if io[i, IO_STATUS] != OK:
+                code = int(io[i, IO_STATUS])
+                break
     return code
 
 
 @_jit
 def actuate(u, io, ctrl):
     """The loop's part of a step for a command computed elsewhere (a plugin): see _finish."""
-    return _finish(u, io, ctrl, OK)
+    return _finish(u, io, ctrl, _failed(io))
 
 
 @_jit

@@ -196,6 +196,30 @@ def test_a_batch_is_row_by_row_the_same_as_single_runs(name, grasped, asym, rng)
     assert set(extras) == set(singles[0].extras())
 
 
+@pytest.mark.parametrize("name", BUILTINS)
+def test_one_bad_simulation_of_a_batch_fails_alone(name, asym, rng):
+    from dar_mujoco import kernels
+
+    reference = make_reference(grasped=True, ddpayload=(0.4, -0.7, 0.0))
+    batch = started(name, asym, n=3, reference=reference)
+    single = started(name, asym, n=1, reference=reference)
+    io, io1 = kernels.loop_io(3), kernels.loop_io(1)
+    u, u1, ctrl, ctrl1 = np.zeros((3, 4)), np.zeros((1, 4)), np.zeros((3, 4)), np.zeros((1, 4))
+    for k in range(4):
+        ref = reference(k * DT)
+        rows = np.atleast_2d(batch.reference_rows(ref))
+        q, dq = off_reference_states(rng, 3, ref)
+        if k >= 2:
+            q[1, 2] = np.nan  # simulation 1 goes bad at the third step
+        code = batch.step(q, dq, rows, 0, u, io, ctrl)
+        assert single.step(q[2:], dq[2:], rows, 0, u1, io1, ctrl1) == kernels.OK
+        assert code == (kernels.BAD_STATE if k == 2 else kernels.OK)  # reported once, when it fails
+        np.testing.assert_array_equal(u[2], u1[0])  # the others go on as alone
+        np.testing.assert_array_equal(ctrl[2], ctrl1[0])
+    assert io[:, kernels.IO_STATUS].tolist() == [kernels.OK, kernels.BAD_STATE, kernels.OK]
+    assert np.all(ctrl[1] == 0) and io[1, kernels.IO_COUNT] == 2  # frozen at zero torque from then on
+
+
 def test_compute_checks_shapes_and_reset(params):
     controller = create("dsc")
     ref = make_reference()(0.0)
