@@ -3,28 +3,39 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import time
 
-from . import agreement
-from .common import RESULTS, environment
-
-BENCHMARKS = {"agreement": agreement.run}
+# Imported lazily: the render benchmark must choose MuJoCo's GL backend before anything imports
+# mujoco (benchmarks.common and every benchmark module do), see dar_mujoco/gl.py.
+BENCHMARKS = ("agreement", "speed", "trajectories", "render")
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="fewer states and repeats (under a minute)")
     parser.add_argument("--only", choices=sorted(BENCHMARKS), action="append", help="run only these")
+    parser.add_argument(
+        "--gl", default="auto", help="OpenGL backend of the render benchmark (auto, egl, osmesa)"
+    )
     args = parser.parse_args()
+    names = args.only or BENCHMARKS
+    if "render" in names:
+        from dar_mujoco.gl import select_backend
+
+        select_backend(args.gl)
+    from .common import RESULTS, environment
+
     env = environment()
     sections = [
         f"# dar-mujoco benchmark report\n\n{env['cpu']}, {env['cores']} cores; dar-mujoco "
         f"{env['dar_mujoco']}, mujoco {env['mujoco']}, numpy {env['numpy']}"
     ]
-    for name in args.only or BENCHMARKS:
+    for name in names:
+        module = importlib.import_module(f".{name}", __package__)
         start = time.perf_counter()
-        sections.append(BENCHMARKS[name](quick=args.quick) + f"\n\n({time.perf_counter() - start:.1f} s)")
+        sections.append(module.run(quick=args.quick) + f"\n\n({time.perf_counter() - start:.1f} s)")
     report = "\n\n".join(sections) + "\n"
     print(report)
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -29,6 +29,8 @@ def _parse_param(text: str) -> tuple[str, Any]:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError as exc:
         raise ParamsError(f"--param {name}: cannot read value {raw.strip()!r} ({exc})") from exc
+    except RecursionError:
+        raise ParamsError(f"--param {name}: cannot read value (nested too deeply)") from None
     return name, value
 
 
@@ -56,11 +58,40 @@ def _warn_initial(scenario) -> None:
 
 def _exit_code(results) -> int:
     """0 when every run finished, 3 when one diverged, 130 when one was interrupted."""
+    for r in results:
+        if r.status == "diverged":
+            print(f"dar: {r.controller} on {r.plant} diverged: {r.reason}", file=sys.stderr)
     statuses = {r.status for r in results}
     return 130 if "interrupted" in statuses else 3 if "diverged" in statuses else 0
 
 
+# --- video (issue 4): MUJOCO_GL is read once, at mujoco's first import, so the backend is chosen
+# before anything that imports mujoco (experiments, model, plants) is imported.
+def _select_gl(gl: str) -> str:
+    from .gl import select_backend
+
+    return select_backend(gl)
+
+
+def _say_backend(gl: str):
+    """What to call when rendering starts: one stderr line naming the backend used."""
+    return lambda backend: print(f"dar: rendering with {backend.upper()} (--gl {gl})", file=sys.stderr)
+
+
+def _video(args: argparse.Namespace, results, out: Path, backend: str | None) -> None:
+    """The video of a finished run or comparison directory (not of an interrupted one)."""
+    if backend is None or any(r.status == "interrupted" for r in results):
+        return
+    from .render import render_compare
+
+    print(f"wrote {render_compare([Path(args.out)], out, gl=backend, on_start=_say_backend(args.gl))}")
+
+
+# --- end video
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    backend = _select_gl(args.gl) if args.video else None
     from .experiments import check_inputs, run, summary_markdown
 
     scenario = _scenario_from(args)
@@ -69,10 +100,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
     result = run(scenario, args.controller, args.plant, Path(args.out), force=args.force, progress=True)
     print(summary_markdown([result]), end="")
     print(f"wrote {args.out}")
+    _video(args, [result], Path(args.out) / "video.mp4", backend)
     return _exit_code([result])
 
 
+def _compare_backend(args: argparse.Namespace) -> str | None:
+    """compare's video: --video insists, --no-video skips, and by default (the project's main
+    job) the video is made when an OpenGL backend works, with one line saying why not if not."""
+    if args.no_video:
+        return None
+    if args.video:
+        return _select_gl(args.gl)
+    try:
+        return _select_gl(args.gl)
+    except DarError as exc:
+        print(f"dar: note: no video ({exc}); the runs are written all the same", file=sys.stderr)
+        return None
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
+    backend = _compare_backend(args)
     from .experiments import check_inputs, compare, summary_markdown
 
     scenario = _scenario_from(args)
@@ -82,7 +129,33 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     results = compare(scenario, names, args.plant, Path(args.out), force=args.force, progress=True)
     print(summary_markdown(results), end="")
     print(f"wrote {args.out}")
+    _video(args, results, Path(args.out) / "compare.mp4", backend)
     return _exit_code(results)
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from .render import VideoSettings, expand_run_dirs, parse_size, render_compare
+
+    settings = VideoSettings(  # checked before any GL work
+        fps=args.fps, size=parse_size(args.size), speed=args.speed, camera=args.camera, multisamples=args.msaa
+    )
+    expand_run_dirs(args.run_dirs)
+    backend = _select_gl(args.gl)
+    out = render_compare(
+        args.run_dirs,
+        args.out,
+        fps=settings.fps,
+        size=settings.size,
+        speed=settings.speed,
+        camera=settings.camera,
+        gl=backend,
+        panel=args.panel,
+        shadows=args.shadows,
+        multisamples=settings.multisamples,
+        on_start=_say_backend(args.gl),
+    )
+    print(f"wrote {out}")
+    return 0
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
@@ -153,6 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
             help="override a scenario field, e.g. robot.payload_mass=3 (repeatable)",
         )
         p.add_argument("--force", action="store_true", help="replace an existing output directory")
+        p.add_argument("--video", action="store_true", help="also render a video (see dar render)")
+        p.add_argument("--gl", default="auto", help="OpenGL backend for --video: auto (default), egl, osmesa")
 
     run_p = sub.add_parser("run", help="run one controller on a scenario and write a run directory")
     scenario_args(run_p)
@@ -164,7 +239,32 @@ def build_parser() -> argparse.ArgumentParser:
     scenario_args(cmp_p)
     cmp_p.add_argument("--controllers", default="dsc,rbfn-dsc", help="comma-separated (default dsc,rbfn-dsc)")
     cmp_p.add_argument("--out", default="runs/compare", help="output directory (default runs/compare)")
+    cmp_p.add_argument(
+        "--no-video",
+        action="store_true",
+        help="skip DIR/compare.mp4 (made by default when an OpenGL backend works; --video insists)",
+    )
     cmp_p.set_defaults(func=_cmd_compare)
+
+    ren_p = sub.add_parser(
+        "render",
+        help="render a run (or a comparison, tiled) to an MP4 or GIF video, off-screen",
+        description="Replay the logged states of run directories into an off-screen MuJoCo "
+        "renderer (EGL or OSMesa) and encode them as H.264 MP4, or GIF for a .gif FILE.",
+    )
+    ren_p.add_argument(
+        "run_dirs", nargs="+", metavar="RUN_DIR", help="run directories, or a compare directory (tiled)"
+    )
+    ren_p.add_argument("--out", help="output .mp4 or .gif (default RUN_DIR/video.mp4, DIR/compare.mp4)")
+    ren_p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
+    ren_p.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT of a run's scene (default 1280x720)")
+    ren_p.add_argument("--speed", type=float, default=1.0, help="run seconds per video second (default 1)")
+    ren_p.add_argument("--camera", default="overview", help="a camera of the model (default overview)")
+    ren_p.add_argument("--gl", default="auto", help="OpenGL backend: auto (EGL, else OSMesa), egl, osmesa")
+    ren_p.add_argument("--panel", action="store_true", help="a plot of the joint errors beside the scene")
+    ren_p.add_argument("--shadows", action="store_true", help="draw shadows (2 to 3x slower on llvmpipe)")
+    ren_p.add_argument("--msaa", type=int, default=0, help="multisamples: 0 (default), 2, 4 or 8")
+    ren_p.set_defaults(func=_cmd_render)
 
     scen_p = sub.add_parser("scenarios", help="list the bundled scenario presets")
     scen_p.set_defaults(func=_cmd_scenarios)

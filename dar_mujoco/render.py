@@ -1,0 +1,978 @@
+"""Off-screen video of a run: a replay of its logged states through MuJoCo's renderer.
+
+`render_run(run_dir)` turns a run directory into an MP4 (H.264 through imageio-ffmpeg) or,
+when the output ends in `.gif`, a GIF; `render_compare(run_dirs, out)` tiles several runs side
+by side, time-synchronised; `render_still(run_dir, t)` gives one frame as an array (and a PNG).
+
+What is seen is what was logged: frame i puts the log sample nearest t = t0 + i * speed / fps
+(s) into an MjData (arm joint angles `q` and payload pose `payload` of log.npz; mj_kinematics),
+so the video's clock is the log's and speed < 1 is slow motion. Drawn in: the reference paths
+(the tips' reach, dashed, and the payload's semicircle, painted onto the table's texture, under
+the robot), fading trails of the logged tip paths (the last TRAIL_S seconds) and a marker on
+each grasp point while the welds are active (t >= the scenario's grasp time), both drawn over
+the rendered frame at their projections through the camera; the obstacle is the model's. Text
+on each frame: time, phase, controller and plant, the current max |e| (rad). `panel=True` puts
+a plot of the joint errors |e_i(t)| (log scale, with a moving time cursor) beside the scene.
+
+Frames stream to ffmpeg one by one from a small pool of reused buffers, through a writer
+thread that overlaps encoding with rendering: memory stays flat however long the run. The
+video is written to a temporary file beside the target and renamed into place, so a failure
+or Ctrl-C leaves no partial file.
+
+OpenGL: `gl` is "auto" (EGL, else OSMesa), "egl" or "osmesa"; see dar_mujoco.gl. This module
+imports mujoco only inside its functions, after the backend is chosen, so importing it never
+fixes the backend. When mujoco is already imported in this process with another backend (or
+none), the video is rendered by a fresh `python -m dar_mujoco render` subprocess instead.
+
+Default quality (DEFAULT_SHADOWS, DEFAULT_MULTISAMPLES): no shadows and no multisampling,
+chosen for software rendering (llvmpipe), where 4x multisampling costs about 2x and shadows
+about 2x again; see benchmarks/render.py and the README's "Rendering" section.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import queue
+import secrets
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from . import gl as _gl
+from .errors import DarError
+
+DEFAULT_FPS = 30.0
+DEFAULT_SIZE = (1280, 720)
+DEFAULT_CAMERA = "overview"
+DEFAULT_SHADOWS = False
+DEFAULT_MULTISAMPLES = 0
+MULTISAMPLE_CHOICES = (0, 2, 4, 8)
+MAX_SIDE = 4096  # px, per tile
+MAX_FPS = 240.0
+TRAIL_S = 1.0  # s of logged tip path drawn behind each tip
+TRAIL_SEGMENTS = 24  # segments per tip trail
+PHASES = ("reach", "carry", "hold")
+LOG_KEYS = {"t": (), "q": (4,), "payload": (3,), "tips": (2, 2), "e": (4,), "phase": ()}
+VIDEO_SUFFIXES = (".mp4", ".gif")
+# One encoder thread and nearest-neighbour chroma: the least CPU per frame (the renderer needs
+# the cores; about 2 ms a 640x480 frame here). Files stay small: flat graphics compress well.
+_X264_PARAMS = ["-preset", "ultrafast", "-crf", "20", "-threads", "1", "-sws_flags", "neighbor"]
+# GIF: one palette per frame (streams; a palette for the whole video would need every frame).
+_GIF_FILTER = "split[a][b];[a]palettegen=stats_mode=single[p];[b][p]paletteuse=new=1:dither=bayer"
+_WRITER_DEPTH = 3  # frames queued for the encoder (bounded: memory stays flat)
+_ENCODER_NICENESS = 19  # ffmpeg's scheduling priority (Unix nice): it runs on what the renderer leaves
+
+# Colours (rgba, 0..1) of what is drawn into the scene.
+_REACH_RGBA = ((0.04, 0.12, 0.40, 1.0), (0.42, 0.12, 0.02, 1.0))
+_CARRY_RGBA = (0.02, 0.28, 0.07, 1.0)
+_TRAIL_RGB = ((0.02, 0.08, 0.32), (0.36, 0.08, 0.0))
+_WELD_RGB = (1.0, 0.80, 0.05)
+_TRAIL_Z = 0.025  # m: trails and weld markers lie above the links (drawn over them)
+_PATH_WIDTH = 0.006  # m, half width of the painted reference paths
+_TRAIL_WIDTH = 0.007  # m, half width of the trails
+_WELD_RADIUS = 0.03  # m, of the weld markers
+_TEXELS_PER_M = 400.0  # most texels per m of the painted table (reference paths)
+_MAX_TEXTURE = 4096  # texels, per side
+
+
+class RenderError(DarError):
+    """Bad video settings, an unusable run directory, or a video that could not be written."""
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'WIDTHxHEIGHT' (pixels) -> (width, height); RenderError when malformed."""
+    w, sep, h = str(text).lower().partition("x")
+    try:
+        if not sep:
+            raise ValueError
+        size = (int(w), int(h))
+    except ValueError:
+        raise RenderError(f"--size: expected WIDTHxHEIGHT in pixels, e.g. 1280x720, got {text!r}") from None
+    return size
+
+
+@dataclass(frozen=True)
+class VideoSettings:
+    """How a video looks: fps (frames per video second), size (width, height) px of one run's
+    scene, speed (run seconds per video second), camera (a camera of the model), panel (the
+    error plot beside the scene), shadows, multisamples (off-screen MSAA samples)."""
+
+    fps: float = DEFAULT_FPS
+    size: tuple[int, int] = DEFAULT_SIZE
+    speed: float = 1.0
+    camera: str = DEFAULT_CAMERA
+    panel: bool = False
+    shadows: bool = DEFAULT_SHADOWS
+    multisamples: int = DEFAULT_MULTISAMPLES
+
+    def __post_init__(self) -> None:
+        size = parse_size(self.size) if isinstance(self.size, str) else self.size
+        try:
+            w, h = (int(v) for v in size)
+        except (TypeError, ValueError):
+            raise RenderError(f"--size: expected (width, height) in pixels, got {self.size!r}") from None
+        if not (16 <= w <= MAX_SIDE and 16 <= h <= MAX_SIDE) or w % 2 or h % 2:
+            raise RenderError(
+                f"--size: width and height must be even numbers of pixels from 16 to {MAX_SIDE} "
+                f"(H.264 needs even sizes), got {w}x{h}"
+            )
+        object.__setattr__(self, "size", (w, h))
+        for name, top in (("fps", MAX_FPS), ("speed", 1000.0)):
+            value = getattr(self, name)
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise RenderError(f"--{name}: expected a number, got {value!r}") from None
+            if not (math.isfinite(value) and 0 < value <= top):
+                raise RenderError(f"--{name}: must be > 0 and <= {top:g}, got {value!r}")
+            object.__setattr__(self, name, value)
+        if self.multisamples not in MULTISAMPLE_CHOICES:
+            choices = ", ".join(map(str, MULTISAMPLE_CHOICES))
+            raise RenderError(f"--msaa: expected one of {choices}, got {self.multisamples!r}")
+        if not isinstance(self.camera, str) or not self.camera:
+            raise RenderError(f"--camera: expected a camera name, got {self.camera!r}")
+
+    @property
+    def panel_width(self) -> int:
+        """Width (px, even) of the error panel: 0.8 of the scene's height."""
+        return 2 * round(0.4 * self.size[1]) if self.panel else 0
+
+    @property
+    def tile_width(self) -> int:
+        """Width (px) of one run's tile: the scene plus its panel."""
+        return self.size[0] + self.panel_width
+
+
+def frame_times(t_log: np.ndarray, fps: float, speed: float, t_end: float | None = None) -> np.ndarray:
+    """Run times (s) of the video's frames: t0 + i * speed / fps up to t_end (the log's last time)."""
+    t0 = float(t_log[0])
+    end = float(t_log[-1]) if t_end is None else float(t_end)
+    step = speed / fps
+    n = int(math.floor((end - t0) / step + 1e-9)) + 1
+    return t0 + np.arange(max(n, 1)) * step
+
+
+def nearest_samples(t_log: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Index of the log sample nearest each time (times past the log's end give its last sample)."""
+    right = np.clip(np.searchsorted(t_log, times), 0, len(t_log) - 1)
+    left = np.clip(right - 1, 0, len(t_log) - 1)
+    return np.where(np.abs(t_log[left] - times) <= np.abs(t_log[right] - times), left, right)
+
+
+# ----------------------------------------------------------------------------- run directories
+
+
+def _check_dir(folder: Path) -> None:
+    """The cheap part of experiments.load_run's check, before any GL or mujoco work."""
+    if not folder.is_dir():
+        raise RenderError(f"{folder}: not a run directory (it does not exist)")
+
+
+def compare_run_dirs(folder: Path) -> list[Path]:
+    """The run directories inside a `dar compare` directory, in the comparison's order."""
+    folder = Path(folder)
+    runs = sorted(p for p in folder.iterdir() if p.is_dir() and (p / "log.npz").is_file())
+    order: list[str] = []
+    try:
+        with open(folder / "metrics.csv", newline="") as fh:
+            order = [row.get("controller", "") for row in csv.DictReader(fh)]
+    except (OSError, csv.Error):
+        pass
+
+    def rank(p: Path) -> tuple[int, str]:
+        safe = ["".join(c if c.isalnum() or c in "-_." else "_" for c in name) for name in order]
+        return (safe.index(p.name) if p.name in safe else len(safe), p.name)
+
+    return sorted(runs, key=rank)
+
+
+def expand_run_dirs(run_dirs: Sequence[Path | str]) -> list[Path]:
+    """Run directories, with each compare directory replaced by the runs it holds."""
+    out: list[Path] = []
+    for d in run_dirs:
+        d = Path(d)
+        _check_dir(d)
+        if not (d / "log.npz").exists() and not (d / "scenario.toml").exists():
+            inner = compare_run_dirs(d)
+            if inner:
+                out.extend(inner)
+                continue
+        out.append(d)
+    if not out:
+        raise RenderError("no run directory given")
+    return out
+
+
+def default_output(run_dirs: Sequence[Path | str]) -> Path:
+    """video.mp4 inside a run directory; compare.mp4 inside a compare directory."""
+    if len(run_dirs) != 1:
+        raise RenderError("several run directories: give --out FILE for the tiled video")
+    d = Path(run_dirs[0])
+    return d / ("video.mp4" if (d / "log.npz").exists() or not d.is_dir() else "compare.mp4")
+
+
+def _check_output(out: Path) -> Path:
+    out = Path(out)
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise RenderError(f"--out {out}: expected a file ending in .mp4 or .gif")
+    if not out.parent.is_dir():
+        raise RenderError(f"--out {out}: the folder {out.parent} does not exist")
+    if out.is_dir():
+        raise RenderError(f"--out {out}: is a directory")
+    return out
+
+
+def _load_log(folder: Path):
+    """RunResult of a run directory with a log fit for replay; RenderError (RunDirError) otherwise."""
+    from .experiments import load_run
+
+    result = load_run(folder)
+    log = result.log
+    n = len(log.get("t", ()))
+    bad = [
+        key
+        for key, shape in LOG_KEYS.items()
+        if key not in log or log[key].shape != (n, *shape) or not np.issubdtype(log[key].dtype, np.number)
+    ]
+    if n == 0 or bad:
+        what = f"lacks or misshapes {', '.join(bad)}" if bad else "holds no samples"
+        raise RenderError(f"{folder}: log.npz {what}; nothing to replay")
+    if not np.all(np.diff(log["t"]) > 0):
+        raise RenderError(f"{folder}: log.npz times are not increasing")
+    return result
+
+
+# ----------------------------------------------------------------------------- drawing
+
+
+class _TextBox:
+    """Lines of text, white on a darkened box, blended into frames stored bottom row first.
+
+    The glyphs of a monospaced font are drawn once into an atlas; a frame's text is one gather
+    from it and a few passes over the box (about 0.2 ms at 640x480, a fraction of what MuJoCo's
+    own overlay costs on llvmpipe).
+    """
+
+    def __init__(self, height_px: int, chars: int) -> None:
+        from matplotlib import font_manager
+        from PIL import Image, ImageDraw, ImageFont
+
+        path = font_manager.findfont(font_manager.FontProperties(family="DejaVu Sans Mono"))
+        font = ImageFont.truetype(path, max(10, height_px // 30))
+        ascent, descent = font.getmetrics()
+        self.cell = (ascent + descent + 2, int(math.ceil(font.getlength("M"))))
+        self.chars = chars
+        self.pad = max(3, height_px // 120)
+        glyphs = [chr(c) for c in range(32, 127)]
+        atlas = np.zeros((len(glyphs), *self.cell), dtype=np.uint8)
+        for i, g in enumerate(glyphs):
+            image = Image.new("L", self.cell[::-1])
+            ImageDraw.Draw(image).text((0, 1), g, fill=255, font=font)
+            atlas[i] = np.asarray(image)
+        self._atlas = atlas[:, ::-1]  # bottom row first, like the frames
+        self._codes = np.full(256, ord("?") - 32, dtype=np.intp)
+        self._codes[32:127] = np.arange(95)
+
+    def blend(self, frame: np.ndarray, lines: Sequence[str]) -> None:
+        """The lines at the top left of frame (H, W, 3), bottom row first."""
+        text = "".join(line[: self.chars].ljust(self.chars) for line in lines)
+        codes = self._codes[np.frombuffer(text.encode("ascii", "replace"), dtype=np.uint8)]
+        n, (ch, cw) = len(lines), self.cell
+        # Lines top to bottom in the picture are bottom to top in the buffer.
+        glyphs = self._atlas[codes.reshape(n, self.chars)[::-1]]
+        alpha = glyphs.transpose(0, 2, 1, 3).reshape(n * ch, self.chars * cw)
+        pad = self.pad
+        h = min(n * ch + 2 * pad, frame.shape[0])
+        w = min(self.chars * cw + 2 * pad, frame.shape[1])
+        box = frame[frame.shape[0] - h :, :w]  # the top left of the picture
+        np.right_shift(box, 1, out=box)  # the box: half the scene behind it
+        top, bottom = h - pad, max(0, h - pad - n * ch)
+        inner = box[bottom:top, pad : min(w, pad + self.chars * cw)]
+        a = alpha[alpha.shape[0] - inner.shape[0] :, : inner.shape[1], None].astype(np.uint16)
+        dark = inner.astype(np.uint16)
+        inner[:] = dark + ((255 - dark) * a + 127) // 255  # white over the box, by the glyphs' alpha
+
+
+class _ErrorPanel:
+    """|e_i(t)| of the whole run (log scale), drawn once; each frame copies it and adds a cursor."""
+
+    def __init__(self, t: np.ndarray, e: np.ndarray, width: int, height: int, t_end: float) -> None:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        dpi = 100
+        fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor="white")
+        FigureCanvasAgg(fig)
+        ax = fig.add_axes((0.2, 0.1, 0.75, 0.82))
+        abs_e = np.maximum(np.abs(e), 1e-9)
+        for i in range(e.shape[1]):
+            ax.semilogy(t, abs_e[:, i], lw=1.0, label=f"$|e_{i + 1}|$")
+        ax.set_xlim(float(t[0]), max(float(t_end), float(t[0]) + 1e-6))
+        pt = max(0.6, height / 600)  # font sizes scale with the frame, pt
+        ax.set_xlabel("t (s)", fontsize=9 * pt)
+        ax.set_ylabel("joint error (rad)", fontsize=9 * pt)
+        ax.set_title("joint errors", fontsize=10 * pt)
+        ax.tick_params(labelsize=8 * pt)
+        ax.grid(True, which="major", alpha=0.3)
+        ax.legend(fontsize=7 * pt, loc="lower left", ncol=4, handlelength=1.0, columnspacing=0.8)
+        fig.canvas.draw()
+        # Bottom row first, like the frames read back from OpenGL (see _Offscreen).
+        rgb = np.asarray(fig.canvas.buffer_rgba())[:, :, :3]
+        self.background = np.full((height, width, 3), 255, dtype=np.uint8)
+        hh, ww = min(height, rgb.shape[0]), min(width, rgb.shape[1])  # Agg may round the size
+        self.background[-hh:, :ww] = rgb[:hh, :ww][::-1]
+        x0, y0, x1, y1 = ax.get_window_extent().extents  # display pixels, origin bottom-left
+        self._rows = (int(math.ceil(y0)), int(y1))
+        self._x = ax.transData.transform(np.column_stack([t, np.ones_like(t)]))[:, 0]
+        self._t = t
+
+    def draw(self, out: np.ndarray, t: float) -> None:
+        """The panel at run time t (s) into out (height, width, 3), bottom row first."""
+        np.copyto(out, self.background)
+        x = int(round(float(np.interp(t, self._t, self._x))))
+        x = min(max(x, 1), out.shape[1] - 2)
+        out[self._rows[0] : self._rows[1], x - 1 : x + 1] = (200, 30, 30)
+
+
+def _even(points: np.ndarray, n: int) -> np.ndarray:
+    """n + 1 points spaced evenly along the polyline (m, 2) by arc length (even dashes)."""
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
+    if arc[-1] <= 0:
+        return points[[0, -1]]
+    s = np.linspace(0.0, arc[-1], n + 1)
+    return np.column_stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])])
+
+
+def _view_extent(model, data, camera: int, aspect: float, z: float) -> np.ndarray | None:
+    """(x0, y0, x1, y1) m of the plane z that the camera sees at this aspect (W / H); None when
+    a corner of the view misses the plane (a camera that sees the horizon)."""
+    pos = data.cam_xpos[camera]
+    rot = data.cam_xmat[camera].reshape(3, 3)
+    tan_y = math.tan(math.radians(float(model.cam_fovy[camera])) / 2)
+    hits = []
+    for sx, sy in ((-1, -1), (-1, 1), (1, -1), (1, 1)):
+        ray = rot @ np.array([sx * tan_y * aspect, sy * tan_y, -1.0])  # the camera looks along -z
+        if ray[2] >= -1e-9 or (z - pos[2]) / ray[2] <= 0:
+            return None
+        hits.append(pos + ray * (z - pos[2]) / ray[2])
+    hits = np.array(hits)
+    return np.array([hits[:, 0].min(), hits[:, 1].min(), hits[:, 0].max(), hits[:, 1].max()])
+
+
+def _paint_table(spec, model, data, camera: int, size: tuple[int, int], paths, shadows: bool) -> None:
+    """Extend the table to the edges of the view and paint the reference paths onto its texture.
+
+    The table keeps its checker (same squares, same place); the paths are drawn into the
+    texture, so they cost nothing per frame and lie under the robot. paths: (points (n, 2) m,
+    rgba, dashed) triples. A table that is not a textured plane is left alone (paths unpainted).
+    """
+    import mujoco
+
+    table = spec.geom("table")
+    material = spec.material(table.material) if table is not None and table.material else None
+    if table is None or table.type != mujoco.mjtGeom.mjGEOM_PLANE or material is None:
+        return
+    texture = spec.texture(material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB])
+    if texture is None:
+        return
+    centre = np.array(table.pos[:2], dtype=float)
+    half0 = np.array(table.size[:2], dtype=float)
+    half = half0.copy()
+    pixels_x, pixels_y = size
+    view = _view_extent(model, data, camera, pixels_x / pixels_y, float(table.pos[2]))
+    if view is not None:
+        need = np.maximum(np.abs(view[:2] - centre), np.abs(view[2:] - centre)) * 1.02
+        half = np.minimum(np.maximum(half0, need), 10 * half0)
+    # Slightly under one texel per pixel: denser textures need mipmapped minification, slower
+    # on llvmpipe.
+    ppm = _TEXELS_PER_M if view is None else 0.9 * pixels_x / (view[2] - view[0])
+    ppm = min(max(ppm, 50.0), _TEXELS_PER_M, _MAX_TEXTURE / (2 * half[0]), _MAX_TEXTURE / (2 * half[1]))
+    nx, ny = (max(2, int(round(2 * h * ppm))) for h in half)
+    # Texel centres in world coordinates: column j from -x to +x, row i from +y to -y.
+    x = centre[0] - half[0] + (np.arange(nx) + 0.5) * (2 * half[0] / nx)
+    y = centre[1] + half[1] - (np.arange(ny) + 0.5) * (2 * half[1] / ny)
+    rgb1 = np.round(np.asarray(texture.rgb1) * 255).astype(np.uint8)
+    rgb2 = np.round(np.asarray(texture.rgb2) * 255).astype(np.uint8)
+    if texture.builtin == mujoco.mjtBuiltin.mjBUILTIN_CHECKER:
+        square = half0 / np.asarray(material.texrepeat, dtype=float)  # the original's squares, m
+        ix = np.floor((x - (centre[0] - half0[0])) / square[0]).astype(int)
+        iy = np.floor((centre[1] + half0[1] - y) / square[1]).astype(int)
+        odd = (ix[None, :] + iy[:, None]) % 2 == 1
+        image = np.where(odd[:, :, None], rgb1, rgb2).astype(np.uint8)
+    else:
+        image = np.broadcast_to(rgb1, (ny, nx, 3)).copy()
+    brush = _Brush(max(1.0, _PATH_WIDTH * ppm))
+    for points, rgba, dashed in paths:
+        cols = (points[:, 0] - (centre[0] - half[0])) / (2 * half[0]) * nx
+        rows = (centre[1] + half[1] - points[:, 1]) / (2 * half[1]) * ny
+        pix = np.column_stack([cols, rows])
+        for j in range(len(pix) - 1):
+            if not (dashed and j % 2):
+                brush.polyline(image, pix[j : j + 2], rgba[:3], np.ones(1))
+    texture.builtin = mujoco.mjtBuiltin.mjBUILTIN_NONE
+    texture.width, texture.height, texture.nchannel = nx, ny, 3
+    texture.data = image.tobytes()
+    material.texrepeat = [1.0, 1.0]
+    material.texuniform = False
+    # A plane's third size is the grid it is drawn as. With directional lights and no shadows a
+    # coarse grid gives the same pixels (tested) for less vertex work on llvmpipe (about 15 %).
+    table.size = [half[0], half[1], table.size[2] if shadows else float(max(half))]
+
+
+def project(model, data, camera: int, points: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Pixel coordinates (n, 2) of world points (n, 3) m seen by a camera in a (W, H) frame: x
+    from the left edge, y from the bottom edge, in pixels (pixel (row r, column c) of a frame
+    stored bottom row first covers [c, c + 1) x [r, r + 1)). Needs mj_kinematics and
+    mj_camlight for data's state. Cameras defined by fovy (perspective or orthographic), as the
+    bundled model's are; a camera given by sensor size and focal length is not handled."""
+    import mujoco
+
+    w, h = size
+    rot = data.cam_xmat[camera].reshape(3, 3)
+    local = (np.asarray(points, dtype=float) - data.cam_xpos[camera]) @ rot  # camera frame
+    fovy = float(model.cam_fovy[camera])
+    if model.cam_projection[camera] == mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC:
+        scale = np.full(len(local), h / fovy)  # fovy is the view's height, m
+    else:
+        scale = (h / 2) / math.tan(math.radians(fovy) / 2) / -local[:, 2]  # looking along -z
+    return np.column_stack([w / 2 + local[:, 0] * scale, h / 2 + local[:, 1] * scale])
+
+
+def pixels_per_metre(model, data, camera: int, size: tuple[int, int], z: float) -> float:
+    """Pixels per metre, at the frame's centre, of the horizontal plane at height z (m)."""
+    centre = data.cam_xpos[camera].copy()
+    down = data.cam_xmat[camera].reshape(3, 3)[:, 2]
+    if abs(down[2]) > 1e-9:
+        centre = centre + down * (z - centre[2]) / down[2]
+    ends = project(model, data, camera, np.array([centre, centre + [1.0, 0.0, 0.0]]), size)
+    return float(np.hypot(*(ends[1] - ends[0])))
+
+
+class _Brush:
+    """Anti-aliased round strokes of a given radius (px) painted onto RGB frames with numpy."""
+
+    def __init__(self, radius: float) -> None:
+        self.radius = float(radius)
+        self._reach = reach = int(math.ceil(self.radius + 1))
+        dy, dx = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+        self._dx, self._dy = dx.ravel(), dy.ravel()
+
+    def _paint(self, frame: np.ndarray, centres: np.ndarray, alpha: np.ndarray, rgb) -> None:
+        """Discs at centres (m, 2) px with opacity alpha (m,), the strongest cover per pixel wins."""
+        h, w = frame.shape[:2]
+        reach = self._reach
+        x0, y0 = (max(int(v) - reach, 0) for v in np.floor(centres.min(axis=0)))
+        x1, y1 = (int(v) + reach + 1 for v in np.floor(centres.max(axis=0)))
+        x1, y1 = min(x1, w), min(y1, h)
+        if x0 >= x1 or y0 >= y1:
+            return
+        cx = np.floor(centres[:, :1]).astype(np.intp) + self._dx
+        cy = np.floor(centres[:, 1:]).astype(np.intp) + self._dy
+        dist = np.hypot(cx + 0.5 - centres[:, :1], cy + 0.5 - centres[:, 1:])
+        cover = np.clip(self.radius + 0.5 - dist, 0.0, 1.0) * alpha[:, None]
+        keep = (cover > 0.0) & (cx >= x0) & (cx < x1) & (cy >= y0) & (cy < y1)
+        best = np.zeros((y1 - y0, x1 - x0))  # the stroke's bounding box only
+        np.maximum.at(best, (cy[keep] - y0, cx[keep] - x0), cover[keep])
+        mask = best > 0.0
+        region = frame[y0:y1, x0:x1]
+        old = region[mask].astype(np.float32)
+        a = best[mask][:, None]
+        region[mask] = (old + (np.asarray(rgb, dtype=np.float32) * 255.0 - old) * a + 0.5).astype(np.uint8)
+
+    def polyline(self, frame: np.ndarray, points: np.ndarray, rgb, alpha: np.ndarray) -> None:
+        """A stroke through points (n, 2) px; segment j with opacity alpha[j]."""
+        seg = np.diff(points, axis=0)
+        steps = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / 0.8).astype(int))
+        which = np.repeat(np.arange(len(seg)), steps)
+        frac = (np.arange(len(which)) - np.repeat(np.cumsum(steps) - steps, steps)) / steps[which]
+        centres = points[which] + seg[which] * frac[:, None]
+        centres = np.vstack([centres, points[-1:]])
+        self._paint(frame, centres, np.append(np.asarray(alpha, dtype=float)[which], alpha[-1]), rgb)
+
+    def dot(self, frame: np.ndarray, centre: np.ndarray, rgb) -> None:
+        """A filled disc at centre (2,) px."""
+        self._paint(frame, np.asarray(centre, dtype=float)[None, :], np.ones(1), rgb)
+
+
+class _Replay:
+    """One run replayed: its model (table painted with the reference paths), MjData, off-screen
+    renderer, trails, markers, text and panel."""
+
+    def __init__(self, result, settings: VideoSettings, t_end: float) -> None:
+        import mujoco
+
+        from .model import Indices, load_spec
+        from .reference import Reference
+
+        self.result, self.settings, self.mj = result, settings, mujoco
+        scenario = result.scenario
+        log = result.log
+        self.t, self.q, self.payload = log["t"], log["q"], log["payload"]
+        self.tips, self.e, self.phase = log["tips"], log["e"], log["phase"]
+        self.grasp_time = scenario.grasp_time
+        self.t_last = float(self.t[-1])
+
+        # The model rendered is the run's, with its table extended to the frame's edges and the
+        # reference paths painted on it (a texture: nothing to draw per frame).
+        spec = load_spec(scenario.robot, scenario.task)
+        model = spec.compile()
+        cameras = [model.camera(i).name for i in range(model.ncam)]
+        if settings.camera not in cameras:
+            names = ", ".join(cameras) or "none"
+            raise RenderError(f"--camera: unknown camera {settings.camera!r} (the model has: {names})")
+        w, h = settings.size
+        self.camera = model.camera(settings.camera).id
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_camlight(model, data)
+        ref = Reference(scenario.reference, scenario.nominal)
+        rs = scenario.reference
+        reach = ref(np.linspace(0.0, rs.grasp_time, 400)).tips
+        carry = ref(np.linspace(rs.grasp_time, rs.carry_end, 400)).payload[:, :2]
+        paths = [(_even(reach[:, k], 40), _REACH_RGBA[k], True) for k in range(2)]
+        paths.append((_even(carry, 48), _CARRY_RGBA, True))
+        _paint_table(spec, model, data, self.camera, (w, h), paths, settings.shadows)
+        model = spec.compile()
+        self.model = model
+        model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), w)
+        model.vis.global_.offheight = max(int(model.vis.global_.offheight), h)
+        model.vis.quality.offsamples = settings.multisamples
+        self.data = mujoco.MjData(model)
+        self.ix = Indices(model)
+        label = f"{result.controller} on {result.plant}"
+        self.label = label if len(label) <= 40 else label[:37] + "..."
+        ended = f"phase: {result.status} at {self.t_last:.3f} s" if result.status != "ok" else ""
+        self.text = _TextBox(h, max(22, len(self.label), len(ended)))
+        self.frame = np.empty((h, w, 3), dtype=np.uint8)
+        self.panel = _ErrorPanel(self.t, self.e, settings.panel_width, h, t_end) if settings.panel else None
+        self._trail_alpha = np.linspace(0.05, 1.0, TRAIL_SEGMENTS)
+        self.size = (w, h)
+        px_per_m = pixels_per_metre(model, data, self.camera, self.size, _TRAIL_Z)  # same camera
+        self.brush = _Brush(max(1.0, _TRAIL_WIDTH * px_per_m))
+        self.weld_brush = _Brush(max(2.0, _WELD_RADIUS * px_per_m))
+        self.view = _Offscreen(model, self.camera, w, h, shadows=settings.shadows)  # last: close() frees it
+
+    def close(self) -> None:
+        self.view.close()
+
+    def _decorate(self, k: int, t: float, frame: np.ndarray) -> None:
+        """Fading tip trails and weld markers for log sample k, into frame (bottom row first).
+
+        Drawn on the rendered frame at their projected positions (they lie above everything
+        else in the scene, so nothing would hide them): on llvmpipe this costs a fraction of
+        drawing them as scene geoms (each geom is a draw call of tens of microseconds).
+        """
+        cam = self.camera
+        lo = int(np.searchsorted(self.t, self.t[k] - TRAIL_S))
+        if k > lo:
+            idx = np.unique(np.linspace(lo, k, TRAIL_SEGMENTS + 1).round().astype(int))
+            alpha = self._trail_alpha[-(len(idx) - 1) :]
+            for arm in range(2):
+                world = np.column_stack([self.tips[idx, arm], np.full(len(idx), _TRAIL_Z)])
+                self.brush.polyline(
+                    frame, project(self.model, self.data, cam, world, self.size), _TRAIL_RGB[arm], alpha
+                )
+        if t >= self.grasp_time - 1e-12:
+            world = self.data.site_xpos[self.ix.tip_sites].copy()
+            world[:, 2] = _TRAIL_Z
+            for px in project(self.model, self.data, cam, world, self.size):
+                self.weld_brush.dot(frame, px, _WELD_RGB)
+
+    def render(self, t: float, out: np.ndarray) -> None:
+        """The tile (scene, then panel) at run time t (s) into out (H, tile_width, 3), bottom row
+        first (as OpenGL reads it; the encoder flips it)."""
+        mj = self.mj
+        k = int(nearest_samples(self.t, np.array([t]))[0])
+        self.data.qpos[self.ix.arm_qpos] = self.q[k]
+        self.data.qpos[self.ix.payload_qpos] = self.payload[k]
+        mj.mj_kinematics(self.model, self.data)
+        mj.mj_camlight(self.model, self.data)
+        self.view.update(self.data)
+        phase = int(self.phase[k])
+        state = PHASES[phase] if 0 <= phase < len(PHASES) else str(phase)
+        if t >= self.grasp_time - 1e-12:
+            state += ", grasped"
+        if t > self.t_last + 1e-9 and self.result.status != "ok":
+            state = f"{self.result.status} at {self.t_last:.3f} s"
+        speed = f" (x{self.settings.speed:g})" if self.settings.speed != 1 else ""
+        lines = (
+            f"t = {t:.3f} s{speed}",
+            f"phase: {state}",
+            self.label,
+            f"max|e| = {float(np.abs(self.e[k]).max()):.2e} rad",
+        )
+        w = self.settings.size[0]
+        scene = out[:, :w]
+        direct = scene.flags.c_contiguous
+        target = scene if direct else self.frame
+        self.view.draw(target)
+        self._decorate(k, t, target)
+        self.text.blend(target, lines)
+        if not direct:
+            scene[:] = target
+        if self.panel is not None:
+            self.panel.draw(out[:, w:], t)
+
+
+class _Offscreen:
+    """MuJoCo's off-screen renderer, used directly (mujoco.Renderer does the same, plus a flip).
+
+    The frame is read back bottom row first and left so: the encoder flips it (ffmpeg's vflip
+    only changes a stride), which saves two copies of every frame.
+    """
+
+    def __init__(self, model, camera: int, width: int, height: int, *, shadows: bool) -> None:
+        import mujoco
+
+        self.mj, self.model = mujoco, model
+        self.gl = None
+        self.context = None
+        try:
+            self.gl = mujoco.GLContext(width, height)
+            self.gl.make_current()
+            self.context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+        except (ImportError, RuntimeError, OSError, AttributeError, ValueError, mujoco.FatalError) as exc:
+            self.close()
+            raise RenderError(
+                f"cannot create a {width}x{height} off-screen OpenGL context with "
+                f"MUJOCO_GL={os.environ.get('MUJOCO_GL')} ({' '.join(str(exc).split())[:160]}); "
+                f"{_gl.install_hint()}"
+            ) from None
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.context)
+        self.scene = mujoco.MjvScene(model, maxgeom=model.ngeom + 1000)
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        self.option = mujoco.MjvOption()
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.camera.fixedcamid = camera
+        self.rect = mujoco.MjrRect(0, 0, width, height)
+
+    def update(self, data) -> None:
+        """The scene of data's state (geoms of the model; user geoms may follow)."""
+        mj = self.mj
+        everything = mj.mjtCatBit.mjCAT_ALL
+        mj.mjv_updateScene(self.model, data, self.option, None, self.camera, everything, self.scene)
+
+    def draw(self, out: np.ndarray) -> None:
+        """Render the scene into out (H, W, 3) uint8, bottom row first."""
+        mj = self.mj
+        self.gl.make_current()
+        mj.mjr_render(self.rect, self.scene, self.context)
+        mj.mjr_readPixels(out, None, self.rect, self.context)
+
+    def close(self) -> None:
+        if self.context is not None and self.gl is not None:
+            with self.gl.as_current():
+                self.context.free()
+        self.context = None
+        if self.gl is not None:
+            self.gl.free()
+        self.gl = None
+
+
+# ----------------------------------------------------------------------------- encoding
+
+
+class _Writer:
+    """Frames (H, W, 3) uint8, bottom row first, piped to ffmpeg (imageio-ffmpeg's bundled binary)
+    from a pool of reused buffers by a writer thread, so that encoding overlaps rendering."""
+
+    def __init__(self, path: Path, width: int, height: int, fps: float) -> None:
+        import imageio_ffmpeg
+
+        if path.suffix.lower() == ".gif":
+            codec = ["-filter_complex", "vflip," + _GIF_FILTER, "-c:v", "gif"]
+        else:
+            codec = ["-vf", "vflip", "-c:v", "libx264", "-pix_fmt", "yuv420p", *_X264_PARAMS]
+        rate = Fraction(fps).limit_denominator(1001)
+        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-hide_banner", "-loglevel", "error"]
+        cmd += ["-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{width}x{height}", "-r", str(rate), "-i", "-"]
+        cmd += ["-an", *codec, str(path)]
+        self._log = tempfile.TemporaryFile()
+        try:
+            self._proc = subprocess.Popen(
+                cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self._log
+            )
+        except OSError as exc:
+            self._log.close()
+            raise RenderError(f"cannot start ffmpeg ({exc.strerror or exc})") from None
+        if hasattr(os, "setpriority"):
+            # The encoder only takes the CPU the renderer leaves: a rasteriser thread of llvmpipe
+            # that loses its core stalls the whole frame.
+            try:
+                os.setpriority(os.PRIO_PROCESS, self._proc.pid, _ENCODER_NICENESS)
+            except OSError:
+                pass
+        self._free: queue.Queue[np.ndarray] = queue.Queue()
+        self._full: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=_WRITER_DEPTH)
+        for _ in range(_WRITER_DEPTH + 2):
+            self._free.put(np.empty((height, width, 3), dtype=np.uint8))
+        self.error: BaseException | None = None
+        self.frames = 0
+        self._thread = threading.Thread(target=self._loop, name="dar-video-writer", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while True:
+            buf = self._full.get()
+            if buf is None:
+                return
+            if self.error is None:
+                try:
+                    self._proc.stdin.write(memoryview(buf).cast("B"))
+                    self.frames += 1
+                except Exception as exc:  # noqa: BLE001 - any failure must reach the main thread
+                    self.error = exc
+            self._free.put(buf)
+
+    def _ffmpeg_says(self) -> str:
+        self._log.seek(0)
+        lines = [ln.strip() for ln in self._log.read().decode(errors="replace").splitlines() if ln.strip()]
+        return lines[-1][:200] if lines else f"exit status {self._proc.returncode}"
+
+    def _check(self) -> None:
+        if self.error is not None:
+            self._proc.poll()
+            raise RenderError(f"ffmpeg failed: {self._ffmpeg_says()}")
+
+    def buffer(self) -> np.ndarray:
+        """A free frame buffer to fill."""
+        self._check()
+        return self._free.get()
+
+    def submit(self, buf: np.ndarray) -> None:
+        """Queue a filled buffer for encoding (blocks while the encoder is behind)."""
+        self._full.put(buf)
+
+    def close(self) -> None:
+        """Encode what is queued and finish the file; RenderError when ffmpeg failed."""
+        self._full.put(None)
+        self._thread.join()
+        try:
+            self._proc.stdin.close()
+        except OSError as exc:
+            self.error = self.error or exc
+        if self._proc.wait() != 0 and self.error is None:
+            self.error = RuntimeError("ffmpeg")
+        try:
+            self._check()
+        finally:
+            self._log.close()
+
+    def abort(self) -> None:
+        """Stop ffmpeg without finishing the file (the caller deletes it)."""
+        self.error = self.error or RuntimeError("aborted")
+        self._proc.kill()
+        self._full.put(None)
+        self._thread.join()
+        self._proc.wait()
+        self._log.close()
+
+
+# ----------------------------------------------------------------------------- public API
+
+
+def _in_process(gl: str) -> bool:
+    """Select the backend; False when mujoco is already imported with another one."""
+    try:
+        _gl.select_backend(gl)
+    except _gl.GLMismatchError:
+        return False
+    return True
+
+
+def _subprocess_render(run_dirs: Sequence[Path], out: Path, s: VideoSettings, gl: str, on_start) -> Path:
+    """The same video by `python -m dar_mujoco render` in a fresh process (its own MUJOCO_GL)."""
+    args = [sys.executable, "-m", "dar_mujoco", "render", *map(str, run_dirs), "--out", str(out)]
+    args += ["--fps", repr(s.fps), "--size", f"{s.size[0]}x{s.size[1]}", "--speed", repr(s.speed)]
+    args += ["--camera", s.camera, "--gl", gl, "--msaa", str(s.multisamples)]
+    args += ["--panel"] * s.panel + ["--shadows"] * s.shadows
+    env = dict(os.environ)
+    env.pop("MUJOCO_GL", None)
+    if env.get("PYOPENGL_PLATFORM", "").lower() == (_gl.imported_backend() or ""):
+        env.pop("PYOPENGL_PLATFORM")  # set by mujoco's own import here, not by the user
+    package_root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH", "")) if p)
+    done = subprocess.run(args, env=env, capture_output=True, text=True)
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    if done.returncode != 0:
+        last = lines[-1] if lines else f"exit status {done.returncode}"
+        raise RenderError(last.removeprefix("dar: error: "))
+    for line in lines:
+        said = line.startswith("dar: rendering with ") and len(line.split()) > 3
+        if said and on_start is not None:
+            on_start(line.split()[3].lower())
+        else:
+            print(line, file=sys.stderr)
+    return out
+
+
+def render_compare(
+    run_dirs: Sequence[Path | str],
+    out: Path | str | None = None,
+    *,
+    fps: float = DEFAULT_FPS,
+    size: tuple[int, int] | str = DEFAULT_SIZE,
+    speed: float = 1.0,
+    camera: str = DEFAULT_CAMERA,
+    gl: str = "auto",
+    panel: bool = False,
+    shadows: bool = DEFAULT_SHADOWS,
+    multisamples: int = DEFAULT_MULTISAMPLES,
+    stats: dict | None = None,
+    on_start: Callable[[str], None] | None = None,
+) -> Path:
+    """One video of several runs side by side (each tile `size`), on one clock; returns its path.
+
+    run_dirs: run directories, or a `dar compare` directory (its runs, in order). A run that
+    ended early holds its last frame, marked with its status. out: .mp4 or .gif (default:
+    compare.mp4 in a compare directory, video.mp4 in a run directory). stats: a dict to fill
+    with "frames", "backend", "setup_s" (loading, models, renderers) and "frames_s" (the frame
+    loop, encoding included, s). on_start: called with the backend's name ("egl", "osmesa")
+    once the runs are read and rendering starts. Raises RenderError (or RunDirError, GLError:
+    all DarError) with a one-line message.
+    """
+    s = VideoSettings(
+        fps=fps,
+        size=size,
+        speed=speed,
+        camera=camera,
+        panel=panel,
+        shadows=shadows,
+        multisamples=multisamples,
+    )
+    dirs = expand_run_dirs(run_dirs)
+    out = _check_output(Path(out) if out is not None else default_output(run_dirs))
+    if not _in_process(gl):
+        return _subprocess_render(dirs, out, s, gl, on_start)  # stats stay unfilled
+    start = time.perf_counter()
+    results = [_load_log(d) for d in dirs]
+    t0 = min(float(r.log["t"][0]) for r in results)
+    t_end = max(float(r.log["t"][-1]) for r in results)
+    times = frame_times(np.array([t0, t_end]), s.fps, s.speed)
+    replays: list[_Replay] = []
+    tmp: Path | None = None
+    writer: _Writer | None = None
+    try:
+        for r in results:
+            replays.append(_Replay(r, s, t_end))
+        # A hidden name beside the target, ending like it (ffmpeg picks the format by suffix).
+        tmp = out.with_name(f".{out.stem}.{os.getpid()}.{secrets.token_hex(4)}{out.suffix}")
+        writer = _Writer(tmp, s.tile_width * len(replays), s.size[1], s.fps)
+        tw = s.tile_width
+        if on_start is not None:
+            on_start(_gl.chosen_backend() or gl)
+        loop = time.perf_counter()
+        for t in times:
+            buf = writer.buffer()
+            for j, rep in enumerate(replays):
+                rep.render(float(t), buf[:, j * tw : (j + 1) * tw])
+            writer.submit(buf)
+        writer.close()
+        writer = None
+        done = time.perf_counter()
+        os.replace(tmp, out)
+        tmp = None
+        if stats is not None:
+            stats.update(
+                frames=len(times), backend=_gl.chosen_backend(), setup_s=loop - start, frames_s=done - loop
+            )
+    except OSError as exc:
+        raise RenderError(f"{out}: cannot write the video ({exc.strerror or exc})") from None
+    finally:
+        if writer is not None:
+            writer.abort()
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+        for rep in replays:
+            rep.close()
+    return out
+
+
+def render_run(
+    run_dir: Path | str,
+    out: Path | str | None = None,
+    *,
+    fps: float = DEFAULT_FPS,
+    size: tuple[int, int] | str = DEFAULT_SIZE,
+    speed: float = 1.0,
+    camera: str = DEFAULT_CAMERA,
+    gl: str = "auto",
+    panel: bool = False,
+    shadows: bool = DEFAULT_SHADOWS,
+    multisamples: int = DEFAULT_MULTISAMPLES,
+    stats: dict | None = None,
+    on_start: Callable[[str], None] | None = None,
+) -> Path:
+    """The video of one run directory (default RUN_DIR/video.mp4; .gif for a GIF); returns its path.
+
+    fps: frames per video second; size: (width, height) px or "WxH"; speed: run seconds per
+    video second (0.5 = slow motion); camera: a camera of the model; gl: "auto", "egl" or
+    "osmesa"; panel: the joint-error plot beside the scene; shadows, multisamples: quality
+    (defaults chosen for software rendering). Raises a DarError with a one-line message.
+    """
+    return render_compare(
+        [run_dir],
+        out,
+        fps=fps,
+        size=size,
+        speed=speed,
+        camera=camera,
+        gl=gl,
+        panel=panel,
+        shadows=shadows,
+        multisamples=multisamples,
+        stats=stats,
+        on_start=on_start,
+    )
+
+
+def render_still(
+    run_dir: Path | str,
+    t: float,
+    out: Path | str | None = None,
+    *,
+    size: tuple[int, int] | str = DEFAULT_SIZE,
+    camera: str = DEFAULT_CAMERA,
+    gl: str = "auto",
+    panel: bool = False,
+    shadows: bool = DEFAULT_SHADOWS,
+    multisamples: int = DEFAULT_MULTISAMPLES,
+) -> np.ndarray:
+    """The frame (H, W, 3) uint8 of one run at run time t (s), as a video would show it; a PNG too
+    when `out` is given. Needs mujoco importable with the chosen backend in this process."""
+    s = VideoSettings(size=size, camera=camera, panel=panel, shadows=shadows, multisamples=multisamples)
+    folder = Path(run_dir)
+    _check_dir(folder)
+    _gl.select_backend(gl)
+    result = _load_log(folder)
+    replay = _Replay(result, s, float(result.log["t"][-1]))
+    try:
+        bottom_up = np.empty((s.size[1], s.tile_width, 3), dtype=np.uint8)
+        replay.render(float(t), bottom_up)
+    finally:
+        replay.close()
+    frame = np.ascontiguousarray(bottom_up[::-1])
+    if out is not None:
+        from PIL import Image
+
+        out = Path(out)
+        tmp = out.with_name(f".{out.name}.tmp")
+        try:
+            Image.fromarray(frame).save(tmp, format="PNG", optimize=True)
+            os.replace(tmp, out)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise RenderError(f"{out}: cannot write the image ({exc.strerror or exc})") from None
+    return frame

@@ -1,0 +1,1068 @@
+"""Issue 7: never a traceback, never a lost result (docs/reliability.md lists every case).
+
+Bad input through the real `dar` (a subprocess per case: exit 2, one line on stderr, nothing
+written or changed), models and run directories through the library, diverging and
+interrupted runs, determinism of run directories, and fuzzed scenario documents.
+"""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import tomllib
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import dar_mujoco
+from dar_mujoco import DarError, ModelError
+from dar_mujoco.experiments import RunDirError, compare, load_run, run
+from dar_mujoco.model import default_model_path, load_model
+from dar_mujoco.runner import RunResult, simulate
+from dar_mujoco.scenario import (
+    SECTIONS,
+    Scenario,
+    ScenarioError,
+    from_dict,
+    load_scenario,
+    with_overrides,
+)
+
+# A coarse physics step: runs of a few tenths of a second cost well under a second.
+COARSE = ["time.timestep=1e-3", "time.control_period=1e-3", "controller.filter_tau=1e-3"]
+
+PLUGINS = {
+    # A module that fails while it is imported (two lines of message: only the first is shown).
+    "rel_broken.py": 'raise RuntimeError("boom at import\\nsecond line of the message")\n',
+    "rel_syntax.py": "def f(:\n",
+    "rel_exits.py": "import sys\n\nsys.exit(4)\n",
+    "rel_plugins.py": '''
+        import os
+        import pathlib
+
+        import numpy as np
+
+        from dar_mujoco.controllers import create
+
+
+        class NotAController:
+            pass
+
+
+        class BadInit:
+            def __init__(self):
+                raise ValueError("no gains given")
+
+
+        class Zero:
+            name = "zero"
+
+            def reset(self, **kwargs):
+                pass
+
+            def compute(self, t, q, dq, ref):
+                return np.zeros((1, 4))
+
+            def extras(self):
+                return {}
+
+
+        class NanTorque(Zero):
+            """A torque that turns to NaN after 20 ms."""
+
+            name = "nan-torque"
+
+            def compute(self, t, q, dq, ref):
+                return np.full((1, 4), np.nan if t > 0.02 else 0.0)
+
+
+        class NanState(Zero):
+            """Finite torques, but an internal state that turns to NaN after 20 ms."""
+
+            name = "nan-state"
+
+            def compute(self, t, q, dq, ref):
+                self.t = t
+                return np.zeros((1, 4))
+
+            def extras(self):
+                return {"s": np.full((1, 4), np.nan if self.t > 0.02 else 0.0)}
+
+
+        class Interrupts(Zero):
+            """Ctrl-C as it reaches 20 ms."""
+
+            name = "interrupts"
+
+            def compute(self, t, q, dq, ref):
+                if t > 0.02:
+                    raise KeyboardInterrupt
+                return np.zeros((1, 4))
+
+
+        class FailsInReset(Zero):
+            def reset(self, **kwargs):
+                raise ValueError("reset failed: no nominal model")
+
+
+        class FailsInCompute(Zero):
+            def compute(self, t, q, dq, ref):
+                raise ValueError("compute failed: singular matrix")
+
+
+        class MarkedDsc:
+            """The built-in dsc; touches $DAR_TEST_MARKER once the loop has simulated 20 ms."""
+
+            name = "dsc"
+
+            def __init__(self):
+                self._inner = create("dsc")
+                self._marked = False
+
+            def reset(self, **kwargs):
+                self._inner.reset(**kwargs)
+
+            def compute(self, t, q, dq, ref):
+                if not self._marked and t >= 0.02:
+                    pathlib.Path(os.environ["DAR_TEST_MARKER"]).touch()
+                    self._marked = True
+                return self._inner.compute(t, q, dq, ref)
+
+            def extras(self):
+                return self._inner.extras()
+    ''',
+}
+
+
+@pytest.fixture(scope="session")
+def plugin_dir(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("plugins")
+    for name, text in PLUGINS.items():
+        (folder / name).write_text(textwrap.dedent(text).lstrip())
+    return folder
+
+
+def _env(plugin_dir: Path, **extra: str) -> dict[str, str]:
+    path = os.pathsep.join(p for p in (str(plugin_dir), os.environ.get("PYTHONPATH", "")) if p)
+    return {**os.environ, "PYTHONPATH": path, **extra}
+
+
+def dar(*args, cwd, env=None, timeout=300):
+    return subprocess.run(
+        [sys.executable, "-m", "dar_mujoco", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=timeout,
+    )
+
+
+def snapshot(folder: Path) -> dict[str, tuple]:
+    """Every path under folder with its kind, bytes and mtime: to show nothing changed."""
+    out = {}
+    for p in sorted(folder.rglob("*")):
+        stat = p.lstat()
+        out[str(p.relative_to(folder))] = (
+            p.is_dir(),
+            None if p.is_dir() else p.read_bytes(),
+            stat.st_mtime_ns,
+        )
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Bad input through the real CLI: one case per class of bad input.
+
+
+def _file(name: str, text: str | bytes):
+    def make(folder: Path) -> None:
+        path = folder / name
+        path.write_bytes(text if isinstance(text, bytes) else text.encode())
+
+    return make
+
+
+def _existing_run_dir(folder: Path) -> None:
+    (folder / "o").mkdir()
+    (folder / "o" / "keep.txt").write_text("an earlier result")
+
+
+def _regular_file(folder: Path) -> None:
+    (folder / "afile").write_text("not a folder")
+
+
+def _subfolder(folder: Path) -> None:
+    (folder / "sub").mkdir()
+
+
+RUN = ["run", "paper-consistent"]
+OFF = "reference.obstacle_center=[0,3]", "reference.tip_end=[[-0.275,3],[-0.525,3]]"
+
+# id: (arguments, fragments the one-line message must hold, setup of the working directory, cwd)
+BAD_INPUTS = {
+    # Scenario documents and --set overrides
+    "unknown key (--set)": (
+        [*RUN, "--set", "robot.payload_mas=3"],
+        ["robot.payload_mas: unknown setting (did you mean 'payload_mass'?)"],
+    ),
+    "unknown key (file)": (
+        ["run", "mine.toml"],
+        ["time.timestpe: unknown setting (did you mean 'timestep'?)"],
+        _file("mine.toml", 'base = "paper-consistent"\n[time]\ntimestpe = 1e-3\n'),
+    ),
+    "unknown section": (
+        [*RUN, "--set", "robots.payload_mass=1"],
+        ["robots: unknown section (did you mean 'robot'?)"],
+    ),
+    "wrong type: number": (
+        [*RUN, "--set", "robot.payload_mass=heavy"],
+        ["robot.payload_mass: expected a number"],
+    ),
+    "wrong type: integer": ([*RUN, "--set", "time.log_every=1.5"], ["time.log_every: expected an integer"]),
+    "wrong type: flag": (
+        [*RUN, "--set", "controller.squeeze_projection=1"],
+        ["controller.squeeze_projection: expected true or false"],
+    ),
+    "wrong type: list length": (
+        [*RUN, "--set", "robot.link_mass=[1,2]"],
+        ["robot.link_mass: expected a number or a list of 4 numbers"],
+    ),
+    "wrong type: string": ([*RUN, "--set", "name=[1]"], ["name: expected a string, got [1]"]),
+    "wrong type: section": ([*RUN, "--set", "robot=3"], ["robot: expected a table of settings"]),
+    "malformed --set": ([*RUN, "--set", "payload_mass"], ["expected SECTION.KEY=VALUE"]),
+    "nan": ([*RUN, "--set", "robot.payload_mass=nan"], ["robot.payload_mass: must be finite, got nan"]),
+    "inf": ([*RUN, "--set", "controller.c1=inf"], ["controller.c1: must be finite, got inf"]),
+    "nan in a list": ([*RUN, "--set", "initial.theta=[0,1,nan,0]"], ["initial.theta: must be finite"]),
+    "-inf (file)": (
+        ["run", "mine.toml"],
+        ["disturbance.amplitude: must be finite, got -inf"],
+        _file("mine.toml", 'base = "paper-consistent"\n[disturbance]\namplitude = -inf\n'),
+    ),
+    "zero mass": ([*RUN, "--set", "robot.link_mass=0"], ["robot.link_mass: must be > 0"]),
+    "negative mass (nominal)": (
+        [*RUN, "--set", "nominal.payload_mass=-1"],
+        ["nominal.payload_mass: must be > 0"],
+    ),
+    "zero length": ([*RUN, "--set", "robot.link_length=[1.2,0,1.2,1.2]"], ["robot.link_length: must be > 0"]),
+    "negative length": ([*RUN, "--set", "robot.payload_length=-0.1"], ["robot.payload_length: must be > 0"]),
+    "zero inertia": ([*RUN, "--set", "robot.link_inertia=0"], ["robot.link_inertia: must be > 0"]),
+    "negative inertia": ([*RUN, "--set", "robot.payload_inertia=-1"], ["robot.payload_inertia: must be > 0"]),
+    "zero timestep": ([*RUN, "--set", "time.timestep=0"], ["time.timestep: must be > 0"]),
+    "negative timestep": ([*RUN, "--set", "time.timestep=-1e-4"], ["time.timestep: must be > 0"]),
+    "control period < timestep": (
+        [*RUN, "--set", "time.control_period=5e-5"],
+        ["time.control_period: must be >= time.timestep = 0.0001"],
+    ),
+    "control period not a multiple": (
+        [*RUN, "--set", "time.control_period=1.5e-4"],
+        ["time.control_period: must be a whole multiple of time.timestep"],
+    ),
+    "absurd duration": (
+        [*RUN, "--set", "time.duration=1e300"],
+        ["time.duration: must be at most 1e+09 control"],
+    ),
+    "payload longer than the arms": (
+        [*RUN, "--set", "robot.payload_length=20"],
+        ["robot.payload_length: 20.0 m is longer than the two arms can hold"],
+    ),
+    "unreachable reference (start)": (
+        [*RUN, "--set", "reference.tip_start=[[3,3],[-0.76,0.6]]"],
+        ["reference: at t = 0 s", "tip point (3, 3) is out of reach"],
+    ),
+    "unreachable reference (carry)": (
+        [*RUN, "--set", OFF[0], "--set", OFF[1]],
+        ["reference: at t = 0.357 s", "tip point (0.0143586, 2.32902) is out of reach"],
+    ),
+    "singular reference": (
+        [*RUN, "--set", "reference.tip_start=[[0.6,2.4],[-0.76,0.6]]"],
+        ["reference: at t = 0 s", "tip point (0.6, 2.4) is singular"],
+    ),
+    "reference that jumps at the grasp": (
+        [*RUN, "--set", "reference.carry_radius=0.5"],
+        ["tip_end: the reach ends with the payload centre at (-0.4, 1.4)", "the carry starts at (-0.5, 1.4)"],
+    ),
+    "malformed TOML": (
+        ["run", "bad.toml"],
+        ["bad.toml: malformed TOML: Invalid value (at line 3, column 16)"],
+        _file("bad.toml", 'name = "x"\n[robot]\npayload_mass = = 3\n'),
+    ),
+    "TOML nested too deeply": (
+        ["run", "deep.toml"],
+        ["deep.toml: malformed TOML: arrays or tables nested too deeply"],
+        _file("deep.toml", "x = " + "[" * 3000 + "]" * 3000 + "\n"),
+    ),
+    "--set nested too deeply": (
+        [*RUN, "--set", "robot.link_mass=" + "[" * 3000 + "]" * 3000],
+        ["--set robot.link_mass: value nested too deeply"],
+    ),
+    "scenario not UTF-8": (
+        ["run", "binary.toml"],
+        ["binary.toml: cannot read scenario (not UTF-8 text: byte 0 is 0xff)"],
+        _file("binary.toml", b"\xff\xfe[robot]\n"),
+    ),
+    "scenario is a folder": (
+        ["run", "folder.toml"],
+        ["folder.toml: cannot read scenario (Is a directory)"],
+        lambda folder: (folder / "folder.toml").mkdir(),
+    ),
+    "scenario file missing": (
+        ["run", "gone.toml"],
+        ["gone.toml: cannot read scenario (No such file or directory)"],
+    ),
+    "unknown base preset": (
+        ["run", "mine.toml"],
+        ["mine.toml: base: unknown preset 'papr' (", "paper-consistent"],
+        _file("mine.toml", 'base = "papr"\n'),
+    ),
+    # Commands
+    "unknown controller": (
+        ["compare", "paper-consistent", "--controllers", "dsc,nope"],
+        ["unknown controller 'nope'; available: ", "computed-torque", "dsc", "pd", "rbfn-dsc"],
+    ),
+    "unknown plant": (
+        ["compare", "paper-consistent", "--plant", "nope"],
+        ["unknown plant 'nope'; available: analytic, mujoco, paper"],
+    ),
+    "plugin module missing": (
+        [*RUN, "--controller", "nonexistent_mod:Cls"],
+        ["cannot import 'nonexistent_mod': ModuleNotFoundError: No module named 'nonexistent_mod'"],
+    ),
+    "plugin raises on import": (
+        [*RUN, "--controller", "rel_broken:C"],
+        ["controller 'rel_broken:C': cannot import 'rel_broken': RuntimeError: boom at import"],
+    ),
+    "plugin with a syntax error": (
+        [*RUN, "--controller", "rel_syntax:C"],
+        ["controller 'rel_syntax:C': cannot import 'rel_syntax': SyntaxError"],
+    ),
+    "plugin calls sys.exit": (
+        [*RUN, "--controller", "rel_exits:C"],
+        ["controller 'rel_exits:C': cannot import 'rel_exits': SystemExit: 4"],
+    ),
+    "plugin class missing": (
+        [*RUN, "--controller", "rel_plugins:Nope"],
+        ["controller 'rel_plugins:Nope': 'rel_plugins' has no attribute 'Nope'"],
+    ),
+    "plugin that is not a controller": (
+        [*RUN, "--controller", "rel_plugins:NotAController"],
+        ["NotAController is not a controller (it lacks reset, compute, extras)"],
+    ),
+    "plugin that cannot be built": (
+        [*RUN, "--controller", "rel_plugins:BadInit"],
+        ["controller 'rel_plugins:BadInit': cannot instantiate it: ValueError: no gains given"],
+    ),
+    "existing --out without --force": (
+        ["compare", "paper-consistent", "--out", "o"],
+        ["o: already exists (use --force to replace it)"],
+        _existing_run_dir,
+    ),
+    "--force on a regular file": (
+        [*RUN, "--out", "afile", "--force"],
+        ["afile: already exists and is not a directory (--force replaces directories only)"],
+        _regular_file,
+    ),
+    "--out under a regular file": (
+        [*RUN, "--out", "afile/run"],
+        ["afile/run: cannot write here (", "afile is not a directory)"],
+        _regular_file,
+    ),
+    "--out is the working directory": (
+        [*RUN, "--out", "..", "--force"],
+        ["..: is the current directory or holds it"],
+        _subfolder,
+        "sub",
+    ),
+    "--param nested too deeply": (
+        ["check-model", "--param", "payload_mass=" + "[" * 3000 + "]" * 3000],
+        ["--param payload_mass: cannot read value (nested too deeply)"],
+    ),
+}
+if sys.platform.startswith("linux"):
+    BAD_INPUTS["--out where nothing can be written"] = (
+        [*RUN, "--out", "/proc/dar-reliability-test"],
+        ["/proc/dar-reliability-test: cannot write here ("],
+    )
+
+
+@pytest.fixture(scope="module")
+def bad_input_results(tmp_path_factory, plugin_dir):
+    """Every case of BAD_INPUTS run once, a few at a time, in a folder of its own."""
+
+    def one(item):
+        key, (args, _fragments, *rest) = item
+        setup = rest[0] if rest else None
+        folder = tmp_path_factory.mktemp("bad")
+        if setup is not None:
+            setup(folder)
+        cwd = folder / rest[1] if len(rest) > 1 else folder
+        if args[0] in ("run", "compare"):  # short, should a case get as far as simulating (first: the
+            # case's own --set comes later and wins)
+            args = [
+                args[0],
+                "--set",
+                "time.duration=0.05",
+                *args[1:],
+                *([] if "--out" in args else ["--out", "o"]),
+            ]
+        before = snapshot(folder)
+        out = dar(*args, cwd=cwd, env=_env(plugin_dir))
+        return key, (out, before, snapshot(folder))
+
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        return dict(pool.map(one, BAD_INPUTS.items()))
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUTS))
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, bad_input_results):
+    _args, fragments, *_ = BAD_INPUTS[case]
+    out, before, after = bad_input_results[case]
+    assert out.returncode == 2, out.stderr
+    assert out.stdout == ""
+    assert out.stderr.startswith("dar: error: ") and out.stderr.count("\n") == 1, out.stderr
+    assert "Traceback" not in out.stderr
+    for fragment in fragments:
+        assert fragment in out.stderr, out.stderr
+    assert after == before  # nothing written, nothing changed, no temporary folder left
+
+
+def test_plugin_errors_are_shortened_to_their_first_line(bad_input_results):
+    out, _, _ = bad_input_results["plugin raises on import"]
+    assert "second line" not in out.stderr
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="needs a user that permissions apply to")
+def test_out_in_a_read_only_folder(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        out = dar(*RUN, "--out", "locked/run", "--set", "time.duration=0.05", cwd=tmp_path)
+    finally:
+        locked.chmod(0o700)
+    assert out.returncode == 2 and "locked/run: cannot write here (" in out.stderr
+    assert list(locked.iterdir()) == []
+
+
+def test_debug_shows_the_traceback_of_a_bad_scenario(tmp_path):
+    out = dar("--debug", *RUN, "--out", "o", "--set", "robot.payload_mass=nan", cwd=tmp_path)
+    assert out.returncode != 0 and "Traceback" in out.stderr and "ScenarioError" in out.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def _commands() -> list[str]:
+    from dar_mujoco.cli import build_parser
+
+    (sub,) = [a for a in build_parser()._actions if a.dest == "command"]
+    return sorted(sub.choices)
+
+
+@pytest.mark.parametrize("command", _commands())
+def test_every_command_refuses_an_unknown_option_in_one_line(command, tmp_path):
+    """Whatever commands exist (later ones included), a usage error is one line and exit 2."""
+    out = dar(command, "--no-such-option", cwd=tmp_path)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1 and "Traceback" not in out.stderr
+    assert re.match(rf"dar( {command})?: error: ", out.stderr), out.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------------------------------
+# Models (there is no command that takes a model path: the library's door).
+
+
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        (b"", "cannot parse model .*empty file"),
+        (b"\xff\xfe\x00 not xml", "cannot parse model .*XML parse error"),
+        (b'<mujoco><include file="nowhere.xml"/></mujoco>', "cannot parse model .*nowhere.xml"),
+        (
+            b"<mujoco><worldbody><joint bogus='1'/></worldbody></mujoco>",
+            "cannot parse model .*Schema violation",
+        ),
+    ],
+)
+def test_bad_model_files_give_one_line_model_errors(tmp_path, text, fragment):
+    path = tmp_path / "model.xml"
+    path.write_bytes(text)
+    with pytest.raises(ModelError, match=fragment) as err:
+        load_model(path=path)
+    assert "\n" not in str(err.value) and isinstance(err.value, DarError) and err.value.exit_code == 2
+
+
+def test_a_model_that_does_not_compile_passes_mujocos_message_on(tmp_path):
+    text = (
+        default_model_path().read_text().replace("<worldbody>", '<worldbody><geom type="box" size="0.1"/>', 1)
+    )
+    path = tmp_path / "model.xml"
+    path.write_text(text)
+    with pytest.raises(ModelError, match=r"cannot compile model: Error: size 1 must be positive .*line \d+"):
+        load_model(path=path)
+
+
+def test_a_folder_is_not_a_model(tmp_path):
+    with pytest.raises(ModelError, match="model file not found"):
+        load_model(path=tmp_path)
+
+
+# ------------------------------------------------------------------------------------------
+# Run directories that are corrupt or incomplete: RunResult.load says so in one line.
+
+
+@pytest.fixture(scope="module")
+def good_run(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("good") / "run"
+    scenario = with_overrides(load_scenario("paper-consistent"), [*COARSE, "time.duration=0.05"])
+    run(scenario, "pd", "mujoco", folder, figures=False)
+    return folder
+
+
+def _rewrite_log(change):
+    def mutate(folder: Path) -> None:
+        with np.load(folder / "log.npz") as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        change(arrays)
+        np.savez(folder / "log.npz", **arrays)
+
+    return mutate
+
+
+def _cut_scenario(folder: Path) -> None:
+    text = (folder / "scenario.toml").read_text()
+    (folder / "scenario.toml").write_text(text[: text.index("[controller]")])
+
+
+def _truncate_log(folder: Path) -> None:
+    data = (folder / "log.npz").read_bytes()
+    (folder / "log.npz").write_bytes(data[: len(data) // 2])
+
+
+def _flip_a_byte(folder: Path) -> None:
+    data = bytearray((folder / "log.npz").read_bytes())
+    data[100] ^= 0xFF
+    (folder / "log.npz").write_bytes(bytes(data))
+
+
+def _junk_member(folder: Path) -> None:
+    import zipfile
+
+    with zipfile.ZipFile(folder / "log.npz", "w") as z:
+        z.writestr("t.npy", b"not an array")
+
+
+CORRUPTIONS = {
+    "metrics.json missing": (
+        lambda f: (f / "metrics.json").unlink(),
+        "incomplete run directory .*metrics.json",
+    ),
+    "scenario.toml missing": (
+        lambda f: (f / "scenario.toml").unlink(),
+        "incomplete run directory .*scenario",
+    ),
+    "log.npz is a folder": (lambda f: ((f / "log.npz").unlink(), (f / "log.npz").mkdir()), "missing log.npz"),
+    "metrics.json cut short": (lambda f: (f / "metrics.json").write_text('{"status": "ok", '), "corrupt run"),
+    "metrics.json not UTF-8": (lambda f: (f / "metrics.json").write_bytes(b"\xff\xfe"), "corrupt .*utf-8"),
+    "metrics.json a list": (lambda f: (f / "metrics.json").write_text("[]"), "not a JSON object"),
+    "metrics.json without a status": (lambda f: (f / "metrics.json").write_text("{}"), "status None is not"),
+    "scenario.toml empty": (lambda f: (f / "scenario.toml").write_text(""), "scenario.toml lacks name"),
+    "scenario.toml cut short": (_cut_scenario, "scenario.toml lacks controller"),
+    "scenario.toml malformed": (lambda f: (f / "scenario.toml").write_text("x = = 1"), "Invalid value"),
+    "scenario.toml out of range": (
+        lambda f: (f / "scenario.toml").write_text("[robot]\npayload_mass = -1\n"),
+        "robot.payload_mass: must be > 0",
+    ),
+    "scenario.toml nested too deeply": (
+        lambda f: (f / "scenario.toml").write_text("x = " + "[" * 3000 + "]" * 3000),
+        "corrupt run directory",
+    ),
+    "log.npz cut short": (_truncate_log, "File is not a zip file"),
+    "log.npz empty": (lambda f: (f / "log.npz").write_bytes(b""), "corrupt run directory"),
+    "log.npz a flipped byte": (_flip_a_byte, "corrupt run directory"),
+    "log.npz holds no arrays": (_junk_member, "log.npz lacks"),
+    "log.npz without q": (_rewrite_log(lambda a: a.pop("q")), "log.npz lacks q"),
+    "log.npz ragged": (_rewrite_log(lambda a: a.update(q=a["q"][:-1])), "q has .* rows but t has"),
+    "log.npz with pickled objects": (
+        _rewrite_log(lambda a: a.update(q=np.array([{"a": 1}], dtype=object))),
+        "allow_pickle=False",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(CORRUPTIONS))
+def test_corrupt_run_directories_give_one_line_run_dir_errors(case, good_run, tmp_path):
+    import shutil
+
+    mutate, fragment = CORRUPTIONS[case]
+    folder = tmp_path / "run"
+    shutil.copytree(good_run, folder)
+    mutate(folder)
+    with pytest.raises(RunDirError, match=fragment) as err:
+        RunResult.load(folder)
+    assert "\n" not in str(err.value)
+
+
+def _incomplete(folder: Path) -> None:
+    (folder / "inc").mkdir()
+    (folder / "inc" / "scenario.toml").write_text('name = "x"\n')
+
+
+RENDER_CASES = {
+    "missing": ("nowhere", "nowhere: not a run directory (it does not exist)"),
+    "incomplete": ("inc", "inc: incomplete run directory (missing log.npz, metrics.json)"),
+    "corrupt": ("run", "run: corrupt run directory (log.npz: File is not a zip file)"),
+}
+
+
+@pytest.fixture(scope="module")
+def render_results(tmp_path_factory, good_run):
+    import shutil
+
+    def one(case):
+        folder = tmp_path_factory.mktemp("render")
+        _incomplete(folder)
+        shutil.copytree(good_run, folder / "run")
+        _truncate_log(folder / "run")
+        before = snapshot(folder)
+        out = dar("render", RENDER_CASES[case][0], cwd=folder)
+        return case, (out, before, snapshot(folder))
+
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        return dict(pool.map(one, RENDER_CASES))
+
+
+def _render_result(case, render_results):
+    out, before, after = render_results[case]
+    if RENDER_CASES[case][1] not in out.stderr and "rendering with" not in out.stderr:
+        pytest.skip(f"no OpenGL backend here: {out.stderr.strip()}")
+    return out, before, after
+
+
+@pytest.mark.parametrize("case", list(RENDER_CASES))
+def test_dar_render_refuses_bad_run_directories(case, render_results):
+    out, before, after = _render_result(case, render_results)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert out.stderr.strip().splitlines()[-1] == f"dar: error: {RENDER_CASES[case][1]}"
+    assert after == before
+
+
+@pytest.mark.parametrize("case", ["incomplete", "corrupt"])
+def test_dar_render_refuses_bad_run_directories_in_one_line(case, render_results):
+    out, _, _ = _render_result(case, render_results)
+    assert out.stderr.count("\n") == 1, out.stderr
+
+
+def test_a_regular_file_is_not_a_run_directory(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(RunDirError, match="not a run directory .it is not a directory"):
+        load_run(tmp_path / "afile")
+
+
+def test_the_good_run_loads(good_run):
+    loaded = RunResult.load(good_run)
+    assert loaded.status == "ok" and loaded.controller == "pd" and len(loaded.log["t"]) > 0
+
+
+# ------------------------------------------------------------------------------------------
+# Simulations that go wrong: exit 3, metrics.json says diverged with the time and the reason.
+
+BLOW_UP = [
+    *COARSE,
+    "time.duration=0.3",
+    "disturbance.kind=step",
+    "disturbance.amplitude=1e30",
+    "disturbance.start=0",
+    "disturbance.end=1",
+]
+
+
+def _diverged(cwd: Path, name: str, *args: str, env=None):
+    out = dar(*args, "--out", name, *[a for s in BLOW_UP for a in ("--set", s)], cwd=cwd, env=env)
+    return out, cwd / name
+
+
+@pytest.fixture(scope="module")
+def mujoco_blow_up(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("diverge")
+    return _diverged(cwd, "d", *RUN, "--controller", "pd")
+
+
+def _check_diverged(out, folder: Path, reason: str) -> RunResult:
+    assert out.returncode == 3, out.stderr
+    assert "Traceback" not in out.stderr
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["status"] == "diverged" and reason in metrics["reason"], metrics["reason"]
+    assert 0 <= metrics["simulated_time_s"] < 0.3
+    loaded = RunResult.load(folder)
+    assert loaded.status == "diverged" and loaded.reason == metrics["reason"]
+    t = loaded.log["t"]
+    assert len(t) >= 1 and t[-1] <= metrics["simulated_time_s"] + 1e-12  # rows up to the bad step
+    assert sorted(p.name for p in folder.parent.iterdir() if p.name.startswith(".")) == []
+    assert "diverged" in out.stdout  # the summary's row and its note
+    return loaded
+
+
+def test_a_mujoco_warning_ends_the_run_as_diverged(mujoco_blow_up):
+    out, folder = mujoco_blow_up
+    _check_diverged(out, folder, "MuJoCo warning BADQACC at t = ")
+
+
+def test_a_diverged_run_writes_nothing_but_its_run_directory(mujoco_blow_up):
+    out, folder = mujoco_blow_up
+    assert sorted(p.name for p in folder.parent.iterdir()) == ["d"]
+
+
+def test_a_mujoco_warning_stops_the_run_at_that_step(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
+    scenario = with_overrides(
+        load_scenario("paper-consistent"),
+        [*COARSE, "time.duration=0.3", "time.log_every=1", "disturbance.kind=step"]
+        + ["disturbance.amplitude=1e11", "disturbance.start=0.1", "disturbance.end=1"],
+    )
+    result = simulate(scenario, "pd", "mujoco")
+    assert result.status == "diverged" and result.reason.startswith("MuJoCo warning")
+    assert result.metrics["simulated_time_s"] <= 0.1 + 1e-9, result.reason
+    assert result.log["t"][-1] <= 0.1 + 1e-9
+
+
+@pytest.mark.parametrize("plant", ["analytic", "paper"])
+def test_the_other_plants_diverge_too(plant, tmp_path):
+    out, folder = _diverged(tmp_path, "d", *RUN, "--controller", "pd", "--plant", plant)
+    _check_diverged(out, folder, "not finite")
+
+
+@pytest.mark.parametrize("plant", ["analytic", "paper"])
+def test_every_divergence_reason_names_its_time(plant):
+    scenario = with_overrides(load_scenario("paper-consistent"), BLOW_UP)
+    result = simulate(scenario, "pd", plant)
+    assert result.status == "diverged" and "t = " in result.reason, result.reason
+
+
+def test_a_non_finite_controller_state_is_divergence(tmp_path, plugin_dir):
+    sets = [a for s in [*COARSE, "time.duration=0.1"] for a in ("--set", s)]
+    out = dar(
+        *RUN, "--controller", "rel_plugins:NanState", "--out", "d", *sets, cwd=tmp_path, env=_env(plugin_dir)
+    )
+    _check_diverged(out, tmp_path / "d", "non-finite controller state, at t = 0.021 s")
+
+
+def test_a_comparison_goes_on_after_a_diverged_run(tmp_path, plugin_dir):
+    out = dar(
+        "compare",
+        "paper-consistent",
+        "--controllers",
+        "rel_plugins:NanTorque,pd",
+        "--out",
+        "c",
+        *[a for s in [*COARSE, "time.duration=0.1"] for a in ("--set", s)],
+        cwd=tmp_path,
+        env=_env(plugin_dir),
+    )
+    assert out.returncode == 3, out.stderr
+    folder = tmp_path / "c"
+    assert RunResult.load(folder / "rel_plugins_NanTorque").status == "diverged"
+    assert RunResult.load(folder / "pd").status == "ok"
+    rows = (folder / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 3 and ",diverged," in rows[1] and ",ok," in rows[2]
+    summary = (folder / "summary.md").read_text()
+    assert "NanTorque: diverged: non-finite or misshapen torque" in summary and "at t = 0.021 s" in summary
+
+
+@pytest.mark.parametrize(
+    "cls, message", [("FailsInReset", "reset failed"), ("FailsInCompute", "compute failed")]
+)
+def test_a_plugin_that_fails_while_running_is_one_line(cls, message, tmp_path, plugin_dir):
+    out = dar(
+        *RUN,
+        "--controller",
+        f"rel_plugins:{cls}",
+        "--out",
+        "o",
+        "--set",
+        "time.duration=0.05",
+        cwd=tmp_path,
+        env=_env(plugin_dir),
+    )
+    assert out.returncode in (2, 3) and "Traceback" not in out.stderr, out.stderr
+    assert message in out.stderr.strip().splitlines()[-1]
+
+
+# ------------------------------------------------------------------------------------------
+# Interruption: what was simulated is kept, and nothing on disk is left half-written.
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_keeps_what_was_simulated(sig, tmp_path, plugin_dir):
+    runs, marker = tmp_path / "runs", tmp_path / "simulating"
+    runs.mkdir()
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "dar_mujoco",
+            *RUN,
+            "--controller",
+            "rel_plugins:MarkedDsc",
+            "--out",
+            "r",
+            "--set",
+            "time.duration=30",
+        ],
+        cwd=runs,
+        env=_env(plugin_dir, DAR_TEST_MARKER=str(marker)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not marker.exists():  # the loop has simulated 20 ms
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the run never started simulating"
+            time.sleep(0.05)
+        time.sleep(0.2)
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    loaded = RunResult.load(runs / "r")
+    assert loaded.status == "interrupted" and loaded.reason.startswith("interrupted at t = ")
+    rows = len(loaded.log["t"])
+    assert 2 < rows < 30 / 1e-4 / 10  # some rows, far fewer than the whole run's
+    assert {len(v) for v in loaded.log.values()} == {rows}
+    assert json.loads((runs / "r" / "metrics.json").read_text())["status"] == "interrupted"
+    assert sorted(p.name for p in runs.iterdir()) == ["r"]  # no temporary folder beside it
+
+
+def test_ctrl_c_stops_a_comparison_and_keeps_the_runs_so_far(tmp_path, plugin_dir, monkeypatch):
+    monkeypatch.syspath_prepend(str(plugin_dir))
+    scenario = with_overrides(load_scenario("paper-consistent"), [*COARSE, "time.duration=0.1"])
+    results = compare(scenario, ["rel_plugins:Interrupts", "pd"], "mujoco", tmp_path / "c", figures=False)
+    assert [r.status for r in results] == ["interrupted"]  # pd did not start after Ctrl-C
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == [
+        "metrics.csv",
+        "rel_plugins_Interrupts",
+        "summary.md",
+    ]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c"]
+
+
+def test_ctrl_c_while_replacing_a_run_directory_keeps_the_old_one(tmp_path, monkeypatch):
+    import dar_mujoco.experiments as experiments
+
+    scenario = with_overrides(load_scenario("paper-consistent"), [*COARSE, "time.duration=0.02"])
+    run(scenario, "pd", "mujoco", tmp_path / "r", figures=False)
+    before = snapshot(tmp_path / "r")
+    real_replace, calls = os.replace, []
+
+    def replace(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:  # between moving the old one aside and moving the new one in
+            raise KeyboardInterrupt
+        real_replace(src, dst)
+
+    monkeypatch.setattr(experiments.os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        run(scenario, "pd", "mujoco", tmp_path / "r", force=True, figures=False)
+    monkeypatch.undo()
+    assert snapshot(tmp_path / "r") == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
+
+
+class _LateValue:
+    """An extras value that is finite when checked, and interrupts when it is written to the log
+    (its second conversion to an array: the runner checks extras before it logs them)."""
+
+    def __init__(self):
+        self.conversions = 0
+
+    def __array__(self, dtype=None, copy=None):
+        self.conversions += 1
+        if self.conversions > 1:
+            raise KeyboardInterrupt
+        return np.zeros((1, 4))
+
+
+class _InterruptsWhileLogging:
+    name = "interrupts-while-logging"
+
+    def reset(self, **kwargs):
+        self.t = 0.0
+
+    def compute(self, t, q, dq, ref):
+        self.t = t
+        return np.zeros((1, 4))
+
+    def extras(self):
+        if self.t > 0.02:
+            self.late = getattr(self, "late", None) or _LateValue()
+            return {"x": self.late}
+        return {"x": np.zeros((1, 4))}
+
+
+def test_an_interrupt_inside_a_log_row_leaves_whole_rows():
+    """The extras come last in a row: the other columns of that row are written when it lands."""
+    scenario = with_overrides(
+        load_scenario("paper-consistent"), [*COARSE, "time.duration=0.1", "time.log_every=1"]
+    )
+    result = simulate(scenario, _InterruptsWhileLogging(), "mujoco")
+    assert result.status == "interrupted" and result.reason == "interrupted at t = 0.021 s"
+    assert {len(v) for v in result.log.values()} == {21}, {k: len(v) for k, v in result.log.items()}
+
+
+# ------------------------------------------------------------------------------------------
+# Determinism: the same scenario and seed give the same bits, by any path.
+
+NOISY = [
+    *COARSE,
+    "time.duration=0.3",
+    "disturbance.start=0.05",
+    "disturbance.end=0.25",
+    "seed=3",
+]
+
+
+@pytest.fixture(scope="module")
+def noisy_runs(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("determinism")
+    sets = [a for s in NOISY for a in ("--set", s)]
+    commands = [
+        ["run", "uncertain", "--controller", "dsc", "--out", "a", *sets],
+        ["run", "uncertain", "--controller", "dsc", "--out", "b", *sets],
+        ["compare", "uncertain", "--controllers", "dsc", "--out", "c", *sets],
+    ]
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        outs = list(pool.map(lambda args: dar(*args, cwd=cwd), commands))
+    for out in outs:
+        assert out.returncode == 0, out.stderr
+    return cwd
+
+
+def _npz(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path) as npz:
+        return {k: npz[k] for k in npz.files}
+
+
+def _metrics(path: Path) -> dict:
+    metrics = json.loads(path.read_text())
+    return {k: v for k, v in metrics.items() if k not in ("wall_time_s", "real_time_factor")}
+
+
+@pytest.mark.parametrize("other", ["b", "c/dsc"], ids=["run again", "compare"])
+def test_same_scenario_and_seed_give_bit_identical_run_directories(other, noisy_runs):
+    a, b = _npz(noisy_runs / "a" / "log.npz"), _npz(noisy_runs / other / "log.npz")
+    assert a.keys() == b.keys()
+    for key in a:
+        assert a[key].dtype == b[key].dtype and a[key].tobytes() == b[key].tobytes(), key
+    assert _metrics(noisy_runs / "a" / "metrics.json") == _metrics(noisy_runs / other / "metrics.json")
+    assert (noisy_runs / "a" / "scenario.toml").read_text() == (
+        noisy_runs / other / "scenario.toml"
+    ).read_text()
+
+
+def test_the_noise_and_disturbance_were_on(noisy_runs):
+    log = _npz(noisy_runs / "a" / "log.npz")
+    assert np.abs(log["disturbance"]).max() > 1.0  # the sine of the uncertain preset, moved early
+    assert np.abs(log["u_applied"] - log["u_cmd"]).max() > 0  # dead zone and saturation
+
+
+def test_a_run_directory_records_the_versions_and_the_resolved_scenario(noisy_runs):
+    folder = noisy_runs / "a"
+    expected = {"dar_mujoco": dar_mujoco.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__}
+    text = (folder / "scenario.toml").read_text()
+    for name, version in expected.items():
+        assert f"# {name} {version}\n" in text
+    assert expected.items() <= json.loads((folder / "metrics.json").read_text())["versions"].items()
+    resolved = from_dict(tomllib.loads(text))
+    assert resolved == with_overrides(load_scenario("uncertain"), NOISY)
+    assert set(tomllib.loads(text)) >= {"name", "seed", *SECTIONS}  # every default written out
+
+
+def test_run_directories_are_as_readable_as_any_new_folder(noisy_runs):
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (noisy_runs / "a").stat().st_mode & 0o777 == 0o777 & ~umask
+
+
+# ------------------------------------------------------------------------------------------
+# Fuzzing: whatever the document or the --set string, a Scenario or a ScenarioError.
+# (tests/test_scenario.py fuzzes random section/key dictionaries and random --set text; these
+# aim at the real field names and at whole TOML files.)
+
+_FIELDS = sorted(
+    {(section, f) for section, cls in SECTIONS.items() for f in cls.__dataclass_fields__}
+    | {("", "name"), ("", "seed"), ("", "description")}
+)
+_RAW = st.one_of(
+    st.integers(-(2**70), 2**70).map(str),
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.sampled_from(
+        ["nan", "-inf", "inf", "true", "[]", "[1,2,3,4]", "[[0,0],[0,0]]", '"x"', "{a=1}", "1e309"]
+    ),
+    st.lists(st.floats(-10, 10), max_size=5).map(str),
+    st.text(max_size=8),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(_FIELDS), _RAW), min_size=1, max_size=3))
+def test_fuzzed_set_assignments_on_real_fields(assignments):
+    texts = [f"{section}.{key}={raw}" if section else f"{key}={raw}" for (section, key), raw in assignments]
+    try:
+        assert isinstance(with_overrides(load_scenario("paper"), texts), Scenario)
+    except ScenarioError as exc:
+        assert "\n" not in str(exc)
+
+
+@pytest.fixture(scope="module")
+def fuzz_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("fuzz")
+
+
+_TOML_PIECES = st.sampled_from(
+    [
+        "[robot]",
+        "[time]",
+        "[controller]",
+        "[[robot]]",
+        "payload_mass = 3",
+        "timestep = 0",
+        "x = = 1",
+        'base = "paper"',
+        'base = "uncertain"',
+        "link_mass = [1, 2]",
+        "seed = -1",
+        "kind = 'gust'",
+        "duration = 1e308",
+        '"',
+        "[",
+        "a.b.c = 1",
+        "theta = 'reference'",
+        "lam = nan",
+    ]
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.one_of(st.lists(_TOML_PIECES, max_size=6).map("\n".join), st.text(max_size=60), st.binary(max_size=40))
+)
+def test_fuzzed_scenario_files(fuzz_dir, text):
+    path = fuzz_dir / "fuzz.toml"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode("utf-8", "surrogatepass"))
+    try:
+        assert isinstance(load_scenario(path), Scenario)
+    except ScenarioError as exc:
+        assert "\n" not in str(exc)

@@ -1,0 +1,373 @@
+"""Off-screen video (dar_mujoco.render, dar_mujoco.gl, `dar render`), on EGL and on OSMesa.
+
+MUJOCO_GL is read once per process, at mujoco's import, and this process imported mujoco in
+conftest: every rendering check runs in a fresh subprocess. Pixel checks look at colours in
+regions found by projecting the logged state through the camera (pose and fovy from the
+model), never at hashes: Mesa builds differ by a pixel.
+"""
+
+import colorsys
+import json
+import math
+import subprocess
+import sys
+
+import imageio.v3 as iio
+import imageio_ffmpeg
+import numpy as np
+import pytest
+
+from dar_mujoco import gl
+from dar_mujoco.errors import DarError
+from dar_mujoco.experiments import write_run
+from dar_mujoco.render import RenderError, VideoSettings, frame_times, nearest_samples, parse_size
+from dar_mujoco.runner import simulate
+from dar_mujoco.scenario import load_scenario, with_overrides
+
+BACKENDS = ("egl", "osmesa")
+DURATION = 2.5  # s: the reach, the grasp at 2 s and the start of the carry
+STILL = (480, 360)  # px
+VIDEO = dict(size=(320, 240), fps=20.0, speed=2.0)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A short run of paper-consistent (coarse step: only the log matters here)."""
+    scenario = with_overrides(
+        load_scenario("paper-consistent"),
+        [f"time.duration={DURATION}", "time.timestep=5e-4", "time.control_period=5e-4", "time.log_every=2"],
+    )
+    result = simulate(scenario, "dsc", "mujoco")
+    assert result.status == "ok", result.reason
+    folder = tmp_path_factory.mktemp("render") / "run"
+    write_run(result, folder, figures=False)
+    return folder
+
+
+# Runs in a subprocess: selects the backend before mujoco is imported, renders, and reports
+# what the checks need as JSON (pixels at projected points, frame shapes, files).
+PROBE = r"""
+import json, math, sys
+from pathlib import Path
+from dar_mujoco import gl
+
+backend = gl.select_backend(sys.argv[1])
+import mujoco
+import numpy as np
+from dar_mujoco.experiments import load_run
+from dar_mujoco.model import Indices, load_model
+from dar_mujoco.render import render_compare, render_run, render_still
+
+run_dir, out = Path(sys.argv[2]), Path(sys.argv[3])
+W, H = json.loads(sys.argv[4])
+video = json.loads(sys.argv[5])
+result = load_run(run_dir)
+model = load_model(result.scenario.robot, result.scenario.task)
+data = mujoco.MjData(model)
+ix = Indices(model)
+cam = model.camera("overview").id
+
+
+def pixel(world):
+    # World point -> (row, column) of the picture: the camera looks along its -z axis, with
+    # fovy the vertical field of view and square pixels.
+    rot = data.cam_xmat[cam].reshape(3, 3)
+    x, y, z = (np.asarray(world, dtype=float) - data.cam_xpos[cam]) @ rot
+    f = (H / 2) / math.tan(math.radians(model.cam_fovy[cam]) / 2)
+    return int(math.floor(H / 2 - f * y / -z)), int(math.floor(W / 2 + f * x / -z))
+
+
+def rgba(geom):
+    mat = model.geom_matid[model.geom(geom).id]
+    return (model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[model.geom(geom).id]).tolist()
+
+
+report = {"backend": backend, "imported": gl.imported_backend(), "stills": {}}
+report["rgba"] = {g: rgba(g) for g in ("payload", "arm1_link1", "arm2_link1", "obstacle")}
+for t in (0.5, 2.4):
+    frame = render_still(run_dir, t, size=(W, H), gl=backend)
+    k = int(np.argmin(np.abs(result.log["t"] - t)))
+    data.qpos[ix.arm_qpos] = result.log["q"][k]
+    data.qpos[ix.payload_qpos] = result.log["payload"][k]
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_camlight(model, data)
+    xp = lambda name: data.xpos[model.body(name).id]
+    tip = lambda i: data.site_xpos[ix.tip_sites[i]]
+    top = np.array([0.0, 0.0, 0.02])
+    points = {
+        "payload": xp("payload") + top,
+        "arm1_link1": (xp("arm1_link1") + xp("arm1_link2")) / 2 + top,
+        "arm1_link2": (xp("arm1_link2") * 0.6 + tip(0) * 0.4) + top,
+        "arm2_link1": (xp("arm2_link1") + xp("arm2_link2")) / 2 + top,
+        "arm2_link2": (xp("arm2_link2") * 0.6 + tip(1) * 0.4) + top,
+        "tip1": tip(0) + [0, 0, 0.025],
+        "tip2": tip(1) + [0, 0, 0.025],
+        "obstacle": data.geom_xpos[model.geom("obstacle").id] + [0, 0, 0.04],
+    }
+    for i, p in enumerate([(1.8, -0.3), (-1.8, -0.3), (1.8, 2.0), (0.0, -0.45)]):
+        points[f"background{i}"] = np.array([p[0], p[1], -0.08])
+    report["stills"][str(t)] = {
+        "shape": list(frame.shape),
+        "pixels": {name: frame[pixel(p)].tolist() for name, p in points.items()},
+    }
+plain = render_still(run_dir, 2.4, size=video["size"], gl=backend)
+panel = render_still(run_dir, 2.4, size=video["size"], gl=backend, panel=True)
+right = panel[:, video["size"][0]:].astype(int)
+report["panel"] = {
+    "shape": list(panel.shape),
+    "scene_diff": float(np.abs(panel[:, : video["size"][0]].astype(int) - plain).mean()),
+    "ink": float((right.sum(axis=2) < 600).mean()),
+    "cursor": int(((right[:, :, 0] > 150) & (right[:, :, 1] < 90) & (right[:, :, 2] < 90)).sum()),
+}
+report["mp4"] = str(render_run(run_dir, out / "video.mp4", gl=backend, **video))
+tiled = render_compare([run_dir, run_dir], out / "tiled.mp4", gl=backend, size=(160, 120), fps=10)
+report["tiled"] = str(tiled)
+report["gif"] = str(render_run(run_dir, out / "video.gif", gl=backend, size=(160, 120), fps=10))
+report["files"] = sorted(p.name for p in out.iterdir())
+print(json.dumps(report))
+"""
+
+
+def hue_sat(rgb) -> tuple[float, float]:
+    """Hue (degrees) and saturation (0..1) of an RGB colour (0..255 or 0..1)."""
+    rgb = np.asarray(rgb[:3], dtype=float)
+    if rgb.max() > 1:
+        rgb = rgb / 255
+    h, _, s = colorsys.rgb_to_hls(*rgb)
+    return 360 * h, s
+
+
+WELD = (1.0, 0.8, 0.05)
+
+
+def hue_gap(a, b) -> float:
+    """Difference of hue (degrees, 0..180) between two colours."""
+    return abs((hue_sat(a)[0] - hue_sat(b)[0] + 180) % 360 - 180)
+
+
+def same_colour(pixel, rgba, palette=(), tol_deg=30.0) -> bool:
+    """The pixel is a saturated colour of rgba's hue, nearer to it than to any colour of the
+    palette (lighting changes brightness and saturation, and shifts hue a little)."""
+    if hue_sat(pixel)[1] <= 0.25 or hue_gap(pixel, rgba) >= tol_deg:
+        return False
+    return all(hue_gap(pixel, rgba) < hue_gap(pixel, other) for other in palette if other != rgba)
+
+
+def decode(path):
+    """(meta, frames) of an MP4 through imageio-ffmpeg."""
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    w, h = meta["size"]
+    frames = [np.frombuffer(b, dtype=np.uint8).reshape(h, w, 3) for b in reader]
+    return meta, frames
+
+
+@pytest.fixture(scope="module", params=BACKENDS)
+def rendered(request, run_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp(f"out-{request.param}")
+    args = [request.param, str(run_dir), str(out), json.dumps(STILL), json.dumps(VIDEO)]
+    done = subprocess.run([sys.executable, "-c", PROBE, *args], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    return request.param, report, out
+
+
+def test_the_backend_asked_for_is_the_one_used(rendered):
+    backend, report, _ = rendered
+    assert report["backend"] == backend and report["imported"] == backend
+
+
+def test_a_frame_shows_arms_and_payload_where_the_log_says(rendered):
+    _, report, _ = rendered
+    rgba = report["rgba"]
+    palette = list(rgba.values())  # the model's colours (lit orange comes near the welds' yellow)
+    for t, still in report["stills"].items():
+        assert still["shape"] == [STILL[1], STILL[0], 3]
+        px = still["pixels"]
+        assert same_colour(px["payload"], rgba["payload"], palette), (t, px["payload"])
+        for link in ("arm1_link1", "arm1_link2"):
+            assert same_colour(px[link], rgba["arm1_link1"], palette), (t, link, px[link])
+        for link in ("arm2_link1", "arm2_link2"):
+            assert same_colour(px[link], rgba["arm2_link1"], palette), (t, link, px[link])
+        assert same_colour(px["obstacle"], rgba["obstacle"], palette), (t, px["obstacle"])
+        for name in (k for k in px if k.startswith("background")):
+            assert not any(same_colour(px[name], c) for c in rgba.values()), (t, name, px[name])
+            assert hue_sat(px[name])[1] < 0.15, (t, name, px[name])
+
+
+def test_welds_are_drawn_only_while_grasped(rendered):
+    _, report, _ = rendered
+    palette = [*report["rgba"].values(), WELD]
+    before, during = report["stills"]["0.5"]["pixels"], report["stills"]["2.4"]["pixels"]
+    for tip in ("tip1", "tip2"):
+        assert same_colour(during[tip], WELD, palette), during[tip]
+        assert not same_colour(before[tip], WELD), before[tip]
+
+
+def test_a_video_decodes_with_the_expected_frames_size_and_duration(rendered, run_dir):
+    _, report, out = rendered
+    t_log = np.load(run_dir / "log.npz")["t"]
+    expected = len(frame_times(t_log, VIDEO["fps"], VIDEO["speed"]))
+    assert expected == math.floor(t_log[-1] * VIDEO["fps"] / VIDEO["speed"] + 1e-9) + 1
+    meta, frames = decode(report["mp4"])
+    assert meta["codec"] == "h264" and meta["fps"] == VIDEO["fps"]
+    assert meta["size"] == VIDEO["size"] and frames[0].shape == (240, 320, 3)
+    assert len(frames) == expected
+    assert meta["duration"] == pytest.approx(expected / VIDEO["fps"], abs=1 / VIDEO["fps"])
+    # frames differ (the arms move) and are not blank
+    assert frames[0].std() > 10 and np.abs(frames[-1].astype(int) - frames[0]).mean() > 0.5
+    # written atomically: nothing but the finished videos in the folder
+    assert report["files"] == ["tiled.mp4", "video.gif", "video.mp4"]
+
+
+def test_compare_tiles_runs_side_by_side_and_gif_works(rendered, run_dir):
+    _, report, _ = rendered
+    t_log = np.load(run_dir / "log.npz")["t"]
+    meta, frames = decode(report["tiled"])
+    assert meta["size"] == (320, 120) and len(frames) == len(frame_times(t_log, 10, 1))
+    left, right = frames[5][:, :160].astype(int), frames[5][:, 160:].astype(int)
+    assert np.abs(left - right).mean() < 3  # the same run twice, on one clock
+    gif = iio.imread(report["gif"], index=None)
+    assert gif.shape[0] == len(frame_times(t_log, 10, 1)) and gif.shape[1:3] == (120, 160)
+
+
+def test_panel_puts_the_error_plot_beside_the_scene(rendered):
+    _, report, _ = rendered
+    panel = report["panel"]
+    w, h = VIDEO["size"]
+    assert panel["shape"] == [h, w + VideoSettings(size=(w, h), panel=True).panel_width, 3]
+    assert panel["scene_diff"] < 1.0  # the scene is untouched
+    assert panel["ink"] > 0.03  # axes, curves, labels
+    assert panel["cursor"] > h // 3  # the red time cursor
+
+
+# --------------------------------------------------------------------------- without a GL context
+
+
+def test_frame_clock_is_the_logs():
+    t_log = np.arange(0, 1.0, 0.001)
+    times = frame_times(t_log, 30, 0.5)
+    assert times[1] - times[0] == pytest.approx(0.5 / 30) and times[-1] <= t_log[-1] + 1e-12
+    idx = nearest_samples(t_log, times)
+    assert np.abs(t_log[idx] - times).max() <= 0.0005 + 1e-12
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(size=(321, 240)), "even numbers"),
+        (dict(size=(8, 8)), "from 16"),
+        (dict(fps=0), "--fps: must be > 0"),
+        (dict(fps=float("nan")), "--fps"),
+        (dict(speed=-1), "--speed: must be > 0"),
+        (dict(multisamples=3), "--msaa"),
+    ],
+)
+def test_bad_settings_are_one_line_errors(kwargs, message):
+    with pytest.raises(RenderError, match=message) as err:
+        VideoSettings(**kwargs)
+    assert "\n" not in str(err.value)
+
+
+def test_parse_size():
+    assert parse_size("1280x720") == (1280, 720)
+    for bad in ("1280", "x720", "axb", "12x"):
+        with pytest.raises(RenderError, match="WIDTHxHEIGHT"):
+            parse_size(bad)
+
+
+def test_gl_refuses_a_backend_once_mujoco_is_imported_with_another():
+    assert "mujoco" in sys.modules  # conftest imported it
+    current = gl.imported_backend()
+    other = next(b for b in BACKENDS if b != current)
+    with pytest.raises(gl.GLMismatchError, match="already imported"):
+        gl.select_backend(other)
+    with pytest.raises(gl.GLError, match="expected one of auto, egl, osmesa"):
+        gl.select_backend("vulkan")
+
+
+def test_gl_names_the_packages_when_no_backend_works(monkeypatch):
+    monkeypatch.setattr(gl, "imported_backend", lambda: None)
+    monkeypatch.setattr(gl, "probe", lambda backend: f"{backend} library not found")
+    monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
+    with pytest.raises(gl.GLError) as err:
+        gl.select_backend("auto")
+    message = str(err.value)
+    assert "\n" not in message and isinstance(err.value, DarError)
+    for package in ("libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libopengl0", "libosmesa6"):
+        assert package in message
+
+
+def test_render_run_from_a_process_that_imported_mujoco_uses_a_subprocess(run_dir, tmp_path):
+    from dar_mujoco.render import render_run
+
+    out = render_run(run_dir, tmp_path / "v.mp4", gl="osmesa", size=(160, 120), fps=10)
+    meta, frames = decode(out)
+    assert meta["size"] == (160, 120) and len(frames) > 1
+
+
+# --------------------------------------------------------------------------- the command line
+
+
+def dar(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "dar_mujoco", *args], capture_output=True, text=True, cwd=cwd
+    )
+
+
+def one_line_error(out, message):
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2, out.stderr
+    assert len(lines) == 1 and "Traceback" not in out.stderr and message in lines[0], out.stderr
+
+
+def test_render_a_missing_directory(tmp_path):
+    one_line_error(dar("render", str(tmp_path / "nope")), "not a run directory")
+
+
+def test_render_a_corrupt_directory(run_dir, tmp_path):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for name in ("scenario.toml", "metrics.json"):
+        (bad / name).write_bytes((run_dir / name).read_bytes())
+    (bad / "log.npz").write_bytes((run_dir / "log.npz").read_bytes()[:500])  # truncated
+    one_line_error(dar("render", str(bad), "--gl", "osmesa"), "corrupt run directory")
+    assert sorted(p.name for p in bad.iterdir()) == ["log.npz", "metrics.json", "scenario.toml"]
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--size", "640by480"], "--size: expected WIDTHxHEIGHT"),
+        (["--size", "641x480"], "even numbers"),
+        (["--fps", "0"], "--fps: must be > 0"),
+        (["--speed", "fast"], "invalid float value"),
+        (["--gl", "vulkan"], "--gl: expected one of auto, egl, osmesa"),
+        (["--camera", "top", "--gl", "osmesa"], "unknown camera 'top' (the model has: overview)"),
+        (["--out", "v.avi"], "expected a file ending in .mp4 or .gif"),
+    ],
+)
+def test_render_bad_options(run_dir, args, message):
+    one_line_error(dar("render", str(run_dir), *args), message)
+
+
+def test_run_with_video(tmp_path):
+    out = dar(
+        "run",
+        "paper-consistent",
+        "--set",
+        "time.duration=0.3",
+        "--set",
+        "time.timestep=1e-3",
+        "--set",
+        "time.control_period=1e-3",
+        "--out",
+        str(tmp_path / "r"),
+        "--video",
+        "--gl",
+        "egl",
+    )
+    assert out.returncode == 0, out.stderr
+    assert "dar: rendering with EGL (--gl egl)" in out.stderr
+    meta, frames = decode(tmp_path / "r" / "video.mp4")
+    assert meta["size"] == (1280, 720) and len(frames) == 9  # 0.3 s at 30 fps
