@@ -500,6 +500,21 @@ def actuate(u, io, ctrl):
 
 
 @_jit
+def _weld_residual_sim(q, pose, geo, anchors, tips):
+    """|tip - grasp point| (m) of the worse weld of one simulation (q (4,), pose (3,), anchors
+    (2, 2) in the payload frame)."""
+    _tips(q, geo, tips)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    worst = 0.0
+    for k in range(2):
+        ax, ay = anchors[k, 0], anchors[k, 1]
+        dx = tips[2 * k] - (pose[0] + c * ax - s * ay)
+        dy = tips[2 * k + 1] - (pose[1] + s * ax + c * ay)
+        worst = max(worst, math.sqrt(dx * dx + dy * dy))
+    return worst
+
+
+@_jit
 def weld_residual(q, pose, geo, anchors):
     """The largest |tip_i - grasp point i| (m) over the simulations: tips from q (n, 4) on the
     geometry geo, grasp points anchors (n, 2, 2) in the payload frame (x, y) moved to the world
@@ -507,14 +522,16 @@ def weld_residual(q, pose, geo, anchors):
     tips = np.empty(4)
     worst = 0.0
     for i in range(q.shape[0]):
-        _tips(q[i], geo, tips)
-        c, s = math.cos(pose[i, 2]), math.sin(pose[i, 2])
-        for k in range(2):
-            ax, ay = anchors[i, k, 0], anchors[i, k, 1]
-            dx = tips[2 * k] - (pose[i, 0] + c * ax - s * ay)
-            dy = tips[2 * k + 1] - (pose[i, 1] + s * ax + c * ay)
-            worst = max(worst, math.sqrt(dx * dx + dy * dy))
+        worst = max(worst, _weld_residual_sim(q[i], pose[i], geo, anchors[i], tips))
     return worst
+
+
+@_jit
+def weld_residuals(q, pose, geos, anchors, out):
+    """out (n,) = each simulation's weld residual (m), simulation i on its own geometry geos[i]."""
+    tips = np.empty(4)
+    for i in range(q.shape[0]):
+        out[i] = _weld_residual_sim(q[i], pose[i], geos[i], anchors[i], tips)
 
 
 @_jit
@@ -537,16 +554,39 @@ def grasp_force_from_constraint(q, arm_force, yaw, geo, out):
 
 
 @_jit
-def log_row(buf, r, t, q, dq, u, ctrl, dist, pose, force, violation, s, w_norm, output):
-    """Write log row r of buf (rows, LOG_SIZE) for simulation 0; dist: (4,) or empty (none)."""
-    row = buf[r]
+def _log_sim(row, i, t, q, dq, u, ctrl, dist, pose, force, violation, s, w_norm, output):
+    """Write simulation i's log row (LOG_SIZE,); dist: its (4,) joint disturbance, or empty."""
     row[0] = t
     for k in range(4):
-        row[1 + k], row[5 + k], row[9 + k], row[13 + k] = q[0, k], dq[0, k], u[0, k], ctrl[0, k]
+        row[1 + k], row[5 + k], row[9 + k], row[13 + k] = q[i, k], dq[i, k], u[i, k], ctrl[i, k]
         row[17 + k] = dist[k] if dist.shape[0] > 0 else 0.0
-        row[24 + k], row[29 + k], row[34 + k] = force[k], s[0, k], output[0, k]
-    row[21], row[22], row[23] = pose[0, 0], pose[0, 1], pose[0, 2]
-    row[28], row[33] = violation, w_norm[0]
+        row[24 + k], row[29 + k], row[34 + k] = force[k], s[i, k], output[i, k]
+    row[21], row[22], row[23] = pose[i, 0], pose[i, 1], pose[i, 2]
+    row[28], row[33] = violation, w_norm[i]
+
+
+@_jit
+def log_row(buf, r, t, q, dq, u, ctrl, dist, pose, force, violation, s, w_norm, output):
+    """Write log row r of buf (rows, LOG_SIZE) for simulation 0; dist: (4,) or empty (none)."""
+    _log_sim(buf[r], 0, t, q, dq, u, ctrl, dist, pose, force, violation, s, w_norm, output)
+
+
+@_jit
+def log_rows(buf, r, t, q, dq, u, ctrl, dist, pose, forces, violations, s, w_norm, output, active):
+    """Write row r of each active simulation's log, buf (n, rows, LOG_SIZE); dist (n, 4) or
+    (0, 4) (none), forces (n, 4), violations (n,): as log_row, simulation by simulation."""
+    none = np.zeros(0)
+    for i in range(q.shape[0]):
+        if active[i]:
+            d = dist[i] if dist.shape[0] > 0 else none
+            _log_sim(buf[i, r], i, t, q, dq, u, ctrl, d, pose, forces[i], violations[i], s, w_norm, output)
+
+
+@_jit
+def grasp_forces_from_constraint(q, arm_force, pose, geos, out):
+    """out (n, 4) = grasp_force_from_constraint for each simulation (its own geometry geos[i])."""
+    for i in range(q.shape[0]):
+        grasp_force_from_constraint(q[i], arm_force[i], pose[i, 2], geos[i], out[i])
 
 
 @_jit

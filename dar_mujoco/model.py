@@ -36,8 +36,18 @@ _OUT_OF_PLANE_SHARE = 0.01
 
 
 def default_model_path() -> Path:
-    """The bundled MJCF, found through importlib.resources from any working directory."""
-    return Path(str(importlib.resources.files("dar_mujoco.models").joinpath("dual_arm.xml")))
+    """The bundled MJCF, found through importlib.resources from any working directory.
+
+    From a source checkout imported directly (python -m dar_mujoco in the repository's root,
+    where the wheel's dar_mujoco.models is the top-level models/), the checkout's own file.
+    """
+    try:
+        return Path(str(importlib.resources.files("dar_mujoco.models").joinpath("dual_arm.xml")))
+    except ModuleNotFoundError:
+        checkout = Path(__file__).resolve().parent.parent / "models" / "dual_arm.xml"
+        if checkout.is_file():
+            return checkout
+        raise
 
 
 def _spec_from(path: Path | str) -> mujoco.MjSpec:

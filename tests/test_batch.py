@@ -1,0 +1,63 @@
+"""The batch: N perturbed runs at once give what the same N runs give one at a time, bit for bit."""
+
+import numpy as np
+import pytest
+
+from dar_mujoco.batch import BatchError, simulate_batch
+from dar_mujoco.runner import simulate
+from dar_mujoco.scenario import load_scenario, with_overrides
+
+COARSE = ["time.timestep=5e-4", "time.control_period=5e-4", "time.duration=2.3", "time.log_every=2"]
+TIMING = ("wall_time_s", "real_time_factor")
+
+
+def perturbed(base="uncertain"):
+    """Three plants that differ only on the plant's side of the loop."""
+    common = [*COARSE, "disturbance.start=2.05", "disturbance.end=2.25"]
+    return [
+        with_overrides(load_scenario(base), [*common, "seed=1"]),
+        with_overrides(
+            load_scenario(base), [*common, "seed=2", "robot.payload_mass=2.5", "disturbance.amplitude=4"]
+        ),
+        with_overrides(
+            load_scenario(base),
+            [*common, "seed=3", "actuator.deadzone=1", "robot.link_mass=[2.2,1.9,2.1,1.8]"],
+        ),
+    ]
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("controller", ["dsc", "rbfn-dsc"])
+def test_a_batch_gives_bit_for_bit_the_single_runs(controller, threads):
+    scenarios = perturbed()
+    batch = simulate_batch(scenarios, controller, threads=threads)
+    for sc, got in zip(scenarios, batch, strict=True):
+        alone = simulate(sc, controller, "mujoco")
+        assert got.status == alone.status == "ok", (got.reason, alone.reason)
+        assert got.log.keys() == alone.log.keys()
+        for key, value in alone.log.items():
+            np.testing.assert_array_equal(got.log[key], value, err_msg=key)
+        for key, value in alone.metrics.items():
+            if key not in TIMING:
+                assert got.metrics[key] == value, key
+    # and the plants did differ
+    assert not np.array_equal(batch[0].log["q"], batch[1].log["q"])
+
+
+def test_one_diverging_simulation_stops_alone():
+    scenarios = perturbed()
+    scenarios[1] = with_overrides(
+        scenarios[1], ["disturbance.kind=step", "disturbance.amplitude=1e12", "disturbance.start=0.1"]
+    )
+    results = simulate_batch(scenarios, "pd")
+    assert [r.status for r in results] == ["ok", "diverged", "ok"]
+    assert "at t = 0.1" in results[1].reason and results[1].log["t"][-1] <= 0.1 + 1e-9
+    alone = simulate(scenarios[2], "pd", "mujoco")
+    np.testing.assert_array_equal(results[2].log["q"], alone.log["q"])
+
+
+def test_scenarios_that_cannot_share_a_batch_are_refused():
+    a = with_overrides(load_scenario("paper-consistent"), COARSE)
+    b = with_overrides(a, ["controller.c2=100"])
+    with pytest.raises(BatchError, match="scenario 1 differs"):
+        simulate_batch([a, b], "dsc")
