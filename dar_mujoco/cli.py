@@ -158,6 +158,23 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    """python -m benchmarks, from a checkout of the repository (the benchmarks are not installed)."""
+    import importlib.util
+    import subprocess
+
+    root = Path.cwd()
+    if importlib.util.find_spec("benchmarks") is None and not (root / "benchmarks" / "__main__.py").is_file():
+        raise DarError(
+            "dar bench: the benchmarks live in the repository, not in the installed package; run it "
+            "from the root of a checkout (where benchmarks/ is)"
+        )
+    extra = ["--quick"] if args.quick else []
+    for name in args.only or []:
+        extra += ["--only", name]
+    return subprocess.run([sys.executable, "-m", "benchmarks", *extra, "--gl", args.gl], cwd=root).returncode
+
+
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     from .scenario import load_scenario, preset_names
 
@@ -265,6 +282,12 @@ def build_parser() -> argparse.ArgumentParser:
     ren_p.add_argument("--shadows", action="store_true", help="draw shadows (2 to 3x slower on llvmpipe)")
     ren_p.add_argument("--msaa", type=int, default=0, help="multisamples: 0 (default), 2, 4 or 8")
     ren_p.set_defaults(func=_cmd_render)
+
+    bench_p = sub.add_parser("bench", help="run the benchmarks (python -m benchmarks) from a checkout")
+    bench_p.add_argument("--quick", action="store_true", help="fewer states and repeats (under a minute)")
+    bench_p.add_argument("--only", action="append", help="run only this benchmark (repeatable)")
+    bench_p.add_argument("--gl", default="auto", help="OpenGL backend of the render benchmark")
+    bench_p.set_defaults(func=_cmd_bench)
 
     scen_p = sub.add_parser("scenarios", help="list the bundled scenario presets")
     scen_p.set_defaults(func=_cmd_scenarios)

@@ -64,3 +64,9 @@ def test_debug_shows_the_traceback(tmp_path):
 def test_unknown_command_is_one_line():
     out = dar("fly")
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_bench_outside_a_checkout_says_where_the_benchmarks_are(tmp_path):
+    out = dar("bench", "--quick", cwd=tmp_path)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "root of a checkout" in out.stderr
