@@ -158,6 +158,32 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .controllers import available
+    from .sweep import SweepError, SweepPlan, parse_vary, sweep
+
+    scenario = _scenario_from(args)
+    specs = [parse_vary(v) for v in args.vary]
+    if not specs:
+        raise SweepError("dar sweep: give at least one --vary FIELD=SPEC")
+    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    unknown = [c for c in names if c not in available()]
+    if unknown or not names:
+        raise SweepError(
+            f"--controllers: unknown {', '.join(unknown) or '(none)'}; available: {', '.join(available())}"
+        )
+    if args.threads < 1:
+        raise SweepError(f"--threads: must be >= 1, got {args.threads}")
+    plan = SweepPlan(scenario, specs, args.samples, names, args.seed, args.chunk)
+    rows = sweep(
+        plan, Path(args.out), engine=args.engine, address=args.address, threads=args.threads,
+        force=args.force, progress=True,
+    )  # fmt: skip
+    print((Path(args.out) / "summary.md").read_text(), end="")
+    print(f"wrote {args.out} ({len(rows)} runs)")
+    return 3 if any(r["status"] == "diverged" for r in rows) else 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     """python -m benchmarks, from a checkout of the repository (the benchmarks are not installed)."""
     import importlib.util
@@ -282,6 +308,23 @@ def build_parser() -> argparse.ArgumentParser:
     ren_p.add_argument("--shadows", action="store_true", help="draw shadows (2 to 3x slower on llvmpipe)")
     ren_p.add_argument("--msaa", type=int, default=0, help="multisamples: 0 (default), 2, 4 or 8")
     ren_p.set_defaults(func=_cmd_render)
+
+    sweep_p = sub.add_parser("sweep", help="Monte Carlo: perturbed plants, every controller on each")
+    sweep_p.add_argument("scenario", nargs="?", default="paper", help="a preset name or a TOML file")
+    sweep_p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override")
+    sweep_p.add_argument("--vary", action="append", default=[], metavar="FIELD=SPEC", help="a field to draw")
+    sweep_p.add_argument("--samples", type=int, default=100, help="perturbed plants (default 100)")
+    sweep_p.add_argument(
+        "--controllers", default="dsc,rbfn-dsc", help="comma-separated (default dsc,rbfn-dsc)"
+    )
+    sweep_p.add_argument("--seed", type=int, default=0, help="the draws' seed (default 0)")
+    sweep_p.add_argument("--out", default="runs/sweep", help="output directory (default runs/sweep)")
+    sweep_p.add_argument("--chunk", type=int, default=64, help="samples per chunk written (default 64)")
+    sweep_p.add_argument("--threads", type=int, default=1, help="threads of each batch (default 1)")
+    sweep_p.add_argument("--engine", default="local", choices=("local", "ray"), help="local (default) or ray")
+    sweep_p.add_argument("--address", help="Ray cluster address for --engine ray (default: start one here)")
+    sweep_p.add_argument("--force", action="store_true", help="start afresh in an --out of another sweep")
+    sweep_p.set_defaults(func=_cmd_sweep)
 
     bench_p = sub.add_parser("bench", help="run the benchmarks (python -m benchmarks) from a checkout")
     bench_p.add_argument("--quick", action="store_true", help="fewer states and repeats (under a minute)")

@@ -1,0 +1,471 @@
+"""Monte Carlo sweeps: N perturbed plants, every listed controller on each, as batches in chunks.
+
+`dar sweep [SCENARIO] --vary FIELD=SPEC ... --samples N --controllers dsc,rbfn-dsc --seed S
+--out DIR`. Each --vary draws N values of one scenario field (SPEC below); sample i is the base
+scenario with those values and its own seed, and every controller runs on the same samples
+(paired). Samples are cut into chunks of --chunk; a chunk is one or more batches
+(dar_mujoco.batch.simulate_batch) whose rows go to DIR/chunks/ atomically, so a sweep that was
+interrupted continues where it stopped when run again with the same --out, and ends with the
+table an uninterrupted run gives. The engine `local` runs chunks here; `ray` makes them Ray
+tasks (retried on failure) on a cluster, with the same table.
+
+SPEC: uniform:a:b, normal:mu:sigma, loguniform:a:b (a, b > 0), grid:a:b:n (n values from a to
+b, given to the samples in turn), choice:x,y,z (TOML values). Varying robot.* keeps the
+controller's belief (nominal.*) at the base scenario's unless nominal.* is varied too.
+A draw that makes an invalid scenario (a negative mass, say) is a row with status "invalid".
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import os
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import DarError
+from .scenario import Scenario, ScenarioError, to_toml, with_overrides
+
+SPEC_KINDS = ("uniform", "normal", "loguniform", "grid", "choice")
+# The metrics of a row, with per-joint lists spread into one column per joint.
+ROW_METRICS = (
+    "status", "reason", "e_max", "e_rms", "e_max_carry", "payload_path_error_max", "payload_path_error_rms",
+    "grasp_hold_fraction", "squeeze_min", "squeeze_max", "friction_margin_min", "first_slip_time",
+    "grasp_violation_max", "torque_peak", "torque_rms", "chattering_index", "simulated_time_s",
+)  # fmt: skip
+SUMMARY_METRICS = ("e_max", "e_rms", "payload_path_error_max", "grasp_hold_fraction", "torque_peak")
+
+
+class SweepError(DarError):
+    """A sweep that cannot be set up: a bad --vary, an output that belongs to another sweep."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """How one field is drawn."""
+
+    field: str
+    kind: str
+    args: tuple
+
+    def draw(self, rng: np.random.Generator, n: int) -> list[Any]:
+        """n values (floats, or the choice's values)."""
+        a = self.args
+        if self.kind == "uniform":
+            return rng.uniform(a[0], a[1], n).tolist()
+        if self.kind == "normal":
+            return rng.normal(a[0], a[1], n).tolist()
+        if self.kind == "loguniform":
+            return np.exp(rng.uniform(math.log(a[0]), math.log(a[1]), n)).tolist()
+        if self.kind == "grid":
+            values = np.linspace(a[0], a[1], int(a[2]))
+            return [float(values[i % values.size]) for i in range(n)]
+        picks = rng.integers(0, len(a), n)
+        return [a[int(i)] for i in picks]
+
+
+def parse_vary(text: str) -> Spec:
+    """FIELD=SPEC, e.g. robot.payload_mass=uniform:1:3; SweepError naming what is wrong."""
+    field, sep, spec = text.partition("=")
+    field, spec = field.strip(), spec.strip()
+    if not sep or not field or not spec:
+        raise SweepError(f"--vary {text!r}: expected FIELD=SPEC, e.g. robot.payload_mass=uniform:1.5:3")
+    kind, _, rest = spec.partition(":")
+    if kind not in SPEC_KINDS:
+        raise SweepError(f"--vary {field}: unknown distribution {kind!r}; use one of {', '.join(SPEC_KINDS)}")
+    if kind == "choice":
+        try:
+            values = tomllib.loads(f"v = [{rest}]")["v"]
+        except tomllib.TOMLDecodeError as exc:
+            raise SweepError(f"--vary {field}: cannot read choice:{rest} ({exc})") from None
+        if not values:
+            raise SweepError(f"--vary {field}: choice needs at least one value")
+        return Spec(field, kind, tuple(values))
+    parts = rest.split(":")
+    want = 3 if kind == "grid" else 2
+    try:
+        numbers = [float(p) for p in parts]
+    except ValueError:
+        numbers = []
+    if len(numbers) != want or not all(math.isfinite(x) for x in numbers):
+        shape = {"grid": "grid:a:b:n", "normal": "normal:mu:sigma"}.get(kind, f"{kind}:a:b")
+        raise SweepError(f"--vary {field}: expected {shape} with finite numbers, got {spec!r}")
+    if kind in ("uniform", "loguniform") and not numbers[0] < numbers[1]:
+        raise SweepError(f"--vary {field}: {kind} needs a < b, got {spec!r}")
+    if kind == "loguniform" and numbers[0] <= 0:
+        raise SweepError(f"--vary {field}: loguniform needs a > 0, got {spec!r}")
+    if kind == "normal" and numbers[1] < 0:
+        raise SweepError(f"--vary {field}: normal needs sigma >= 0, got {spec!r}")
+    if kind == "grid" and (numbers[2] < 1 or numbers[2] != int(numbers[2])):
+        raise SweepError(f"--vary {field}: grid needs a whole n >= 1, got {spec!r}")
+    return Spec(field, kind, tuple(numbers))
+
+
+@dataclasses.dataclass(frozen=True)
+class Sample:
+    """One perturbed plant: its index, drawn values and seed; scenario None when invalid."""
+
+    index: int
+    values: dict[str, Any]
+    seed: int
+    scenario: Scenario | None
+    error: str = ""
+
+
+def draw_samples(base: Scenario, specs: Sequence[Spec], samples: int, seed: int) -> list[Sample]:
+    """The sweep's samples: each field drawn in turn from one generator seeded by `seed`, and a
+    seed per sample spawned from it. The same arguments give the same samples."""
+    if samples < 1:
+        raise SweepError(f"--samples: must be >= 1, got {samples}")
+    fields = [s.field for s in specs]
+    if len(set(fields)) != len(fields):
+        raise SweepError(f"--vary: a field is given twice ({', '.join(fields)})")
+    rng = np.random.default_rng(seed)
+    columns = {s.field: s.draw(rng, samples) for s in specs}
+    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(samples)]
+    out = []
+    for i in range(samples):
+        values = {f: columns[f][i] for f in fields}
+        assignments = [f"{f}={json.dumps(v)}" for f, v in values.items()]
+        # robot.* alone perturbs the plant: the controller keeps the base's belief
+        for f in fields:
+            section, _, key = f.partition(".")
+            if section == "robot" and f"nominal.{key}" not in values and hasattr(base.nominal, key):
+                assignments.append(f"nominal.{key}={json.dumps(_plain(getattr(base.nominal, key)))}")
+        assignments.append(f"seed={seeds[i]}")
+        try:
+            scenario = with_overrides(base, assignments)
+            out.append(Sample(i, values, seeds[i], scenario))
+        except ScenarioError as exc:
+            out.append(Sample(i, values, seeds[i], None, str(exc)))
+    if all(s.scenario is None for s in out):  # an unknown field, or a distribution with no valid draw
+        raise SweepError(f"--vary: every sample is an invalid scenario, e.g. sample 0: {out[0].error}")
+    return out
+
+
+def _plain(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+def run_chunk(samples: Sequence[Sample], controller: str, threads: int) -> list[dict[str, Any]]:
+    """The rows of one controller on some samples: batches of samples that can share one."""
+    from .batch import shared_key, simulate_batch
+
+    rows: dict[int, dict[str, Any]] = {}
+    groups: dict[tuple, list[Sample]] = {}
+    for s in samples:
+        if s.scenario is None:
+            rows[s.index] = _row(s, controller, {"status": "invalid", "reason": s.error})
+        else:
+            groups.setdefault(shared_key(s.scenario), []).append(s)
+    for group in groups.values():
+        results = simulate_batch([s.scenario for s in group], controller, threads=threads, keep_logs=False)
+        for s, r in zip(group, results, strict=True):
+            rows[s.index] = _row(s, controller, r.metrics)
+    return [rows[s.index] for s in samples]
+
+
+def _row(sample: Sample, controller: str, metrics: dict[str, Any]) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "sample": sample.index,
+        **sample.values,
+        "controller": controller,
+        "seed": sample.seed,
+    }
+    for key in ROW_METRICS:
+        value = metrics.get(key, "")
+        if isinstance(value, list):
+            row.update({f"{key}_{j + 1}": v for j, v in enumerate(value)})
+        else:
+            row[key] = "" if value is None else value
+    return row
+
+
+# -- on disk -------------------------------------------------------------------------------
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _csv_text(rows: Sequence[dict[str, Any]]) -> str:
+    buffer = io.StringIO()
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@dataclasses.dataclass
+class SweepPlan:
+    """What a sweep is: enough to recognise its output directory when it is run again."""
+
+    base: Scenario
+    specs: list[Spec]
+    samples: int
+    controllers: list[str]
+    seed: int
+    chunk: int
+
+    def identity(self) -> str:
+        text = json.dumps(
+            {
+                "base": to_toml(self.base),
+                "vary": [[s.field, s.kind, list(s.args)] for s in self.specs],
+                "samples": self.samples,
+                "controllers": self.controllers,
+                "seed": self.seed,
+                "chunk": self.chunk,
+            },
+            sort_keys=True,
+        )
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def sweep(
+    plan: SweepPlan,
+    out: Path,
+    *,
+    engine: str = "local",
+    address: str | None = None,
+    threads: int = 1,
+    force: bool = False,
+    progress: bool = False,
+) -> list[dict[str, Any]]:
+    """Run (or continue) a sweep into out; returns the rows of results.csv."""
+    if plan.chunk < 1:
+        raise SweepError(f"--chunk: must be >= 1, got {plan.chunk}")
+    if engine not in ("local", "ray"):
+        raise SweepError(f"--engine: expected local or ray, got {engine!r}")
+    samples = draw_samples(plan.base, plan.specs, plan.samples, plan.seed)
+    chunks_dir = _prepare(out, plan, force)
+    jobs = []
+    for controller in plan.controllers:
+        for start in range(0, plan.samples, plan.chunk):
+            path = chunks_dir / f"{controller}.{start:07d}.csv"
+            if not path.exists():
+                jobs.append((path, samples[start : start + plan.chunk], controller))
+    bar = _bar(
+        len(plan.controllers) * plan.samples,
+        plan.samples * len(plan.controllers) - sum(len(j[1]) for j in jobs),
+        progress,
+    )
+    try:
+        if engine == "ray":
+            _run_ray(jobs, threads, address, bar)
+        else:
+            for path, chunk, controller in jobs:
+                _atomic_write(path, _csv_text(run_chunk(chunk, controller, threads)))
+                if bar is not None:
+                    bar.update(len(chunk))
+    finally:
+        if bar is not None:
+            bar.close()
+    rows = []
+    for controller in plan.controllers:
+        for start in range(0, plan.samples, plan.chunk):
+            rows += _read_csv(chunks_dir / f"{controller}.{start:07d}.csv")
+    _atomic_write(out / "results.csv", _csv_text(rows))
+    _write_parquet(out, rows)
+    _atomic_write(out / "summary.md", summary_markdown(rows, plan))
+    _figures(out, rows, plan)
+    return rows
+
+
+def _prepare(out: Path, plan: SweepPlan, force: bool) -> Path:
+    """out/ and out/chunks/ for this sweep: a new directory, this sweep's own (continued), or
+    another sweep's (refused unless force, which starts it afresh)."""
+    marker = out / "sweep.json"
+    identity = plan.identity()
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"--out {out}: exists and is not a directory")
+    if marker.exists():
+        try:
+            same = json.loads(marker.read_text()).get("identity") == identity
+        except (OSError, ValueError, AttributeError):
+            same = False
+        if not same and not force:
+            raise SweepError(
+                f"--out {out}: holds another sweep (other arguments); use --force to start afresh"
+            )
+        if not same:
+            for old in (out / "chunks").glob("*.csv"):
+                old.unlink()
+    elif out.exists() and any(out.iterdir()) and not force:
+        raise SweepError(f"--out {out}: exists and is not a sweep directory; use --force or another --out")
+    (out / "chunks").mkdir(parents=True, exist_ok=True)
+    from . import __version__
+
+    _atomic_write(
+        marker,
+        json.dumps(
+            {
+                "identity": identity,
+                "dar_mujoco": __version__,
+                "samples": plan.samples,
+                "controllers": plan.controllers,
+                "seed": plan.seed,
+                "chunk": plan.chunk,
+                "vary": [[s.field, s.kind, list(s.args)] for s in plan.specs],
+            },
+            indent=2,
+        )
+        + "\n",
+    )
+    _atomic_write(out / "base_scenario.toml", to_toml(plan.base))
+    return out / "chunks"
+
+
+def _bar(total: int, done: int, progress: bool):
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=done, desc="sweep", unit="run", disable=None, leave=False)
+
+
+def _run_ray(jobs, threads: int, address: str | None, bar) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise SweepError(
+            "--engine ray: Ray is not installed; pip install 'dar-mujoco[ray]' (or pip install ray)"
+        ) from None
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    task = ray.remote(max_retries=3, retry_exceptions=False)(run_chunk)
+    pending = {
+        task.remote(chunk, controller, threads): (path, len(chunk)) for path, chunk, controller in jobs
+    }
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        path, count = pending.pop(done[0])
+        _atomic_write(path, _csv_text(ray.get(done[0])))
+        if bar is not None:
+            bar.update(count)
+
+
+def _write_parquet(out: Path, rows: list[dict[str, Any]]) -> None:
+    try:
+        import pyarrow as pa
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
+    except ImportError:
+        return
+    table = pacsv.read_csv(str(out / "results.csv"))
+    tmp = out / ".results.parquet.tmp"
+    pq.write_table(pa.table(table), str(tmp))
+    os.replace(tmp, out / "results.parquet")
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _metric(row: dict[str, str], key: str) -> float:
+    """One number per row: per-joint metrics by their worst joint."""
+    if key in row:
+        return _number(row[key])
+    joints = [_number(row[f"{key}_{j}"]) for j in range(1, 5) if f"{key}_{j}" in row]
+    return max(joints) if joints and all(math.isfinite(v) for v in joints) else float("nan")
+
+
+def summary_markdown(rows: list[dict[str, str]], plan: SweepPlan) -> str:
+    """Per-controller quantiles (median, 90th, 99th, worst) and failure / slip counts."""
+    lines = [
+        f"# Sweep: {plan.samples} samples x {len(plan.controllers)} controllers, seed {plan.seed}",
+        "",
+        "Varied: " + ", ".join(f"`{s.field}` {s.kind}{list(s.args)}" for s in plan.specs),
+        "",
+        "| controller | metric | median | 90th | 99th | worst |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for controller in plan.controllers:
+        mine = [r for r in rows if r["controller"] == controller and r["status"] == "ok"]
+        for key in SUMMARY_METRICS:
+            values = np.array([_metric(r, key) for r in mine])
+            values = values[np.isfinite(values)]
+            if not values.size:
+                continue
+            worst = values.min() if key == "grasp_hold_fraction" else values.max()
+            q = (10, 1) if key == "grasp_hold_fraction" else (90, 99)
+            lines.append(
+                f"| {controller} | {key} | {np.median(values):.4g} | {np.percentile(values, q[0]):.4g} | "
+                f"{np.percentile(values, q[1]):.4g} | {worst:.4g} |"
+            )
+    lines += [
+        "",
+        "| controller | ok | diverged | interrupted | invalid | grasp slipped |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for controller in plan.controllers:
+        mine = [r for r in rows if r["controller"] == controller]
+        statuses = [r["status"] for r in mine]
+        count = statuses.count
+        slipped = sum(r["status"] == "ok" and r.get("first_slip_time", "") not in ("", None) for r in mine)
+        lines.append(
+            f"| {controller} | {count('ok')} | {count('diverged')} | {count('interrupted')} | "
+            f"{count('invalid')} | {slipped} |"
+        )
+    lines += [
+        "",
+        "For grasp_hold_fraction the 90th and 99th columns are the 10th and 1st percentiles (low is bad).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
+    """figures/: each metric's distribution per controller, and each metric against each field."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = out / "figures"
+    folder.mkdir(exist_ok=True)
+    for key in SUMMARY_METRICS:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for controller in plan.controllers:
+            values = np.array(
+                [_metric(r, key) for r in rows if r["controller"] == controller and r["status"] == "ok"]
+            )
+            values = values[np.isfinite(values)]
+            if values.size:
+                ax.hist(values, bins=min(40, max(5, values.size // 4)), alpha=0.5, label=controller)
+        ax.set_xlabel(key)
+        ax.set_ylabel("runs")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(folder / f"distribution_{key}.png", dpi=100)
+        plt.close(fig)
+        for spec in plan.specs:
+            fig, ax = plt.subplots(figsize=(6, 4))
+            for controller in plan.controllers:
+                mine = [r for r in rows if r["controller"] == controller and r["status"] == "ok"]
+                x = [_number(r[spec.field]) for r in mine]
+                ax.plot(x, [_metric(r, key) for r in mine], ".", alpha=0.6, label=controller)
+            ax.set_xlabel(spec.field)
+            ax.set_ylabel(key)
+            ax.legend()
+            fig.tight_layout()
+            fig.savefig(folder / f"{key}_vs_{spec.field.replace('.', '_')}.png", dpi=100)
+            plt.close(fig)

@@ -1,0 +1,171 @@
+"""Sweeps: drawing samples, paired controllers, chunked and resumable results, the Ray engine."""
+
+import subprocess
+import sys
+
+import pytest
+
+from dar_mujoco import sweep as sw
+from dar_mujoco.scenario import load_scenario, with_overrides
+
+COARSE = ["time.timestep=5e-4", "time.control_period=5e-4", "time.duration=2.3", "time.log_every=4"]
+
+
+@pytest.fixture(scope="module")
+def base():
+    return with_overrides(load_scenario("uncertain"), COARSE)
+
+
+def plan(base, samples=4, chunk=2, seed=7, controllers=("dsc", "pd")):
+    specs = [
+        sw.parse_vary("robot.payload_mass=uniform:2:4"),
+        sw.parse_vary("disturbance.amplitude=choice:5,20"),
+    ]
+    return sw.SweepPlan(base, specs, samples, list(controllers), seed, chunk)
+
+
+@pytest.mark.parametrize(
+    "text, kind, args",
+    [
+        ("robot.payload_mass=uniform:1:3", "uniform", (1.0, 3.0)),
+        ("actuator.deadzone=normal:0.5:0.1", "normal", (0.5, 0.1)),
+        ("disturbance.amplitude=loguniform:1:100", "loguniform", (1.0, 100.0)),
+        ("robot.payload_mass=grid:1:3:5", "grid", (1.0, 3.0, 5.0)),
+        ('controller.switching=choice:"sign","sat"', "choice", ("sign", "sat")),
+    ],
+)
+def test_specs_parse(text, kind, args):
+    spec = sw.parse_vary(text)
+    assert (spec.kind, spec.args) == (kind, args)
+
+
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("robot.payload_mass", "expected FIELD=SPEC"),
+        ("robot.payload_mass=gauss:1:2", "unknown distribution 'gauss'"),
+        ("robot.payload_mass=uniform:3:1", "a < b"),
+        ("robot.payload_mass=uniform:1", "uniform:a:b"),
+        ("robot.payload_mass=loguniform:0:1", "a > 0"),
+        ("robot.payload_mass=grid:1:2:2.5", "whole n"),
+        ("robot.payload_mass=uniform:1:nan", "finite"),
+        ("robot.payload_mass=choice:", "at least one"),
+    ],
+)
+def test_bad_specs_say_what_is_wrong(text, fragment):
+    with pytest.raises(sw.SweepError, match=fragment):
+        sw.parse_vary(text)
+
+
+def test_the_same_seed_draws_the_same_samples_and_robot_fields_keep_the_belief(base):
+    specs = plan(base).specs
+    a, b = sw.draw_samples(base, specs, 5, 3), sw.draw_samples(base, specs, 5, 3)
+    c = sw.draw_samples(base, specs, 5, 4)
+    assert [s.values for s in a] == [s.values for s in b] and [s.seed for s in a] == [s.seed for s in b]
+    assert [s.values for s in a] != [s.values for s in c]
+    for s in a:
+        assert s.scenario.robot.payload_mass == s.values["robot.payload_mass"]
+        assert s.scenario.nominal.payload_mass == base.nominal.payload_mass  # the controller still believes
+        assert s.scenario.seed == s.seed
+
+
+def test_grid_values_go_to_the_samples_in_turn(base):
+    samples = sw.draw_samples(base, [sw.parse_vary("robot.payload_mass=grid:1:3:3")], 6, 0)
+    assert [s.values["robot.payload_mass"] for s in samples] == [1.0, 2.0, 3.0, 1.0, 2.0, 3.0]
+
+
+def test_invalid_draws_are_rows_and_all_invalid_is_bad_input(base, tmp_path):
+    specs = [sw.parse_vary("robot.payload_mass=normal:0.02:1")]
+    samples = sw.draw_samples(base, specs, 8, 1)
+    bad = [s for s in samples if s.scenario is None]
+    assert bad and all("payload_mass" in s.error for s in bad)
+    with pytest.raises(sw.SweepError, match="every sample is an invalid scenario"):
+        sw.draw_samples(base, [sw.parse_vary("robot.payload_mass=uniform:-3:-1")], 3, 0)
+
+
+@pytest.fixture(scope="module")
+def finished(base, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "s"
+    rows = sw.sweep(plan(base), out)
+    return out, rows
+
+
+def test_a_sweep_writes_paired_rows_summary_and_figures(finished):
+    out, rows = finished
+    assert len(rows) == 8 and {r["controller"] for r in rows} == {"dsc", "pd"}
+    for i in range(4):
+        pair = [r for r in rows if r["sample"] == str(i)]
+        assert len(pair) == 2 and pair[0]["robot.payload_mass"] == pair[1]["robot.payload_mass"]
+        assert pair[0]["seed"] == pair[1]["seed"]
+    assert all(r["status"] == "ok" for r in rows)
+    summary = (out / "summary.md").read_text()
+    assert "| dsc | e_max |" in summary and "| pd | 4 | 0 | 0 | 0 |" in summary
+    assert (out / "figures" / "e_max_vs_robot_payload_mass.png").stat().st_size > 1000
+    assert sorted(p.name for p in (out / "chunks").iterdir()) == [
+        "dsc.0000000.csv", "dsc.0000002.csv", "pd.0000000.csv", "pd.0000002.csv"
+    ]  # fmt: skip
+
+
+def test_an_interrupted_sweep_continues_to_the_same_table(base, finished, tmp_path, monkeypatch):
+    out, _ = finished
+    calls, original = [], sw.run_chunk
+
+    def interrupt_second(*args):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return original(*args)
+
+    monkeypatch.setattr(sw, "run_chunk", interrupt_second)
+    again = tmp_path / "s"
+    with pytest.raises(KeyboardInterrupt):
+        sw.sweep(plan(base), again)
+    assert len(list((again / "chunks").glob("*.csv"))) == 1 and not (again / "results.csv").exists()
+    assert not list((again / "chunks").glob(".*"))  # no half-written chunk
+    monkeypatch.setattr(sw, "run_chunk", original)
+    calls.clear()
+    sw.sweep(plan(base), again)
+    assert (again / "results.csv").read_text() == (out / "results.csv").read_text()
+
+
+def test_another_sweep_in_the_same_output_is_refused(base, finished):
+    out, _ = finished
+    with pytest.raises(sw.SweepError, match="holds another sweep"):
+        sw.sweep(plan(base, seed=8), out)
+
+
+def test_the_ray_engine_gives_the_same_table(base, finished, tmp_path):
+    pytest.importorskip("ray")
+    out, _ = finished
+    sw.sweep(plan(base), tmp_path / "r", engine="ray")
+    assert (tmp_path / "r" / "results.csv").read_text() == (out / "results.csv").read_text()
+
+
+def test_parquet_when_pyarrow_is_there(finished):
+    pq = pytest.importorskip("pyarrow.parquet")
+    out, rows = finished
+    assert pq.read_table(out / "results.parquet").num_rows == len(rows)
+
+
+def dar(*args, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "dar_mujoco", *args], capture_output=True, text=True, cwd=cwd
+    )
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--vary", "robot.payload_mass=gauss:1:2"], "unknown distribution"),
+        ([], "at least one --vary"),
+        (["--vary", "robot.nope=uniform:1:2"], "every sample is an invalid scenario"),
+        (["--vary", "robot.payload_mass=uniform:1:2", "--controllers", "dsc,nope"], "unknown nope"),
+        (["--vary", "robot.payload_mass=uniform:1:2", "--samples", "0"], "--samples: must be >= 1"),
+    ],
+)
+def test_bad_sweeps_through_the_cli_are_one_line(args, fragment, tmp_path):
+    out = dar("sweep", "paper-consistent", *args, "--out", "s", cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in out.stderr
+    assert not (tmp_path / "s").exists()
