@@ -9,7 +9,7 @@ import time
 
 # Imported lazily: the render benchmark must choose MuJoCo's GL backend before anything imports
 # mujoco (benchmarks.common and every benchmark module do), see dar_mujoco/gl.py.
-BENCHMARKS = ("agreement", "speed", "trajectories", "render")
+BENCHMARKS = ("agreement", "speed", "trajectories", "batch", "render")
 
 
 def main() -> int:

@@ -16,6 +16,7 @@ seed (the centres are drawn from it).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from collections.abc import Sequence
@@ -64,11 +65,15 @@ class BatchPlant:
         first = self.scenarios[0]
         self.substeps = first.time.substeps
         self.models = []
+        compiled: dict[tuple, mujoco.MjModel] = {}
         for sc in self.scenarios:
-            model = load_model(sc.robot, sc.task)
-            model.opt.timestep = sc.time.timestep
-            model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
-            self.models.append(model)
+            key = (sc.robot, sc.task, sc.time.timestep)
+            if key not in compiled:  # one compile per distinct robot; copies are 5x cheaper
+                model = load_model(sc.robot, sc.task)
+                model.opt.timestep = sc.time.timestep
+                model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+                compiled[key] = model
+            self.models.append(copy.copy(compiled[key]))  # each its own: grasp() writes eq_data
         self.ix = Indices(self.models[0])
         self._default_eq = [m.eq_data.copy() for m in self.models]
         self.batch = Batch(self.models[0], self.n, nthread=threads)

@@ -177,7 +177,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     plan = SweepPlan(scenario, specs, args.samples, names, args.seed, args.chunk)
     rows = sweep(
         plan, Path(args.out), engine=args.engine, address=args.address, threads=args.threads,
-        force=args.force, progress=True,
+        force=args.force, progress=True, keep=args.keep_logs,
     )  # fmt: skip
     print((Path(args.out) / "summary.md").read_text(), end="")
     print(f"wrote {args.out} ({len(rows)} runs)")
@@ -324,6 +324,11 @@ def build_parser() -> argparse.ArgumentParser:
     sweep_p.add_argument("--engine", default="local", choices=("local", "ray"), help="local (default) or ray")
     sweep_p.add_argument("--address", help="Ray cluster address for --engine ray (default: start one here)")
     sweep_p.add_argument("--force", action="store_true", help="start afresh in an --out of another sweep")
+    sweep_p.add_argument(
+        "--keep-logs",
+        metavar="SPEC",
+        help="full run directories for worst:K,best:K,ids:I,J,... (per controller)",
+    )
     sweep_p.set_defaults(func=_cmd_sweep)
 
     bench_p = sub.add_parser("bench", help="run the benchmarks (python -m benchmarks) from a checkout")

@@ -247,8 +247,10 @@ def sweep(
     threads: int = 1,
     force: bool = False,
     progress: bool = False,
+    keep: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Run (or continue) a sweep into out; returns the rows of results.csv."""
+    """Run (or continue) a sweep into out; returns the rows of results.csv. keep: --keep-logs."""
+    parse_keep(keep)  # bad input before any work
     if plan.chunk < 1:
         raise SweepError(f"--chunk: must be >= 1, got {plan.chunk}")
     if engine not in ("local", "ray"):
@@ -285,7 +287,67 @@ def sweep(
     _write_parquet(out, rows)
     _atomic_write(out / "summary.md", summary_markdown(rows, plan))
     _figures(out, rows, plan)
+    keep_logs(plan, rows, out, keep)
     return rows
+
+
+def parse_keep(text: str | None) -> tuple[int, int, list[int]]:
+    """--keep-logs worst:K,best:K,ids:I,J,...: (worst K, best K, sample ids) per controller."""
+    worst, best, ids, in_ids = 0, 0, [], False
+    for token in [t.strip() for t in (text or "").split(",") if t.strip()]:
+        kind, sep, value = token.partition(":")
+        try:
+            if sep and kind in ("worst", "best"):
+                number, in_ids = int(value), False
+                if number < 0:
+                    raise ValueError
+                worst, best = (number, best) if kind == "worst" else (worst, number)
+            elif sep and kind == "ids":
+                ids.append(int(value))
+                in_ids = True
+            elif not sep and in_ids:
+                ids.append(int(kind))
+            else:
+                raise ValueError
+        except ValueError:
+            raise SweepError(
+                f"--keep-logs: cannot read {token!r}; expected worst:K, best:K or ids:I,J,... "
+                "(e.g. worst:5,best:1,ids:3,7)"
+            ) from None
+    return worst, best, ids
+
+
+def keep_logs(plan: SweepPlan, rows: list[dict[str, str]], out: Path, keep: str | None) -> list[Path]:
+    """Full run directories (out/logs/CONTROLLER/sample-I) of the runs asked for: the worst and
+    best by the worst joint's e_max, and given sample ids. Each is the sample run alone, which
+    gives bit for bit the batch's run (dar_mujoco.batch), so only these pay for a whole log."""
+    from .experiments import write_run
+    from .runner import simulate
+
+    worst, best, ids = parse_keep(keep)
+    if not (worst or best or ids):
+        return []
+    bad = [i for i in ids if not 0 <= i < plan.samples]
+    if bad:
+        raise SweepError(f"--keep-logs: sample ids {bad} are not in 0..{plan.samples - 1}")
+    samples = draw_samples(plan.base, plan.specs, plan.samples, plan.seed)
+    written = []
+    for controller in plan.controllers:
+        ranked = sorted(
+            (r for r in rows if r["controller"] == controller and r["status"] == "ok"),
+            key=lambda r: -_metric(r, "e_max"),
+        )
+        chosen = [int(r["sample"]) for r in ranked[:worst]] + [int(r["sample"]) for r in ranked[::-1][:best]]
+        for index in dict.fromkeys(chosen + ids):
+            sample = samples[index]
+            folder = out / "logs" / controller / f"sample-{index}"
+            if folder.exists() or sample.scenario is None:
+                continue
+            tmp = folder.with_name(f".{folder.name}.tmp")
+            write_run(simulate(sample.scenario, controller, "mujoco"), tmp)
+            os.replace(tmp, folder)
+            written.append(folder)
+    return written
 
 
 def _prepare(out: Path, plan: SweepPlan, force: bool) -> Path:

@@ -169,3 +169,30 @@ def test_bad_sweeps_through_the_cli_are_one_line(args, fragment, tmp_path):
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in out.stderr
     assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [("worst:5,best:1,ids:3,7", (5, 1, [3, 7])), ("ids:2", (0, 0, [2])), (None, (0, 0, []))],
+)
+def test_keep_logs_specs(text, expected):
+    assert sw.parse_keep(text) == expected
+
+
+@pytest.mark.parametrize("text", ["worst:x", "most:3", "7", "best:-1"])
+def test_bad_keep_logs_specs(text):
+    with pytest.raises(sw.SweepError, match="--keep-logs"):
+        sw.parse_keep(text)
+
+
+def test_kept_logs_are_the_batch_runs_in_full(base, finished):
+    import numpy as np
+
+    from dar_mujoco.runner import RunResult
+
+    out, rows = finished
+    written = sw.keep_logs(plan(base), rows, out, "worst:1,ids:2")
+    assert {p.relative_to(out).as_posix() for p in written} >= {"logs/dsc/sample-2", "logs/pd/sample-2"}
+    run = RunResult.load(out / "logs" / "dsc" / "sample-2")
+    row = next(r for r in rows if r["controller"] == "dsc" and r["sample"] == "2")
+    assert np.isclose(run.metrics["e_max"][1], float(row["e_max_2"]), rtol=0, atol=0)  # the same run
