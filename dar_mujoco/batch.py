@@ -116,9 +116,9 @@ class BatchPlant:
         self.batch.forward()  # as a single run's mj_forward after activation: the weld rows exist
         self.grasped = True
 
-    def advance(self, alive: np.ndarray, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
-        """One control period of the simulations `alive` (ids); joint (substeps, n, 4), payload
-        (substeps, n, 3) the disturbance of each physics step, or None."""
+    def advance(self, alive: np.ndarray | None, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
+        """One control period of the simulations `alive` (ids; None: all); joint (substeps, n, 4),
+        payload (substeps, n, 3) the disturbance of each physics step, or None."""
         if joint is None and payload is None:
             self.batch.step(alive, nstep=self.substeps)
             return
@@ -252,7 +252,11 @@ def simulate_batch(
                 alive = np.flatnonzero(active)
                 if alive.size == 0:
                     break
-                plant.advance(alive, joint_j, None if payload is None else payload[j * sub : (j + 1) * sub])
+                plant.advance(
+                    None if alive.size == n else alive,
+                    joint_j,
+                    None if payload is None else payload[j * sub : (j + 1) * sub],
+                )
                 for i in np.flatnonzero(plant.warned() & active):
                     fail(i, k, f"MuJoCo warning at t = {t:.6g} s")
                 if plant.grasped:

@@ -255,6 +255,7 @@ def sweep(
         raise SweepError(f"--chunk: must be >= 1, got {plan.chunk}")
     if engine not in ("local", "ray"):
         raise SweepError(f"--engine: expected local or ray, got {engine!r}")
+    ray = _ray() if engine == "ray" else None  # before anything is written
     samples = draw_samples(plan.base, plan.specs, plan.samples, plan.seed)
     chunks_dir = _prepare(out, plan, force)
     jobs = []
@@ -270,7 +271,7 @@ def sweep(
     )
     try:
         if engine == "ray":
-            _run_ray(jobs, threads, address, bar)
+            _run_ray(ray, jobs, threads, address, bar)
         else:
             for path, chunk, controller in jobs:
                 _atomic_write(path, _csv_text(run_chunk(chunk, controller, threads)))
@@ -402,13 +403,17 @@ def _bar(total: int, done: int, progress: bool):
     return tqdm(total=total, initial=done, desc="sweep", unit="run", disable=None, leave=False)
 
 
-def _run_ray(jobs, threads: int, address: str | None, bar) -> None:
+def _ray():
     try:
         import ray
     except ImportError:
         raise SweepError(
             "--engine ray: Ray is not installed; pip install 'dar-mujoco[ray]' (or pip install ray)"
         ) from None
+    return ray
+
+
+def _run_ray(ray, jobs, threads: int, address: str | None, bar) -> None:
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     task = ray.remote(max_retries=3, retry_exceptions=False)(run_chunk)

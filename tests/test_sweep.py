@@ -196,3 +196,10 @@ def test_kept_logs_are_the_batch_runs_in_full(base, finished):
     run = RunResult.load(out / "logs" / "dsc" / "sample-2")
     row = next(r for r in rows if r["controller"] == "dsc" and r["sample"] == "2")
     assert np.isclose(run.metrics["e_max"][1], float(row["e_max_2"]), rtol=0, atol=0)  # the same run
+
+
+def test_the_ray_engine_without_ray_says_how_to_install_it(base, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
+    with pytest.raises(sw.SweepError, match=r"pip install 'dar-mujoco\[ray\]'"):
+        sw.sweep(plan(base, samples=2), tmp_path / "r", engine="ray")
+    assert not (tmp_path / "r").exists()
