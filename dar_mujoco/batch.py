@@ -17,7 +17,6 @@ seed (the centres are drawn from it).
 from __future__ import annotations
 
 import copy
-import dataclasses
 import time
 from collections.abc import Sequence
 
@@ -316,10 +315,3 @@ def _disturbance_tables(disturbances: list[Disturbance], t: np.ndarray):
             )
         )
     return out[0], out[1]
-
-
-def replace_field(scenario: Scenario, section: str, **changes) -> Scenario:
-    """A copy of scenario with fields of one section changed (validated again)."""
-    return dataclasses.replace(
-        scenario, **{section: dataclasses.replace(getattr(scenario, section), **changes)}
-    )

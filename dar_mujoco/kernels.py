@@ -14,13 +14,13 @@ Layouts (float64 arrays, so that one dispatch passes everything):
   once grasped (0.0 before); see `reference_rows`.
 - gains (GAINS_SIZE,): the controller settings, see `gains`.
 - io (n, IO_SIZE): the closed loop's per-simulation slots, see `loop_io`: the previous
-  command, the motors' output for the current one (what the plant applies), the chattering
-  sum and count, each simulation's actuator dead zone and saturation, and its status (OK
-  until it fails, then the failure's code: a failed simulation is skipped, its command 0).
+  command, the chattering sum and count, each simulation's actuator dead zone and saturation,
+  and its status (OK until it fails, then the failure's code: a failed simulation is skipped,
+  its command 0).
 
 Every law has the signature law(gains, geo, *state, q, dq, rows, j, u, io, ctrl) -> int: it
 reads reference row j of rows (k, REF_SIZE), writes the command into u (n, 4), passes it
-through the actuator into io and into ctrl (n, 4), the plant's actuator input, and returns
+through the actuator into ctrl (n, 4), the plant's actuator input, and returns
 OK, or, when a simulation failed in this call, a failure code: BAD_STATE (its q or dq not
 finite: nothing computed for it) or BAD_COMMAND (its command or the law's state for it is not
 finite); io's status column says which. The others go on, so that one bad simulation of a
@@ -68,8 +68,8 @@ LOG_COLUMNS = {
 LOG_SIZE = 38
 LOG_EXTRAS = ("s", "w_norm", "network_output")
 # io columns
-IO_PREV, IO_APPLIED, IO_CHATTER, IO_COUNT, IO_DEADZONE, IO_SATURATION, IO_STATUS = 0, 4, 8, 9, 10, 11, 12
-IO_SIZE = 13
+IO_PREV, IO_CHATTER, IO_COUNT, IO_DEADZONE, IO_SATURATION, IO_STATUS = 0, 4, 5, 6, 7, 8
+IO_SIZE = 9
 OK, BAD_STATE, BAD_COMMAND = 0, 1, 2
 SWITCH_CODES = {"sign": 0.0, "sat": 1.0, "tanh": 2.0}
 VARIANT_CODES = {"paper": 0.0, "delta": 1.0}
@@ -244,12 +244,6 @@ def _all_finite(x):
         if not math.isfinite(v):
             return False
     return True
-
-
-@_jit
-def state_finite(q, dq):
-    """True when every q and dq (n, 4) is finite."""
-    return _all_finite(q) and _all_finite(dq)
 
 
 @_jit
@@ -466,7 +460,7 @@ def _failed(io):
 def _finish(u, io, ctrl, before):
     """The loop's part of a step, simulation by simulation: a non-finite command fails it
     (BAD_COMMAND); for the others, the motors' output for u into ctrl (n, 4) (the plant's
-    actuator input, e.g. MjData.ctrl) and io, the chattering sum (mean |u - u_prev| over the
+    actuator input, e.g. MjData.ctrl), the chattering sum (mean |u - u_prev| over the
     joints, from the second step on), u_prev = u. A failed simulation gets ctrl 0. Returns OK,
     or a failed simulation's code when more than `before` (those failed earlier) have failed."""
     code = OK
@@ -479,8 +473,7 @@ def _finish(u, io, ctrl, before):
         total = 0.0
         for j in range(4):
             total += abs(u[i, j] - io[i, IO_PREV + j])
-            io[i, IO_APPLIED + j] = _actuator(u[i, j], io[i, IO_DEADZONE], io[i, IO_SATURATION])
-            ctrl[i, j] = io[i, IO_APPLIED + j]
+            ctrl[i, j] = _actuator(u[i, j], io[i, IO_DEADZONE], io[i, IO_SATURATION])
             io[i, IO_PREV + j] = u[i, j]
         if io[i, IO_COUNT] > 0:
             io[i, IO_CHATTER] += total / 4.0

@@ -1,15 +1,15 @@
-"""What stands between the controller and the ideal plant: disturbance, actuator, sensor.
+"""What stands between the controller and the ideal plant: the disturbance and the sensor.
 
 One implementation each, written for a leading batch axis of n simulations, shared by the
-single-run loop and any batch path.
+single-run loop and the batch. The actuator (dead zone, saturation) is
+formulas.actuator_output, applied inside the laws' kernels (dar_mujoco.kernels).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from . import formulas
-from .scenario import ActuatorSettings, DisturbanceSettings, SensorSettings
+from .scenario import DisturbanceSettings, SensorSettings
 
 
 class Disturbance:
@@ -53,21 +53,6 @@ class Disturbance:
             out[:, :, 1] = self.wave(t)[:, None] * self.scale
             return None, out
         return None, None
-
-    def joint_torque(self, t: float) -> np.ndarray:
-        """(n, 4): torque added to each joint at time t, N m (-T_d of eq. 12)."""
-        joint, _ = self.tables(np.array([t]))
-        return np.zeros((self.n, 4)) if joint is None else joint[0]
-
-    def payload_force(self, t: float) -> np.ndarray:
-        """(n, 3): force on the payload's centre (fx, fy) N and torque mz N m at time t."""
-        _, payload = self.tables(np.array([t]))
-        return np.zeros((self.n, 3)) if payload is None else payload[0]
-
-
-def apply_actuator(u: np.ndarray, settings: ActuatorSettings) -> np.ndarray:
-    """The torque the motors give for command u (..., 4): dead zone, then saturation."""
-    return formulas.actuator_output(np.asarray(u, dtype=float), settings.deadzone, settings.saturation)
 
 
 class Sensor:

@@ -67,11 +67,6 @@ def switching(s: np.ndarray, kind: str, boundary_layer: float) -> np.ndarray:
     return out.reshape(np.shape(s))
 
 
-def mass_times(q: np.ndarray, acc: np.ndarray, params: RobotParams) -> np.ndarray:
-    """M(q) acc with the given parameters, (n, 4), N m, for q, acc (n, 4)."""
-    return np.einsum("nij,nj->ni", analytic.mass_matrix(q, params), acc)
-
-
 def reference_grasp_force(ref: RefSample, params: RobotParams, *, margin: float) -> np.ndarray:
     """F_ref = [F1, Fs1y, F2, Fs2y] of eq. 8/10 on the reference payload acceleration, (..., 4), N.
 
