@@ -6,8 +6,9 @@ one batch: N MuJoCo simulations stepped on a thread pool (each on its own MjMode
 from its RobotParams), one call of the compiled law (dar_mujoco.kernels) for all N commands,
 the same reference, sensor-noise streams, disturbance tables, grasp activation and log rows as
 dar_mujoco.runner.simulate. Each result is bit-identical to running that scenario alone (a
-test, at 1 and 2 threads). A simulation that fails stops alone, its status and reason as in a
-single run, and the rest go on.
+test, at 1 and 2 threads). A simulation that fails stops alone at the same step as alone, and
+the rest go on; its reason says what and when as a single run does, except that a MuJoCo
+warning is not named (a single run quotes MuJoCo's message, which a batch does not get).
 
 What must be shared (else BatchError): the time settings, the reference, the nominal model and
 the controller settings, the grasp time and anchor mode, and with `rbf_centers = "random"` the
@@ -31,9 +32,21 @@ from .errors import DarError
 from .model import Indices, activate_grasp, load_model
 from .plants import _block
 from .reference import Reference
-from .runner import BLOCK_STEPS, RunResult, _derived, _law_outputs, _Log, _reset_controller, initial_state
+from .runner import (
+    BLOCK_STEPS,
+    RunResult,
+    _derived,
+    _law_outputs,
+    _Log,
+    _reset_controller,
+    _torn,
+    grasp_step,
+    initial_state,
+    law_reason,
+    random_streams,
+)
 from .scenario import Scenario
-from .uncertainty import Disturbance, Sensor
+from .uncertainty import Disturbance
 
 # the scenario sections a batch shares: the controller's side of the loop
 SHARED = ("time", "reference", "nominal", "controller")
@@ -166,32 +179,15 @@ def simulate_batch(
     starts = [initial_state(sc, reference) for sc in scenarios]
     q0 = np.concatenate([s[0] for s in starts])
     dq0 = np.concatenate([s[1] for s in starts])
-    rngs = [np.random.default_rng(sc.seed) for sc in scenarios]
-    sensors = [
-        Sensor(sc.sensor, np.random.default_rng(r.integers(2**63)))
-        for sc, r in zip(scenarios, rngs, strict=True)
-    ]
-    ctl_rng = np.random.default_rng(rngs[0].integers(2**63))
-    for r in rngs[1:]:
-        r.integers(2**63)  # each simulation's generator as a single run leaves it
+    streams = [random_streams(sc) for sc in scenarios]
+    sensors = [sensor for sensor, _ in streams]
+    ctl_rng = streams[0][1]  # one controller: its generator is the first's (shared_key ensures it can be)
     disturbances = [Disturbance(sc.disturbance, 1) for sc in scenarios]
     plant = BatchPlant(scenarios, threads=threads)
     plant.reset(q0, dq0)
     steps = tm.control_steps
     times = np.arange(steps) * tm.control_period
-    _reset_controller(
-        ctl,
-        controller,
-        n=n,
-        nominal=first.nominal,
-        settings=first.controller,
-        control_period=tm.control_period,
-        q0=q0,
-        dq0=dq0,
-        reference=reference,
-        duration=tm.duration,
-        rng=ctl_rng,
-    )
+    _reset_controller(ctl, controller, first, reference, q0, dq0, ctl_rng)
     deadzone = np.array([sc.actuator.deadzone for sc in scenarios])
     saturation = np.array([sc.actuator.saturation for sc in scenarios])
     limits = np.array([sc.grasp.violation_limit for sc in scenarios])
@@ -203,15 +199,16 @@ def simulate_batch(
     outputs = _law_outputs(ctl)
     status, reason = ["ok"] * n, [""] * n
     stop = np.full(n, steps)  # the step each simulation stopped at
+    ran = np.zeros(n, dtype=bool)  # whether that step's law ran (its log row then stands)
     active = np.ones(n, dtype=bool)
     forces, violations = np.zeros((n, 4)), np.zeros(n)
-    grasp_step = int(np.ceil((first.grasp_time - 1e-12) / tm.control_period))
+    grasp_k = grasp_step(first)
     offsets = np.arange(sub) * tm.timestep
     no_dist = np.zeros((0, 4))
     start = time.perf_counter()
 
-    def fail(i: int, k: int, why: str) -> None:
-        status[i], reason[i], stop[i], active[i] = "diverged", why, k, False
+    def fail(i: int, k: int, why: str, *, law_ran: bool) -> None:
+        status[i], reason[i], stop[i], ran[i], active[i] = "diverged", why, k, law_ran, False
         io[i, kernels.IO_STATUS] = io[i, kernels.IO_STATUS] or kernels.BAD_COMMAND
 
     try:
@@ -227,15 +224,13 @@ def simulate_batch(
             joint, payload = _disturbance_tables(disturbances, phys)
             for k in range(b0, b1):
                 j, t = k - b0, float(times[k])
-                if k == grasp_step:
+                if k == grasp_k:
                     plant.grasp()
                 qm, dqm = (plant.q, plant.dq) if not noisy else (plant.q + noise_q[j], plant.dq + noise_dq[j])
                 before = io[:, kernels.IO_STATUS].copy()
                 ctl.step(qm, dqm, ref_rows, j, u, io, plant.ctrl)
                 for i in np.flatnonzero((io[:, kernels.IO_STATUS] != before) & active):
-                    code = int(io[i, kernels.IO_STATUS])
-                    why = "non-finite state" if code == kernels.BAD_STATE else _COMMAND
-                    fail(i, k, f"{why} at t = {t:.6g} s")
+                    fail(i, k, law_reason(int(io[i, kernels.IO_STATUS]), t), law_ran=False)
                 joint_j = None if joint is None else joint[j * sub : (j + 1) * sub]
                 if k % log_every == 0:
                     if plant.grasped:
@@ -257,16 +252,11 @@ def simulate_batch(
                     None if payload is None else payload[j * sub : (j + 1) * sub],
                 )
                 for i in np.flatnonzero(plant.warned() & active):
-                    fail(i, k, f"MuJoCo warning at t = {t:.6g} s")
+                    fail(i, k, f"MuJoCo warning at t = {t:.6g} s", law_ran=True)
                 if plant.grasped:
                     kernels.weld_residuals(plant.q, plant.pose, plant.geos, plant.anchors, violations)
                     for i in np.flatnonzero((violations > limits) & active):
-                        fail(
-                            i,
-                            k,
-                            f"grasp constraint violated by {violations[i]:.3g} m at t = {t:.6g} s "
-                            f"(grasp.violation_limit = {limits[i]} m)",
-                        )
+                        fail(i, k, _torn(violations[i], t, limits[i]), law_ran=True)
             if not active.any():
                 break
     except KeyboardInterrupt:
@@ -280,8 +270,7 @@ def simulate_batch(
         log.buf = buf[i]
         # rows up to the step it stopped at: that step's row is kept when its law ran (as alone)
         last = int(stop[i])
-        kept_step = status[i] == "diverged" and not reason[i].startswith(("non-finite", _COMMAND))
-        log.count = -(-(last + (1 if kept_step else 0)) // log_every) if status[i] != "ok" else rows
+        log.count = -(-(last + int(ran[i])) // log_every) if status[i] != "ok" else rows
         arrays = _derived(log.arrays(), reference, sc) if log.count else {}
         result = RunResult(sc, controller, plant.name, arrays, status=status[i], reason=reason[i])
         simulated = steps * tm.control_period if status[i] == "ok" else float(times[min(last, steps - 1)])
@@ -296,9 +285,6 @@ def simulate_batch(
             result.log = {}
         results.append(result)
     return results
-
-
-_COMMAND = "non-finite or misshapen torque, or non-finite controller state,"
 
 
 def _disturbance_tables(disturbances: list[Disturbance], t: np.ndarray):

@@ -23,8 +23,6 @@ from numba import njit
 from . import kernels
 
 LAW_IDS = {kernels.pd_law: 0, kernels.computed_torque_law: 1, kernels.dsc_law: 2, kernels.rbfn_dsc_law: 3}
-# run_steps's verdicts beyond kernels.OK / BAD_STATE / BAD_COMMAND
-GRASP_TORN, MUJOCO_WARNING = 3, 4
 
 
 def _load_mj_step():
@@ -151,9 +149,9 @@ def run_steps(
             mj_step(model, data)
         for w in warning_ids:
             if warnings[w] > 0:
-                return c + 1, MUJOCO_WARNING, 0.0
+                return c + 1, kernels.MUJOCO_WARNING, 0.0
         if grasped:
             residual = kernels.weld_residual(q, pose, true_geo, anchors)
             if residual > limit:
-                return c + 1, GRASP_TORN, residual
+                return c + 1, kernels.GRASP_TORN, residual
     return count, kernels.OK, 0.0

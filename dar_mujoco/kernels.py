@@ -71,6 +71,8 @@ LOG_EXTRAS = ("s", "w_norm", "network_output")
 IO_PREV, IO_CHATTER, IO_COUNT, IO_DEADZONE, IO_SATURATION, IO_STATUS = 0, 4, 5, 6, 7, 8
 IO_SIZE = 9
 OK, BAD_STATE, BAD_COMMAND = 0, 1, 2
+# what went wrong after a step's physics (dar_mujoco.fused.run_steps, the batch)
+GRASP_TORN, MUJOCO_WARNING = 3, 4
 SWITCH_CODES = {"sign": 0.0, "sat": 1.0, "tanh": 2.0}
 VARIANT_CODES = {"paper": 0.0, "delta": 1.0}
 

@@ -120,26 +120,13 @@ def simulate(
     ctl_name = controller if isinstance(controller, str) else getattr(ctl, "name", type(ctl).__name__)
     plant_obj = create_plant(plant, scenario, reference) if isinstance(plant, str) else plant
     tm = scenario.time
-    rng = np.random.default_rng(scenario.seed)
-    sensor = Sensor(scenario.sensor, np.random.default_rng(rng.integers(2**63)))
+    sensor, ctl_rng = random_streams(scenario)
     disturbance = Disturbance(scenario.disturbance, 1)
     q0, dq0 = initial_state(scenario, reference)
     plant_obj.reset(q0, dq0)
     steps = tm.control_steps
     times = np.arange(steps) * tm.control_period
-    _reset_controller(
-        ctl,
-        ctl_name,
-        n=1,
-        nominal=scenario.nominal,
-        settings=scenario.controller,
-        control_period=tm.control_period,
-        q0=q0,
-        dq0=dq0,
-        reference=reference,
-        duration=tm.duration,
-        rng=np.random.default_rng(rng.integers(2**63)),
-    )
+    _reset_controller(ctl, ctl_name, scenario, reference, q0, dq0, ctl_rng)
     # Built-in controllers: one compiled call per step; any other: compute(), then the same
     # actuator kernel.
     compiled = isinstance(ctl, ControllerBase)
@@ -154,10 +141,8 @@ def simulate(
     outputs = _law_outputs(ctl)
     status, reason = "ok", ""
     failure: list[str] = []  # what a plugin raised, if it did
-    grasp_time = scenario.grasp_time
     offsets = np.arange(sub) * tm.timestep
-    grasp_step = int(np.ceil((grasp_time - 1e-12) / tm.control_period))
-    fused_torn, fused_warning = 3, 4  # dar_mujoco.fused's verdicts (it loads MuJoCo's library)
+    grasp_k = grasp_step(scenario)
     bar = _progress(steps, ctl_name, plant_obj.name) if progress else None
     start = time.perf_counter()
     k = 0
@@ -173,7 +158,7 @@ def simulate(
             while k < b1:
                 j = k - b0
                 t = float(times[k])
-                if not plant_obj.grasped and t >= grasp_time - 1e-12:
+                if not plant_obj.grasped and k >= grasp_k:
                     plant_obj.grasp()
                 qm, dqm = (q, dq) if noise_q is None else (q + noise_q[j], dq + noise_dq[j])
                 if compiled:
@@ -204,7 +189,7 @@ def simulate(
                 k += 1
                 # Up to the block's end (and not past the grasp), the plant may run the law, the
                 # log and its physics in one compiled loop: the same results as step by step.
-                end = min(b1, grasp_step if k <= grasp_step else b1)
+                end = min(b1, grasp_k if k <= grasp_k else b1)
                 if compiled and end > k:
                     done = plant_obj.run_compiled(
                         ctl, rows, k - b0, end - k, u, io, joint, payload, (noise_q, noise_dq), log
@@ -214,13 +199,13 @@ def simulate(
                         k += count
                         log.count = -(-k // log_every)
                         if verdict != kernels.OK:
-                            if verdict in (fused_torn, fused_warning):
+                            if verdict in (kernels.GRASP_TORN, kernels.MUJOCO_WARNING):
                                 k -= 1  # that step ran; its physics went wrong (as step by step)
                             t = float(times[k])
                             status = "diverged"
-                            if verdict == fused_torn:
+                            if verdict == kernels.GRASP_TORN:
                                 reason = _torn(residual, t, limit)
-                            elif verdict == fused_warning:
+                            elif verdict == kernels.MUJOCO_WARNING:
                                 reason = plant_obj.problem(t)
                             else:
                                 reason = _reason(verdict, t, plant_obj, failure)
@@ -287,10 +272,37 @@ def _short(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[:200]}" if text else type(exc).__name__
 
 
-def _reset_controller(ctl: Controller, name: str, **kwargs: Any) -> None:
-    """ctl.reset(**kwargs); a plugin's own exception becomes a one-line ControllerError."""
+def random_streams(scenario: Scenario) -> tuple[Sensor, np.random.Generator]:
+    """The run's sensor (its noise streams) and the controller's generator, drawn in that order
+    from one generator seeded by scenario.seed: the one derivation a single run and a batch share."""
+    rng = np.random.default_rng(scenario.seed)
+    sensor = Sensor(scenario.sensor, np.random.default_rng(rng.integers(2**63)))
+    return sensor, np.random.default_rng(rng.integers(2**63))
+
+
+def grasp_step(scenario: Scenario) -> int:
+    """The first control step at or after the grasp time (where the welds switch on)."""
+    return int(np.ceil((scenario.grasp_time - 1e-12) / scenario.time.control_period))
+
+
+def _reset_controller(
+    ctl: Controller, name: str, scenario: Scenario, reference: Reference, q0, dq0, rng
+) -> None:
+    """ctl.reset for len(q0) simulations of the scenario's controller side; a plugin's own
+    exception becomes a one-line ControllerError."""
+    tm = scenario.time
     try:
-        ctl.reset(**kwargs)
+        ctl.reset(
+            n=len(q0),
+            nominal=scenario.nominal,
+            settings=scenario.controller,
+            control_period=tm.control_period,
+            q0=q0,
+            dq0=dq0,
+            reference=reference,
+            duration=tm.duration,
+            rng=rng,
+        )
     except (KeyboardInterrupt, DarError):
         raise
     except Exception as exc:
@@ -303,12 +315,19 @@ def _torn(violation: float, t: float, limit: float) -> str:
     )
 
 
+def law_reason(code: int, t: float) -> str:
+    """Why a run stopped when its law reported code (kernels.BAD_STATE or BAD_COMMAND) at t."""
+    if code == kernels.BAD_STATE:
+        return f"non-finite state at t = {t:.6g} s"
+    return f"non-finite or misshapen torque, or non-finite controller state, at t = {t:.6g} s"
+
+
 def _reason(code: int, t: float, plant: Plant, failure: list) -> str:
     if code == PLUGIN_RAISED:
         return f"the controller raised {failure[0] if failure else 'an error'} at t = {t:.6g} s"
-    if code == kernels.BAD_STATE:
-        return plant.problem(t) or f"non-finite state at t = {t:.6g} s"
-    return f"non-finite or misshapen torque, or non-finite controller state, at t = {t:.6g} s"
+    if code == kernels.BAD_STATE and (problem := plant.problem(t)) is not None:
+        return problem
+    return law_reason(code, t)
 
 
 def _derived(log: dict[str, np.ndarray], reference: Reference, scenario: Scenario) -> dict[str, np.ndarray]:
