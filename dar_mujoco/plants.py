@@ -266,12 +266,38 @@ class MujocoPlant(Plant):
         return f"MuJoCo warning {first} at t = {t:.6g} s" + (f": {said}" if said else "")
 
 
-class AnalyticPlant(Plant):
+class _IntegratedPlant(Plant):
+    """A plant integrating its own state x (n, ...) with a compiled kernel, which also leaves
+    the last step's grasp forces in _forces (n, 4), each simulation's grasp residual in
+    _violation (n,) and the largest in _worst."""
+
+    state_name: ClassVar[str]  # what problem() calls x
+
+    @property
+    def grasp_force(self) -> np.ndarray:
+        return self._forces.copy()
+
+    @property
+    def grasp_violation(self) -> np.ndarray:
+        return self._violation.copy()
+
+    def violation(self) -> float:
+        return self._worst if self.grasped else 0.0
+
+    def problem(self, t: float) -> str | None:
+        if np.all(np.isfinite(self.x)):
+            return None
+        return f"the {self.state_name} state is not finite at t = {t:.6g} s"
+
+
+class AnalyticPlant(_IntegratedPlant):
     """The corrected closed chain, fixed-step RK4. State x = (theta, payload pose, rates).
 
-    Each control period is one call of the compiled dar_mujoco.chain.analytic_advance."""
+    Each control period is one call of the compiled dar_mujoco.chain.analytic_advance. The
+    grasp violation is max_i |tip_i - end_i|, m (0 before the grasp), as of the last advance."""
 
     name = "analytic"
+    state_name = "analytic"
 
     def __init__(self, scenario: Scenario, reference: Reference, n: int = 1):
         super().__init__(scenario, reference, n)
@@ -328,34 +354,21 @@ class AnalyticPlant(Plant):
         self.grasped = True
         self._worst = chain.analytic_violation(self.x, True, self._cg, self._violation)
 
-    @property
-    def grasp_force(self) -> np.ndarray:
-        return self._forces.copy()
-
-    @property
-    def grasp_violation(self) -> np.ndarray:
-        """max_i |tip_i - end_i|, m (0 before the grasp), as of the last advance."""
-        return self._violation.copy()
-
-    def violation(self) -> float:
-        return self._worst if self.grasped else 0.0
-
-    def problem(self, t: float) -> str | None:
-        return None if np.all(np.isfinite(self.x)) else f"the analytic state is not finite at t = {t:.6g} s"
-
 
 # Control periods whose grasp forces the paper plant tabulates at once.
 PAPER_TABLE_PERIODS = 4096
 
 
-class PaperPlant(Plant):
+class PaperPlant(_IntegratedPlant):
     """Eq. 12: free arms driven by u + tau_F(F) - T_d, F from eq. 8/10 on the reference.
 
     Each control period is one call of the compiled dar_mujoco.chain.paper_advance; F at the
     RK4 stage times (every half physics step) comes from a table of PAPER_TABLE_PERIODS control
-    periods, computed from the reference ahead of the run as it reaches them."""
+    periods, computed from the reference ahead of the run as it reaches them. The grasp
+    violation is how far the tips are from holding a payload of length d1: | |p1 - p2| - d1 | / 2."""
 
     name = "paper"
+    state_name = "paper-model"
 
     def __init__(self, scenario: Scenario, reference: Reference, n: int = 1):
         super().__init__(scenario, reference, n)
@@ -422,23 +435,6 @@ class PaperPlant(Plant):
     @property
     def payload_pose(self) -> np.ndarray:
         return self._pose.copy()
-
-    @property
-    def grasp_force(self) -> np.ndarray:
-        return np.array(self._forces)
-
-    @property
-    def grasp_violation(self) -> np.ndarray:
-        """How far the tips are from holding a payload of length d1: | |p1 - p2| - d1 | / 2."""
-        return self._violation.copy()
-
-    def violation(self) -> float:
-        return self._worst if self.grasped else 0.0
-
-    def problem(self, t: float) -> str | None:
-        if np.all(np.isfinite(self.x)):
-            return None
-        return f"the paper-model state is not finite at t = {t:.6g} s"
 
 
 PLANTS: dict[str, type[Plant]] = {cls.name: cls for cls in (MujocoPlant, AnalyticPlant, PaperPlant)}
