@@ -256,11 +256,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.set_defaults(func=_cmd_check_model)
 
-    def scenario_args(p: argparse.ArgumentParser) -> None:
+    def scenario_source(p: argparse.ArgumentParser) -> None:
         p.add_argument(
             "scenario", nargs="?", default="paper", help="preset name or TOML file (default: paper)"
         )
-        p.add_argument("--plant", default="mujoco", help="mujoco (default), analytic or paper")
         p.add_argument(
             "--set",
             action="append",
@@ -268,6 +267,10 @@ def build_parser() -> argparse.ArgumentParser:
             metavar="SECTION.KEY=VALUE",
             help="override a scenario field, e.g. robot.payload_mass=3 (repeatable)",
         )
+
+    def scenario_args(p: argparse.ArgumentParser) -> None:
+        scenario_source(p)
+        p.add_argument("--plant", default="mujoco", help="mujoco (default), analytic or paper")
         p.add_argument("--force", action="store_true", help="replace an existing output directory")
         p.add_argument("--video", action="store_true", help="also render a video (see dar render)")
         p.add_argument("--gl", default="auto", help="OpenGL backend for --video: auto (default), egl, osmesa")
@@ -310,8 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren_p.set_defaults(func=_cmd_render)
 
     sweep_p = sub.add_parser("sweep", help="Monte Carlo: perturbed plants, every controller on each")
-    sweep_p.add_argument("scenario", nargs="?", default="paper", help="a preset name or a TOML file")
-    sweep_p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override")
+    scenario_source(sweep_p)
     sweep_p.add_argument("--vary", action="append", default=[], metavar="FIELD=SPEC", help="a field to draw")
     sweep_p.add_argument("--samples", type=int, default=100, help="perturbed plants (default 100)")
     sweep_p.add_argument(
