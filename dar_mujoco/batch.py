@@ -265,13 +265,19 @@ def simulate_batch(
     wall = time.perf_counter() - start
 
     results = []
+    full_ref = None  # the reference at every log row: the same for every run that went the distance
     for i, sc in enumerate(scenarios):
         log = _Log(rows, log_every, list(ctl.extras()))
         log.buf = buf[i]
         # rows up to the step it stopped at: that step's row is kept when its law ran (as alone)
         last = int(stop[i])
         log.count = -(-(last + int(ran[i])) // log_every) if status[i] != "ok" else rows
-        arrays = _derived(log.arrays(), reference, sc) if log.count else {}
+        arrays = log.arrays() if log.count else {}
+        if arrays:
+            whole = log.count == rows
+            if whole and full_ref is None:
+                full_ref = reference(arrays["t"])
+            arrays = _derived(arrays, reference, sc, full_ref if whole else None)
         result = RunResult(sc, controller, plant.name, arrays, status=status[i], reason=reason[i])
         simulated = steps * tm.control_period if status[i] == "ok" else float(times[min(last, steps - 1)])
         acted = io[i, kernels.IO_COUNT]

@@ -330,9 +330,12 @@ def _reason(code: int, t: float, plant: Plant, failure: list) -> str:
     return law_reason(code, t)
 
 
-def _derived(log: dict[str, np.ndarray], reference: Reference, scenario: Scenario) -> dict[str, np.ndarray]:
-    """The log's columns computed from the logged state after the run, all rows at once."""
-    ref = reference(log["t"])
+def _derived(
+    log: dict[str, np.ndarray], reference: Reference, scenario: Scenario, ref: RefSample | None = None
+) -> dict[str, np.ndarray]:
+    """The log's columns computed from the logged state after the run, all rows at once; ref:
+    the reference at log["t"] when the caller has it already."""
+    ref = reference(log["t"]) if ref is None else ref
     out = dict(log)
     out.update(
         q_ref=ref.q,
