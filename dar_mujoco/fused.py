@@ -46,7 +46,6 @@ def _load_mj_step():
 
 
 MJ_STEP = _load_mj_step()
-_EMPTY2 = np.zeros((0, 0))
 _EMPTY3 = np.zeros((0, 0, 0))
 
 
