@@ -1,9 +1,10 @@
 """Batch throughput: the closed loop over mujoco.batch against Batch.step alone, in one process.
 
 N simulations of `paper` (payload masses spread over 1-3 kg), stepped through simulate_batch
-under `dsc` (one compiled law call for all N a step, the log, the checks), against a bare loop
-of Batch.step on the same BatchPlant with the controls held: simulation steps per second, all
-N together, medians of repeats, at 1 and 2 threads.
+under `dsc` (each simulation's law, log, checks and physics on the batch's threads), against
+mujoco.batch.Batch.step alone on the same models with the controls held, called once per
+control step and once for all steps: simulation steps per second, all N together, medians of
+repeats, at 1 and 2 threads.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import statistics
 import time
 
 import numpy as np
+from mujoco.batch import Batch
 
 from dar_mujoco.batch import BatchPlant, simulate_batch
 from dar_mujoco.reference import Reference
@@ -30,18 +32,28 @@ def _scenarios(n: int, duration: float):
     ]
 
 
-def bare(scenarios, threads: int) -> float:
-    """Seconds for the scenarios' control steps as Batch.step calls alone."""
+def bare(scenarios, threads: int) -> tuple[float, float]:
+    """Seconds for the scenarios' control steps as mujoco.batch.Batch.step calls alone, on the
+    same models from the same state, controls held: (one call per control step, as a closed
+    loop must, one call for all the steps, the physics' own best)."""
     plant = BatchPlant(scenarios, threads=threads)
     reference = Reference(scenarios[0].reference, scenarios[0].nominal)
     q0 = np.concatenate([initial_state(sc, reference)[0] for sc in scenarios])
     plant.reset(q0, np.zeros_like(q0))
-    alive = np.arange(len(scenarios))
-    steps = scenarios[0].time.control_steps
-    start = time.perf_counter()
-    for _ in range(steps):
-        plant.advance(alive, None, None)
-    return time.perf_counter() - start
+    steps, sub = scenarios[0].time.control_steps, plant.substeps
+    out = []
+    for per_step in (True, False):
+        batch = Batch(plant.models[0], len(scenarios), nthread=threads)
+        batch.set_models(plant.models)
+        batch.state[:] = plant.batch.state
+        start = time.perf_counter()
+        if per_step:
+            for _ in range(steps):
+                batch.step(nstep=sub)
+        else:
+            batch.step(nstep=steps * sub)
+        out.append(time.perf_counter() - start)
+    return out[0], out[1]
 
 
 def run(quick: bool = False) -> str:
@@ -52,33 +64,46 @@ def run(quick: bool = False) -> str:
     lines = [
         f"### Batch throughput (`paper`, {steps} control steps, `dsc`; medians of 3 below N = 1024)",
         "",
-        "| N | threads | Batch.step alone (steps/s) | closed loop (steps/s) | fraction |",
-        "|---:|---:|---:|---:|---:|",
+        "Simulation steps per second, all N together. The yardstick is `mujoco.batch.Batch.step` "
+        "alone on the same models and state: called once per control step (what a loop with a "
+        "controller between steps can do), and called once for all the steps (the physics' own "
+        "best, each simulation's data staying in cache).",
+        "",
+        "| N | threads | Batch.step per control step | Batch.step, one call | closed loop | "
+        "fraction of per-step | fraction of one call |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
     ]
     simulate_batch(_scenarios(2, 0.002), "dsc")  # compile before timing
     for n in sizes:
         scenarios = _scenarios(n, duration)
         for threads in (1, 2):
-            raw, loop, fractions = [], [], []
-            repeats = 1 if quick or n >= 1024 else 3
-            for _ in range(repeats):
-                r = bare(scenarios, threads)
+            samples: dict[str, list[float]] = {k: [] for k in ("per_step", "one_call", "loop")}
+            for _ in range(1 if quick or n >= 1024 else 3):
+                per_step, one_call = bare(scenarios, threads)
                 results = simulate_batch(scenarios, "dsc", threads=threads, keep_logs=False)
-                w = results[0].metrics["wall_time_s"] * n  # the loop's time (each result has its share)
-                raw.append(n * steps / r)
-                loop.append(n * steps / w)
-                fractions.append(r / w)
+                loop = results[0].metrics["wall_time_s"] * n  # the loop's time (each result has its share)
+                for key, seconds in (("per_step", per_step), ("one_call", one_call), ("loop", loop)):
+                    samples[key].append(n * steps / seconds)
+            rate = {key: statistics.median(values) for key, values in samples.items()}
             cell = {
-                "bare_steps_per_s": statistics.median(raw),
-                "closed_loop_steps_per_s": statistics.median(loop),
-                "fraction": statistics.median(fractions),
+                "bare_steps_per_s": rate["per_step"],
+                "bare_one_call_steps_per_s": rate["one_call"],
+                "closed_loop_steps_per_s": rate["loop"],
+                "fraction": statistics.median(np.divide(samples["loop"], samples["per_step"])),
+                "fraction_of_one_call": statistics.median(np.divide(samples["loop"], samples["one_call"])),
             }
             figures["results"][f"{n}x{threads}"] = cell
-            bare_rate, loop_rate = cell["bare_steps_per_s"], cell["closed_loop_steps_per_s"]
             lines.append(
-                f"| {n} | {threads} | {bare_rate:,.0f} | {loop_rate:,.0f} | {cell['fraction']:.2f} |"
+                f"| {n} | {threads} | {rate['per_step']:,.0f} | {rate['one_call']:,.0f} "
+                f"| {rate['loop']:,.0f} | {cell['fraction']:.2f} | {cell['fraction_of_one_call']:.2f} |"
             )
-    lines += ["", "Target: fraction >= 0.9 at N >= 1024 under `dsc`. Both time the stepping loop only (not "
-              "building the N models, nor the metrics)."]  # fmt: skip
+    lines += [
+        "",
+        "Target: fraction >= 0.9 at N >= 1024 under `dsc`, against Batch.step with no controller. All "
+        "time the stepping only (not building the N models, nor the metrics). The closed loop runs each "
+        "simulation's law, log and physics together on the batch's threads (mjb_apply, 512 control steps "
+        "a call), so it can beat a Batch.step per control step, which streams every simulation's data "
+        "through the cache at every step.",
+    ]
     write_result("batch", figures)
     return "\n".join(lines)

@@ -1,14 +1,23 @@
-"""Many perturbed runs at once: the closed loop over mujoco.batch.Batch, one law call for all.
+"""Many perturbed runs at once: the closed loop over mujoco 4's batch engine, law and physics side by side.
 
 `simulate_batch(scenarios, controller)` runs N scenarios that differ only on the plant's side
 (robot parameters, initial state, disturbance, actuator, sensor noise, seed, grasp limits) as
-one batch: N MuJoCo simulations stepped on a thread pool (each on its own MjModel, compiled
-from its RobotParams), one call of the compiled law (dar_mujoco.kernels) for all N commands,
-the same reference, sensor-noise streams, disturbance tables, grasp activation and log rows as
-dar_mujoco.runner.simulate. Each result is bit-identical to running that scenario alone (a
-test, at 1 and 2 threads). A simulation that fails stops alone at the same step as alone, and
-the rest go on; its reason says what and when as a single run does, except that a MuJoCo
-warning is not named (a single run quotes MuJoCo's message, which a batch does not get).
+one batch: N MuJoCo simulations, each on its own MjModel compiled from its RobotParams, on a
+thread pool (an mjBatch, dar_mujoco.native.MjBatch), with the same reference, sensor-noise
+streams, disturbance tables, grasp activation and log rows as dar_mujoco.runner.simulate.
+
+The closed loop itself runs on the batch's threads: for a segment of control steps at a
+time, mjb_apply runs dar_mujoco.fused.apply_segment on each simulation, which is the single
+run's compiled loop (fused.run_steps: the law kernel, the log row, mj_step, the checks) on that
+simulation's rows of the batch's arrays. So each simulation's law runs beside its own physics,
+in parallel, and its data stay in cache for the segment; Python only cuts the blocks into
+segments, switches the grasp on between two of them and reads the verdicts. Each result is
+bit-identical to running that scenario alone (a test, at 1 and 2 threads). A simulation that
+fails stops alone at the same step as alone, and the rest go on; its reason says what and when
+as a single run does, except that a MuJoCo warning is named without MuJoCo's own message.
+
+Where MuJoCo's C library cannot be driven this way (dar_mujoco.native.problem(), an unusual
+build), the scenarios run one at a time through runner.simulate: the same results, slower.
 
 What must be shared (else BatchError): the time settings, the reference, the nominal model and
 the controller settings, the grasp time and anchor mode, and with `rbf_centers = "random"` the
@@ -18,25 +27,24 @@ seed (the centres are drawn from it).
 from __future__ import annotations
 
 import copy
+import logging
 import time
 from collections.abc import Sequence
 
 import mujoco
 import numpy as np
-from mujoco.batch import Batch
 
-from . import kernels
+from . import fused, kernels, native
 from .controllers import create as create_controller
 from .controllers.base import ControllerBase
 from .errors import DarError
 from .model import Indices, activate_grasp, load_model
-from .plants import _block
+from .plants import _block, quiet_mujoco_warnings
 from .reference import Reference
 from .runner import (
     BLOCK_STEPS,
     RunResult,
     _derived,
-    _law_outputs,
     _Log,
     _reset_controller,
     _torn,
@@ -44,12 +52,14 @@ from .runner import (
     initial_state,
     law_reason,
     random_streams,
+    simulate,
 )
 from .scenario import Scenario
 from .uncertainty import Disturbance
 
 # the scenario sections a batch shares: the controller's side of the loop
 SHARED = ("time", "reference", "nominal", "controller")
+_LOG = logging.getLogger(__name__)
 _WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADCTRL")
 
 
@@ -67,7 +77,8 @@ def shared_key(scenario: Scenario) -> tuple:
 
 
 class BatchPlant:
-    """N MuJoCo simulations of the dual-arm model, simulation i on scenario i's robot."""
+    """N MuJoCo simulations of the dual-arm model, simulation i on scenario i's robot, as one
+    mjBatch (dar_mujoco.native.MjBatch: mujoco 4's batch engine through its C API)."""
 
     name = "mujoco"
 
@@ -86,33 +97,38 @@ class BatchPlant:
                 model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
                 compiled[key] = model
             self.models.append(copy.copy(compiled[key]))  # each its own: grasp() writes eq_data
-        self.ix = Indices(self.models[0])
+        self.ix = ix = Indices(self.models[0])
         self._default_eq = [m.eq_data.copy() for m in self.models]
-        self.batch = Batch(self.models[0], self.n, nthread=threads)
-        self.batch.set_models(self.models)
-        b, ix = self.batch, self.ix
-        qpos, qvel = b.bind("qpos"), b.bind("qvel")
+        try:
+            self.batch = b = native.MjBatch(self.models[0], self.n, threads)
+        except native.NativeError as exc:
+            raise BatchError(str(exc)) from None
+        b.set_models(self.models)
+        qpos, qvel = b.component(mujoco.mjtState.mjSTATE_QPOS), b.component(mujoco.mjtState.mjSTATE_QVEL)
         arm, pay, dof = _slice(ix.arm_qpos), _slice(ix.payload_qpos), _slice(ix.arm_dof)
         self.q, self.dq, self.pose = qpos[:, arm], qvel[:, dof], qpos[:, pay]
-        self.ctrl = b.bind("ctrl")[:, _slice(ix.actuators)]
-        self.qfrc = b.bind("qfrc_applied")[:, dof]
-        self.xfrc = b.bind("xfrc_applied")[:, self.models[0].body("payload").id]
-        self.eq_active = b.bind("eq_active")
-        self.arm_constraint = b.bind("qfrc_constraint")[:, dof]
+        self.ctrl = b.component(mujoco.mjtState.mjSTATE_CTRL)[:, _slice(ix.actuators)]
+        self.eq_active = b.component(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
+        self._arm_constraint = b.output("qfrc_constraint")[:, dof]
+        # each simulation's arm constraint force of its last physics step (fused.apply_segment)
+        self.constraint = np.zeros((self.n, 4))
         self.geos = np.stack([kernels.geometry(sc.robot) for sc in self.scenarios])
         self.anchors = np.zeros((self.n, 2, 2))
         self.warning_ids = np.array([int(getattr(mujoco.mjtWarning, w)) for w in _WARNINGS])
+        self.payload_body = self.models[0].body("payload").id
         self.grasped = False
+        quiet_mujoco_warnings()
 
     def reset(self, q0: np.ndarray, dq0: np.ndarray) -> None:
         """Every simulation at its q0, dq0 (n, 4); payload at rest at the grasp pose; welds off."""
         for model, eq in zip(self.models, self._default_eq, strict=True):
             model.eq_data[:] = eq
         self.batch.set_models(self.models)
-        self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+        self.batch.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
         self.q[:], self.dq[:] = q0, dq0
         self.eq_active[:, self.ix.welds] = 0.0
         self.batch.forward()
+        self.constraint[:] = self._arm_constraint
         self.grasped = False
 
     def grasp(self) -> None:
@@ -126,24 +142,40 @@ class BatchPlant:
         self.batch.set_models(self.models)
         self.eq_active[:, self.ix.welds] = 1.0
         self.batch.forward()  # as a single run's mj_forward after activation: the weld rows exist
+        self.constraint[:] = self._arm_constraint
         self.grasped = True
 
-    def advance(self, alive: np.ndarray | None, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
-        """One control period of the simulations `alive` (ids; None: all); joint (substeps, n, 4),
-        payload (substeps, n, 3) the disturbance of each physics step, or None."""
-        if joint is None and payload is None:
-            self.batch.step(alive, nstep=self.substeps)
-            return
-        for s in range(self.substeps):
-            if joint is not None:
-                self.qfrc[:] = joint[s]
-            if payload is not None:
-                self.xfrc[:, 0:2], self.xfrc[:, 5] = payload[s, :, 0:2], payload[s, :, 2]
-            self.batch.step(alive)
+    def advance(self, alive: np.ndarray | None) -> None:
+        """One control period of the simulations `alive` (ids; None: all), controls held."""
+        self.batch.step(alive, nstep=self.substeps)
 
-    def warned(self) -> np.ndarray:
-        """(n,) bool: the simulations one of whose warning counters has gone up."""
-        return (self.batch.warning[:, self.warning_ids, 1] > 0).any(axis=1)
+    def run(self, alive: np.ndarray | None, context: np.ndarray) -> dict[int, str]:
+        """fused.apply_segment on the simulations alive (None: all) on the batch's threads;
+        returns {simulation: MuJoCo's error} for those in which MuJoCo raised."""
+        return self.batch.apply(alive, fused.APPLY_SEGMENT, context.ctypes.data)
+
+    def context(self) -> np.ndarray:
+        """A context for fused.apply_segment with the plant's part filled in."""
+        ctx = np.zeros(fused.CONTEXT_SIZE, dtype=np.int64)
+        ctx[fused.C_STEP], ctx[fused.C_SUBSTEPS] = native.MJ_STEP, self.substeps
+        ctx[fused.C_OFFSETS : fused.C_OFFSETS + len(native.DATA_FIELDS)] = [
+            native.DATA_OFFSETS[f] for f in native.DATA_FIELDS
+        ]
+        ix = self.ix
+        ctx[fused.C_ARM_QPOS], ctx[fused.C_PAYLOAD_QPOS] = ix.arm_qpos[0], ix.payload_qpos[0]
+        ctx[fused.C_ARM_DOF], ctx[fused.C_MOTORS] = ix.arm_dof[0], ix.actuators[0]
+        ctx[fused.C_PAYLOAD_BODY] = self.payload_body
+        ctx[fused.C_WARNINGS : fused.C_WARNINGS + 4] = self.warning_ids
+        for slot, array in (
+            (fused.C_ANCHORS, self.anchors), (fused.C_GEOS, self.geos), (fused.C_CONSTRAINT, self.constraint),
+        ):  # fmt: skip
+            fused.pack(ctx, slot, array)
+        return ctx
+
+    def warning_name(self, i: int) -> str:
+        """The first of the watched MuJoCo warnings simulation i raised ('' if none)."""
+        counts = self.batch.warning[i, self.warning_ids, 1]
+        return next((w[7:] for w, c in zip(_WARNINGS, counts, strict=True) if c > 0), "")
 
 
 def _slice(idx: np.ndarray) -> slice:
@@ -170,12 +202,15 @@ def simulate_batch(
                 f"scenario {i} differs from scenario 0 in what a batch shares ({', '.join(SHARED)}, the "
                 "grasp time and anchor, the seed with random RBF centres); run it in another batch"
             )
-    first = scenarios[0]
-    n, tm = len(scenarios), first.time
-    reference = Reference(first.reference, first.nominal)
     ctl = create_controller(controller)
     if not isinstance(ctl, ControllerBase):
         raise BatchError(f"controller {controller!r}: a batch runs the built-in compiled laws only")
+    if native.problem() is not None:  # an unusual mujoco build: the same results, one at a time
+        _LOG.warning("running the batch one simulation at a time: %s", native.problem())
+        return [_alone(sc, controller, keep_logs) for sc in scenarios]
+    first = scenarios[0]
+    n, tm = len(scenarios), first.time
+    reference = Reference(first.reference, first.nominal)
     starts = [initial_state(sc, reference) for sc in scenarios]
     q0 = np.concatenate([s[0] for s in starts])
     dq0 = np.concatenate([s[1] for s in starts])
@@ -196,72 +231,86 @@ def simulate_batch(
     log_every, sub = tm.log_every, tm.substeps
     rows = -(-steps // log_every)
     buf = np.zeros((n, rows, kernels.LOG_SIZE))
-    outputs = _law_outputs(ctl)
+    results_buf = np.zeros((n, fused.RESULT_SIZE))
+    law_id, alpha_f, flags, centers, weights, s, output, w_norm = fused.law_arguments(
+        ctl.step.func, ctl.step.args[2:], n
+    )
+    flags = np.repeat(flags[None, :1], n, axis=0)  # per simulation: each starts its filter itself
+    ctx = plant.context()
+    ctx[fused.C_LAW], ctx[fused.C_LOG_EVERY] = law_id, log_every
+    for slot, array in (
+        (fused.C_GAINS, ctl.step.args[0]), (fused.C_GEO, ctl.step.args[1]), (fused.C_ALPHA, alpha_f),
+        (fused.C_FLAGS, flags), (fused.C_CENTERS, centers), (fused.C_WEIGHTS, weights), (fused.C_S, s),
+        (fused.C_OUTPUT, output), (fused.C_WNORM, w_norm), (fused.C_U, u), (fused.C_IO, io),
+        (fused.C_LIMITS, limits), (fused.C_BUF, buf), (fused.C_RESULTS, results_buf),
+    ):  # fmt: skip
+        fused.pack(ctx, slot, array)
     status, reason = ["ok"] * n, [""] * n
     stop = np.full(n, steps)  # the step each simulation stopped at
     ran = np.zeros(n, dtype=bool)  # whether that step's law ran (its log row then stands)
     active = np.ones(n, dtype=bool)
-    forces, violations = np.zeros((n, 4)), np.zeros(n)
     grasp_k = grasp_step(first)
     offsets = np.arange(sub) * tm.timestep
-    no_dist = np.zeros((0, 4))
+    done_to = 0  # every simulation still active has run the steps before this one
     start = time.perf_counter()
 
     def fail(i: int, k: int, why: str, *, law_ran: bool) -> None:
         status[i], reason[i], stop[i], ran[i], active[i] = "diverged", why, k, law_ran, False
-        io[i, kernels.IO_STATUS] = io[i, kernels.IO_STATUS] or kernels.BAD_COMMAND
 
     try:
         for b0 in range(0, steps, BLOCK_STEPS):
             b1 = min(b0 + BLOCK_STEPS, steps)
-            ref_rows = ctl.reference_rows(reference(times[b0:b1]))
-            noisy = any(s.active for s in sensors)
-            if noisy:
-                blocks = [s.block(b1 - b0) for s in sensors]
-                noise_q = np.concatenate([b[0] for b in blocks], axis=1)
-                noise_dq = np.concatenate([b[1] for b in blocks], axis=1)
-            phys = (times[b0:b1, None] + offsets).ravel()
-            joint, payload = _disturbance_tables(disturbances, phys)
-            for k in range(b0, b1):
-                j, t = k - b0, float(times[k])
-                if k == grasp_k:
+            block = {
+                fused.C_ROWS: ctl.reference_rows(reference(times[b0:b1])),
+                fused.C_TIMES: np.ascontiguousarray(times[b0:b1]),
+            }
+            if any(s.active for s in sensors):
+                noise = [sensor.block(b1 - b0) for sensor in sensors]
+                block[fused.C_NOISE_Q] = np.concatenate([x[0] for x in noise], axis=1)
+                block[fused.C_NOISE_DQ] = np.concatenate([x[1] for x in noise], axis=1)
+            else:
+                block[fused.C_NOISE_Q] = block[fused.C_NOISE_DQ] = np.zeros((0, n, 4))
+            joint, payload = _disturbance_tables(disturbances, (times[b0:b1, None] + offsets).ravel())
+            block[fused.C_JOINT] = np.zeros((0, n, 4)) if joint is None else joint
+            block[fused.C_PAYLOAD] = np.zeros((0, n, 3)) if payload is None else payload
+            for slot, array in block.items():
+                fused.pack(ctx, slot, array)
+            ctx[fused.C_K0] = b0
+            for s0, s1 in _segments(b0, b1, grasp_k):
+                if s0 == grasp_k:
                     plant.grasp()
-                qm, dqm = (plant.q, plant.dq) if not noisy else (plant.q + noise_q[j], plant.dq + noise_dq[j])
-                before = io[:, kernels.IO_STATUS].copy()
-                ctl.step(qm, dqm, ref_rows, j, u, io, plant.ctrl)
-                for i in np.flatnonzero((io[:, kernels.IO_STATUS] != before) & active):
-                    fail(i, k, law_reason(int(io[i, kernels.IO_STATUS]), t), law_ran=False)
-                joint_j = None if joint is None else joint[j * sub : (j + 1) * sub]
-                if k % log_every == 0:
-                    if plant.grasped:
-                        kernels.grasp_forces_from_constraint(
-                            plant.q, plant.arm_constraint, plant.pose, plant.geos, forces
-                        )
-                        kernels.weld_residuals(plant.q, plant.pose, plant.geos, plant.anchors, violations)
-                    dist = no_dist if joint_j is None else joint_j[0]
-                    kernels.log_rows(
-                        buf, k // log_every, t, plant.q, plant.dq, u, plant.ctrl, dist, plant.pose,
-                        forces, violations, *outputs, active,
-                    )  # fmt: skip
                 alive = np.flatnonzero(active)
-                if alive.size == 0:
+                ctx[fused.C_J0], ctx[fused.C_COUNT], ctx[fused.C_GRASPED] = s0 - b0, s1 - s0, plant.grasped
+                errors = plant.run(None if alive.size == n else alive, ctx)
+                for i in alive:
+                    if i in errors:
+                        why = f"MuJoCo raised after t = {float(times[s0]):.6g} s: {errors[i]}"
+                        fail(i, s0, why, law_ran=False)
+                        continue
+                    count, verdict = int(results_buf[i, 0]), int(results_buf[i, 1])
+                    if verdict == kernels.OK:
+                        continue
+                    k = s0 + count
+                    if verdict in (kernels.GRASP_TORN, kernels.MUJOCO_WARNING):
+                        k -= 1  # that step ran; its physics went wrong (as a single run)
+                        t = float(times[k])
+                        why = (
+                            _torn(results_buf[i, 2], t, limits[i])
+                            if verdict == kernels.GRASP_TORN
+                            else f"MuJoCo warning {plant.warning_name(i)} at t = {t:.6g} s"
+                        )
+                        fail(i, k, why, law_ran=True)
+                    else:
+                        fail(i, k, law_reason(verdict, float(times[k])), law_ran=False)
+                done_to = s1
+                if not active.any():
                     break
-                plant.advance(
-                    None if alive.size == n else alive,
-                    joint_j,
-                    None if payload is None else payload[j * sub : (j + 1) * sub],
-                )
-                for i in np.flatnonzero(plant.warned() & active):
-                    fail(i, k, f"MuJoCo warning at t = {t:.6g} s", law_ran=True)
-                if plant.grasped:
-                    kernels.weld_residuals(plant.q, plant.pose, plant.geos, plant.anchors, violations)
-                    for i in np.flatnonzero((violations > limits) & active):
-                        fail(i, k, _torn(violations[i], t, limits[i]), law_ran=True)
             if not active.any():
                 break
     except KeyboardInterrupt:
+        t = float(times[min(done_to, steps - 1)])
         for i in np.flatnonzero(active):
-            status[i], reason[i], stop[i] = "interrupted", f"interrupted at t = {float(times[k]):.6g} s", k
+            status[i], reason[i], stop[i] = "interrupted", f"interrupted at t = {t:.6g} s", done_to
     wall = time.perf_counter() - start
 
     results = []
@@ -291,6 +340,22 @@ def simulate_batch(
             result.log = {}
         results.append(result)
     return results
+
+
+SEGMENT_STEPS = 512  # control steps per mjb_apply call: what a Ctrl-C waits for at most
+
+
+def _segments(b0: int, b1: int, grasp_k: int) -> list[tuple[int, int]]:
+    """The block's steps [b0, b1) in runs of at most SEGMENT_STEPS, one starting at grasp_k."""
+    cuts = sorted({b0, b1, *range(b0, b1, SEGMENT_STEPS)} | ({grasp_k} if b0 < grasp_k < b1 else set()))
+    return list(zip(cuts[:-1], cuts[1:], strict=True))
+
+
+def _alone(scenario: Scenario, controller: str, keep_logs: bool) -> RunResult:
+    result = simulate(scenario, controller, "mujoco")
+    if not keep_logs:
+        result.log = {}
+    return result
 
 
 def _disturbance_tables(disturbances: list[Disturbance], t: np.ndarray):

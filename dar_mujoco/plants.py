@@ -118,6 +118,12 @@ def _on_mujoco_warning(message: str) -> None:
     _LOG.debug("%s", message)
 
 
+def quiet_mujoco_warnings() -> None:
+    """MuJoCo's warnings to _on_mujoco_warning, unless the user installed a handler of their own."""
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_on_mujoco_warning)
+
+
 def _block(arr: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """arr[idx] as a view: the model's named addresses are consecutive."""
     if not np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
@@ -145,8 +151,7 @@ class MujocoPlant(Plant):
         self._anchors = np.zeros((1, 2, 2))
         self._fused_key = None
         self._warning_ids = np.array([int(getattr(mujoco.mjtWarning, w)) for w in self._WARNINGS])
-        if mujoco.get_mju_user_warning() is None:
-            mujoco.set_mju_user_warning(_on_mujoco_warning)
+        quiet_mujoco_warnings()
         # A bad acceleration leaves the state non-finite (caught at the next step) instead of
         # silently resetting the simulation to qpos0.
         self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
@@ -234,9 +239,9 @@ class MujocoPlant(Plant):
         """Control steps j0 .. j0 + count - 1 of the current block in one compiled loop
         (dar_mujoco.fused.run_steps): the controller's bound law, then mj_step. Returns (steps
         done, verdict, residual); None when the loop cannot run compiled here."""
-        from . import fused
+        from . import fused, native
 
-        if fused.MJ_STEP is None or controller.step.func not in fused.LAW_IDS:
+        if native.MJ_STEP is None or controller.step.func not in fused.LAW_IDS:
             return None
         key = id(controller)
         if self._fused_key != key:
@@ -245,7 +250,7 @@ class MujocoPlant(Plant):
         q, dq, pose, ctrl = self._views
         noise_q, noise_dq = noise if noise[0] is not None else (fused._EMPTY3, fused._EMPTY3)
         return fused.run_steps(
-            fused.MJ_STEP, self.model._address, self.data._address,
+            native.MJ_STEP, self.model._address, self.data._address,
             *self._fused_law[:1], controller.step.args[0], controller.step.args[1], *self._fused_law[1:],
             q, dq, pose, rows, j0, count, u, io, ctrl,
             self._qfrc, self.data.xfrc_applied[self._payload_body],

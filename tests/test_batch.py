@@ -56,6 +56,56 @@ def test_one_diverging_simulation_stops_alone():
     np.testing.assert_array_equal(results[2].log["q"], alone.log["q"])
 
 
+def test_failures_in_a_batch_stop_where_and_as_they_stop_alone():
+    """A MuJoCo warning (from a huge disturbance) and a torn grasp (a tiny limit), each at the
+    same step, with the same log and the same words as the run alone."""
+    scenarios = perturbed()
+    scenarios[1] = with_overrides(
+        scenarios[1], ["disturbance.kind=step", "disturbance.amplitude=1e12", "disturbance.start=0.1"]
+    )
+    scenarios[2] = with_overrides(scenarios[2], ["grasp.violation_limit=1e-6"])
+    results = simulate_batch(scenarios, "pd", threads=2)
+    for sc, got in zip(scenarios[1:], results[1:], strict=True):
+        alone = simulate(sc, "pd", "mujoco")
+        assert got.status == alone.status == "diverged"
+        assert alone.reason.startswith(got.reason), (got.reason, alone.reason)
+        for key, value in alone.log.items():
+            np.testing.assert_array_equal(got.log[key], value, err_msg=key)
+    assert results[1].reason.startswith("MuJoCo warning BADQACC at t = 0.1 s")
+    assert results[2].reason.startswith("grasp constraint violated")
+    assert results[0].status == "ok"
+
+
+def test_segments_cut_at_the_grasp_and_every_segment_steps():
+    from dar_mujoco.batch import SEGMENT_STEPS, _segments
+
+    assert _segments(0, 100, 40) == [(0, 40), (40, 100)]
+    assert _segments(0, 100, 0) == [(0, 100)]
+    assert _segments(4096, 5000, 400) == [(4096, 4096 + SEGMENT_STEPS), (4096 + SEGMENT_STEPS, 5000)]
+    cuts = _segments(0, 3 * SEGMENT_STEPS + 7, SEGMENT_STEPS + 3)
+    assert cuts[0] == (0, SEGMENT_STEPS) and cuts[1] == (SEGMENT_STEPS, SEGMENT_STEPS + 3)
+    assert (
+        all(b == c for (_, b), (c, _) in zip(cuts[:-1], cuts[1:], strict=True))
+        and cuts[-1][1] == 3 * SEGMENT_STEPS + 7
+    )
+
+
+def test_without_the_compiled_batch_the_scenarios_run_alone(monkeypatch, caplog):
+    from dar_mujoco import native
+
+    scenarios = perturbed()[:2]
+    monkeypatch.setattr(native, "problem", lambda: "a build without libmujoco (test)")
+    with caplog.at_level("WARNING"):
+        results = simulate_batch(scenarios, "dsc", keep_logs=False)
+    assert "one simulation at a time: a build without libmujoco (test)" in caplog.text
+    for sc, got in zip(scenarios, results, strict=True):
+        alone = simulate(sc, "dsc", "mujoco")
+        assert got.log == {} and got.status == alone.status == "ok"
+        assert {k: v for k, v in got.metrics.items() if k not in TIMING} == {
+            k: v for k, v in alone.metrics.items() if k not in TIMING
+        }
+
+
 def test_scenarios_that_cannot_share_a_batch_are_refused():
     a = with_overrides(load_scenario("paper-consistent"), COARSE)
     b = with_overrides(a, ["controller.c2=100"])
