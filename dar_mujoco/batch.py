@@ -7,7 +7,7 @@ thread pool (an mjBatch, dar_mujoco.native.MjBatch), with the same reference, se
 streams, disturbance tables, grasp activation and log rows as dar_mujoco.runner.simulate.
 
 The closed loop itself runs on the batch's threads: for a segment of control steps at a
-time, mjb_apply runs dar_mujoco.fused.apply_segment on each simulation, which is the single
+time, mjb_apply runs dar_mujoco.segment.apply_segment on each simulation, which is the single
 run's compiled loop (fused.run_steps: the law kernel, the log row, mj_step, the checks) on that
 simulation's rows of the batch's arrays. So each simulation's law runs beside its own physics,
 in parallel, and its data stay in cache for the segment; Python only cuts the blocks into
@@ -35,6 +35,7 @@ import mujoco
 import numpy as np
 
 from . import fused, kernels, native
+from . import segment as sg
 from .controllers import create as create_controller
 from .controllers.base import ControllerBase
 from .errors import DarError
@@ -110,7 +111,7 @@ class BatchPlant:
         self.ctrl = b.component(mujoco.mjtState.mjSTATE_CTRL)[:, _slice(ix.actuators)]
         self.eq_active = b.component(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
         self._arm_constraint = b.output("qfrc_constraint")[:, dof]
-        # each simulation's arm constraint force of its last physics step (fused.apply_segment)
+        # each simulation's arm constraint force of its last physics step (segment.apply_segment)
         self.constraint = np.zeros((self.n, 4))
         self.geos = np.stack([kernels.geometry(sc.robot) for sc in self.scenarios])
         self.anchors = np.zeros((self.n, 2, 2))
@@ -150,26 +151,26 @@ class BatchPlant:
         self.batch.step(alive, nstep=self.substeps)
 
     def run(self, alive: np.ndarray | None, context: np.ndarray) -> dict[int, str]:
-        """fused.apply_segment on the simulations alive (None: all) on the batch's threads;
+        """segment.apply_segment on the simulations alive (None: all) on the batch's threads;
         returns {simulation: MuJoCo's error} for those in which MuJoCo raised."""
-        return self.batch.apply(alive, fused.APPLY_SEGMENT, context.ctypes.data)
+        return self.batch.apply(alive, sg.APPLY_SEGMENT, context.ctypes.data)
 
     def context(self) -> np.ndarray:
-        """A context for fused.apply_segment with the plant's part filled in."""
-        ctx = np.zeros(fused.CONTEXT_SIZE, dtype=np.int64)
-        ctx[fused.C_STEP], ctx[fused.C_SUBSTEPS] = native.MJ_STEP, self.substeps
-        ctx[fused.C_OFFSETS : fused.C_OFFSETS + len(native.DATA_FIELDS)] = [
+        """A context for segment.apply_segment with the plant's part filled in."""
+        ctx = np.zeros(sg.CONTEXT_SIZE, dtype=np.int64)
+        ctx[sg.C_STEP], ctx[sg.C_SUBSTEPS] = native.MJ_STEP, self.substeps
+        ctx[sg.C_OFFSETS : sg.C_OFFSETS + len(native.DATA_FIELDS)] = [
             native.DATA_OFFSETS[f] for f in native.DATA_FIELDS
         ]
         ix = self.ix
-        ctx[fused.C_ARM_QPOS], ctx[fused.C_PAYLOAD_QPOS] = ix.arm_qpos[0], ix.payload_qpos[0]
-        ctx[fused.C_ARM_DOF], ctx[fused.C_MOTORS] = ix.arm_dof[0], ix.actuators[0]
-        ctx[fused.C_PAYLOAD_BODY] = self.payload_body
-        ctx[fused.C_WARNINGS : fused.C_WARNINGS + 4] = self.warning_ids
+        ctx[sg.C_ARM_QPOS], ctx[sg.C_PAYLOAD_QPOS] = ix.arm_qpos[0], ix.payload_qpos[0]
+        ctx[sg.C_ARM_DOF], ctx[sg.C_MOTORS] = ix.arm_dof[0], ix.actuators[0]
+        ctx[sg.C_PAYLOAD_BODY] = self.payload_body
+        ctx[sg.C_WARNINGS : sg.C_WARNINGS + 4] = self.warning_ids
         for slot, array in (
-            (fused.C_ANCHORS, self.anchors), (fused.C_GEOS, self.geos), (fused.C_CONSTRAINT, self.constraint),
+            (sg.C_ANCHORS, self.anchors), (sg.C_GEOS, self.geos), (sg.C_CONSTRAINT, self.constraint),
         ):  # fmt: skip
-            fused.pack(ctx, slot, array)
+            sg.pack(ctx, slot, array)
         return ctx
 
     def warning_name(self, i: int) -> str:
@@ -231,20 +232,20 @@ def simulate_batch(
     log_every, sub = tm.log_every, tm.substeps
     rows = -(-steps // log_every)
     buf = np.zeros((n, rows, kernels.LOG_SIZE))
-    results_buf = np.zeros((n, fused.RESULT_SIZE))
+    results_buf = np.zeros((n, sg.RESULT_SIZE))
     law_id, alpha_f, flags, centers, weights, s, output, w_norm = fused.law_arguments(
         ctl.step.func, ctl.step.args[2:], n
     )
     flags = np.repeat(flags[None, :1], n, axis=0)  # per simulation: each starts its filter itself
     ctx = plant.context()
-    ctx[fused.C_LAW], ctx[fused.C_LOG_EVERY] = law_id, log_every
+    ctx[sg.C_LAW], ctx[sg.C_LOG_EVERY] = law_id, log_every
     for slot, array in (
-        (fused.C_GAINS, ctl.step.args[0]), (fused.C_GEO, ctl.step.args[1]), (fused.C_ALPHA, alpha_f),
-        (fused.C_FLAGS, flags), (fused.C_CENTERS, centers), (fused.C_WEIGHTS, weights), (fused.C_S, s),
-        (fused.C_OUTPUT, output), (fused.C_WNORM, w_norm), (fused.C_U, u), (fused.C_IO, io),
-        (fused.C_LIMITS, limits), (fused.C_BUF, buf), (fused.C_RESULTS, results_buf),
+        (sg.C_GAINS, ctl.step.args[0]), (sg.C_GEO, ctl.step.args[1]), (sg.C_ALPHA, alpha_f),
+        (sg.C_FLAGS, flags), (sg.C_CENTERS, centers), (sg.C_WEIGHTS, weights), (sg.C_S, s),
+        (sg.C_OUTPUT, output), (sg.C_WNORM, w_norm), (sg.C_U, u), (sg.C_IO, io),
+        (sg.C_LIMITS, limits), (sg.C_BUF, buf), (sg.C_RESULTS, results_buf),
     ):  # fmt: skip
-        fused.pack(ctx, slot, array)
+        sg.pack(ctx, slot, array)
     status, reason = ["ok"] * n, [""] * n
     stop = np.full(n, steps)  # the step each simulation stopped at
     ran = np.zeros(n, dtype=bool)  # whether that step's law ran (its log row then stands)
@@ -261,26 +262,26 @@ def simulate_batch(
         for b0 in range(0, steps, BLOCK_STEPS):
             b1 = min(b0 + BLOCK_STEPS, steps)
             block = {
-                fused.C_ROWS: ctl.reference_rows(reference(times[b0:b1])),
-                fused.C_TIMES: np.ascontiguousarray(times[b0:b1]),
+                sg.C_ROWS: ctl.reference_rows(reference(times[b0:b1])),
+                sg.C_TIMES: np.ascontiguousarray(times[b0:b1]),
             }
             if any(s.active for s in sensors):
                 noise = [sensor.block(b1 - b0) for sensor in sensors]
-                block[fused.C_NOISE_Q] = np.concatenate([x[0] for x in noise], axis=1)
-                block[fused.C_NOISE_DQ] = np.concatenate([x[1] for x in noise], axis=1)
+                block[sg.C_NOISE_Q] = np.concatenate([x[0] for x in noise], axis=1)
+                block[sg.C_NOISE_DQ] = np.concatenate([x[1] for x in noise], axis=1)
             else:
-                block[fused.C_NOISE_Q] = block[fused.C_NOISE_DQ] = np.zeros((0, n, 4))
+                block[sg.C_NOISE_Q] = block[sg.C_NOISE_DQ] = np.zeros((0, n, 4))
             joint, payload = _disturbance_tables(disturbances, (times[b0:b1, None] + offsets).ravel())
-            block[fused.C_JOINT] = np.zeros((0, n, 4)) if joint is None else joint
-            block[fused.C_PAYLOAD] = np.zeros((0, n, 3)) if payload is None else payload
+            block[sg.C_JOINT] = np.zeros((0, n, 4)) if joint is None else joint
+            block[sg.C_PAYLOAD] = np.zeros((0, n, 3)) if payload is None else payload
             for slot, array in block.items():
-                fused.pack(ctx, slot, array)
-            ctx[fused.C_K0] = b0
+                sg.pack(ctx, slot, array)
+            ctx[sg.C_K0] = b0
             for s0, s1 in _segments(b0, b1, grasp_k):
                 if s0 == grasp_k:
                     plant.grasp()
                 alive = np.flatnonzero(active)
-                ctx[fused.C_J0], ctx[fused.C_COUNT], ctx[fused.C_GRASPED] = s0 - b0, s1 - s0, plant.grasped
+                ctx[sg.C_J0], ctx[sg.C_COUNT], ctx[sg.C_GRASPED] = s0 - b0, s1 - s0, plant.grasped
                 errors = plant.run(None if alive.size == n else alive, ctx)
                 for i in alive:
                     if i in errors:

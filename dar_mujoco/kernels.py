@@ -39,12 +39,13 @@ from . import formulas
 from .params import RobotParams
 
 _jit = njit(cache=True)
-_mass = _jit(formulas.arm_mass_entries)
-_coriolis = _jit(formulas.arm_coriolis_entries)
-_tip = _jit(formulas.arm_tip)
-_jacobian = _jit(formulas.arm_jacobian_entries)
-_actuator = _jit(formulas.actuator_output)
-_grasp_from_tips = _jit(formulas.grasp_from_tip_force_entries)
+_inline = njit(cache=True, inline="always")  # small helpers: no call, no reference counting
+_mass = _inline(formulas.arm_mass_entries)
+_coriolis = _inline(formulas.arm_coriolis_entries)
+_tip = _inline(formulas.arm_tip)
+_jacobian = _inline(formulas.arm_jacobian_entries)
+_actuator = _inline(formulas.actuator_output)
+_grasp_from_tips = _inline(formulas.grasp_from_tip_force_entries)
 
 # geo: dynamic coefficients a1..a6, damping (4), link lengths (4), base x, y of arm 1 then 2,
 # half the payload length.
@@ -130,7 +131,7 @@ def reference_rows(ref, grasp_force: np.ndarray) -> np.ndarray:
 # -- pieces of the laws, one simulation at a time ---------------------------------------------
 
 
-@_jit
+@_inline
 def _switch(s, kind, phi):
     if kind == 0.0:
         return float(np.sign(s))
@@ -175,6 +176,9 @@ def _tips(q, geo, tips):
 def _grasp_torque(q, ref, geo, jac, out):
     """out = tau_F = J^T f_tips of the reference grasp forces (zero before the grasp)."""
     f1, fs1, f2, fs2 = ref[REF_FORCE], ref[REF_FORCE + 1], ref[REF_FORCE + 2], ref[REF_FORCE + 3]
+    if f1 == 0.0 and fs1 == 0.0 and f2 == 0.0 and fs2 == 0.0:  # before the grasp: J^T 0, without J
+        out[:] = 0.0
+        return
     c, s = math.cos(ref[REF_YAW]), math.sin(ref[REF_YAW])
     # tip 1 feels F1 along the payload axis (c, s) and -Fs1y along its normal (-s, c); tip 2 the mirror
     tip = (f1 * c + fs1 * s, f1 * s - fs1 * c, -f2 * c + fs2 * s, -f2 * s - fs2 * c)
@@ -240,15 +244,25 @@ def _surface(q, dq, ref, gains, alpha_f, started, s, acc):
         alpha_f[j] += gains[G_DECAY] * (alpha - alpha_f[j])
 
 
-@_jit
+@_inline
 def _all_finite(x):
-    for v in x.ravel():
-        if not math.isfinite(v):
+    """Whether every entry of a 1-D array is finite (an index loop: no copy, no view)."""
+    for k in range(x.shape[0]):
+        if not math.isfinite(x[k]):
             return False
     return True
 
 
-@_jit
+@_inline
+def _all_finite_rows(x):
+    """Whether every entry of a 2-D array is finite."""
+    for r in range(x.shape[0]):
+        if not _all_finite(x[r]):
+            return False
+    return True
+
+
+@_inline
 def _scratch():
     """Work arrays of a law call from one allocation: jac (4, 4) and five (4,) vectors."""
     work = np.empty(36)
@@ -258,7 +272,7 @@ def _scratch():
 # -- the laws, n simulations ------------------------------------------------------------------
 
 
-@_jit
+@_inline
 def _skip(i, q, dq, u, io):
     """True when simulation i is not to be computed: it failed before, or its state is not
     finite now (marked BAD_STATE); its command is then 0."""
@@ -414,7 +428,7 @@ def rbfn_dsc_law(
         for c in range(h.shape[0]):
             for j in range(4):
                 w[c, j] += rate * (h[c] * s[i, j] - sigma * s_norm * w[c, j])
-        if not (_all_finite(s[i]) and _all_finite(alpha_f[i]) and _all_finite(w)):
+        if not (_all_finite(s[i]) and _all_finite(alpha_f[i]) and _all_finite_rows(w)):
             io[i, IO_STATUS] = BAD_COMMAND
     flags[0] = 1.0
     return _finish(u, io, ctrl, before)
@@ -448,7 +462,7 @@ def switch_values(s, kind, phi, out):
 # -- the closed loop's per-step work ----------------------------------------------------------
 
 
-@_jit
+@_inline
 def _failed(io):
     """How many simulations had failed before this call (io's status column)."""
     count = 0
@@ -458,7 +472,7 @@ def _failed(io):
     return count
 
 
-@_jit
+@_inline
 def _finish(u, io, ctrl, before):
     """The loop's part of a step, simulation by simulation: a non-finite command fails it
     (BAD_COMMAND); for the others, the motors' output for u into ctrl (n, 4) (the plant's
