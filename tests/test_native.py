@@ -45,3 +45,20 @@ def test_an_mjbatch_steps_as_mujoco_batch_does():
 def test_an_mjbatch_reports_what_mujoco_says():
     with pytest.raises(native.NativeError, match="mjb_output"):
         native.MjBatch(load_model(), 2, 1).output("no_such_field")
+
+
+def test_a_layout_that_does_not_match_this_build_is_refused(monkeypatch):
+    """Offsets off by one field (the first dropped, so every read stays inside the struct)."""
+    import ctypes
+
+    real = native._struct
+
+    def shifted(name, made):
+        cls = real(name, made)
+        if name != "mjData":
+            return cls
+        return type("Shifted", (ctypes.Structure,), {"_fields_": list(cls._fields_)[1:]})
+
+    monkeypatch.setattr(native, "_struct", shifted)
+    offsets, why = native._data_offsets()
+    assert offsets is None and "does not match this build" in why
