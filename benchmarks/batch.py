@@ -1,6 +1,6 @@
 """Batch throughput: the closed loop over mujoco.batch against Batch.step alone, in one process.
 
-N simulations of `paper` (payload masses spread over 1-3 kg), stepped through simulate_batch
+N simulations of `paper` (64 payload masses over 1-3 kg, cycled), stepped through simulate_batch
 under `dsc` (each simulation's law, log, checks and physics on the batch's threads), against
 mujoco.batch.Batch.step alone on the same models with the controls held, called once per
 control step and once for all steps: simulation steps per second, all N together, medians of
@@ -22,10 +22,13 @@ from dar_mujoco.scenario import load_scenario, with_overrides
 
 from .common import write_result
 
+DISTINCT = 64  # payload masses: the N simulations cycle through them, each on its own MjModel
+SIM_STEPS = 1_000_000  # control steps of all N together per timed loop (at most 1000 each)
+
 
 def _scenarios(n: int, duration: float):
     base = with_overrides(load_scenario("paper"), [f"time.duration={duration}"])
-    masses = np.linspace(1.0, 3.0, n)
+    masses = np.resize(np.linspace(1.0, 3.0, min(n, DISTINCT)), n)
     return [
         with_overrides(base, [f"robot.payload_mass={m}", f"nominal.payload_mass={base.nominal.payload_mass}"])
         for m in masses
@@ -58,27 +61,30 @@ def bare(scenarios, threads: int) -> tuple[float, float]:
 
 def run(quick: bool = False) -> str:
     sizes = (64, 256) if quick else (64, 256, 1024, 4096)
-    duration = 0.05 if quick else 0.1
-    steps = int(round(duration / 1e-4))
-    figures: dict = {"duration_s": duration, "control_steps": steps, "controller": "dsc", "results": {}}
+    repeats = 1 if quick else 3
+    figures: dict = {"controller": "dsc", "repeats": repeats, "results": {}}
     lines = [
-        f"### Batch throughput (`paper`, {steps} control steps, `dsc`; medians of 3 below N = 1024)",
+        f"### Batch throughput (`paper`, `dsc`; medians of {repeats} interleaved repeats)",
         "",
         "Simulation steps per second, all N together. The yardstick is `mujoco.batch.Batch.step` "
         "alone on the same models and state: called once per control step (what a loop with a "
         "controller between steps can do), and called once for all the steps (the physics' own "
-        "best, each simulation's data staying in cache).",
+        "best, each simulation's data staying in cache). Each timed loop is min(1000, 10^6 / N) "
+        f"control steps (dt = 1e-4 s); the N simulations cycle through {DISTINCT} payload masses "
+        "(1 to 3 kg), each on its own MjModel.",
         "",
-        "| N | threads | Batch.step per control step | Batch.step, one call | closed loop | "
+        "| N | steps | threads | Batch.step per control step | Batch.step, one call | closed loop | "
         "fraction of per-step | fraction of one call |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     simulate_batch(_scenarios(2, 0.002), "dsc")  # compile before timing
     for n in sizes:
-        scenarios = _scenarios(n, duration)
+        steps = min(1000, SIM_STEPS // n) // (2 if quick else 1)
+        scenarios = _scenarios(n, steps * 1e-4)
+        steps = scenarios[0].time.control_steps
         for threads in (1, 2):
             samples: dict[str, list[float]] = {k: [] for k in ("per_step", "one_call", "loop")}
-            for _ in range(1 if quick or n >= 1024 else 3):
+            for _ in range(repeats):
                 per_step, one_call = bare(scenarios, threads)
                 results = simulate_batch(scenarios, "dsc", threads=threads, keep_logs=False)
                 loop = results[0].metrics["wall_time_s"] * n  # the loop's time (each result has its share)
@@ -92,9 +98,10 @@ def run(quick: bool = False) -> str:
                 "fraction": statistics.median(np.divide(samples["loop"], samples["per_step"])),
                 "fraction_of_one_call": statistics.median(np.divide(samples["loop"], samples["one_call"])),
             }
+            cell["control_steps"] = steps
             figures["results"][f"{n}x{threads}"] = cell
             lines.append(
-                f"| {n} | {threads} | {rate['per_step']:,.0f} | {rate['one_call']:,.0f} "
+                f"| {n} | {steps} | {threads} | {rate['per_step']:,.0f} | {rate['one_call']:,.0f} "
                 f"| {rate['loop']:,.0f} | {cell['fraction']:.2f} | {cell['fraction_of_one_call']:.2f} |"
             )
     lines += [

@@ -61,6 +61,19 @@ def _a3(ctx, slot):
 
 
 @njit(cache=True)
+def _row2(ctx, slot, i):
+    """Row i of a 2-D context array as a C-contiguous (1, m) array."""
+    return carray(native.f64_at(ctx[slot] + 8 * i * ctx[slot + 2]), (1, ctx[slot + 2]))
+
+
+@njit(cache=True)
+def _row3(ctx, slot, i):
+    """Row i of a 3-D context array as a C-contiguous (1, m, k) array."""
+    size = ctx[slot + 2] * ctx[slot + 3]
+    return carray(native.f64_at(ctx[slot] + 8 * i * size), (1, ctx[slot + 2], ctx[slot + 3]))
+
+
+@njit(cache=True)
 def _field(ctx, data, which, start, size):
     """A (size,) view of an mjtNum array field of mjData (native.DATA_FIELDS[which]) from start."""
     return carray(native.f64_at(native.word_at(data + ctx[C_OFFSETS + which]) + 8 * start), (size,))
@@ -85,20 +98,19 @@ def apply_segment(model_ptr, data_ptr, sim, arg):
     warnings = carray(native.i32_at(data + ctx[C_OFFSETS + 6]), (native.NWARNING, 2))[:, 1]
     saved = _a2(ctx, C_CONSTRAINT)[i]
     arm_constraint[:] = saved
-    weights = _a3(ctx, C_WEIGHTS)
     joint, payload = _a3(ctx, C_JOINT), _a3(ctx, C_PAYLOAD)
     noise_q, noise_dq = _a3(ctx, C_NOISE_Q), _a3(ctx, C_NOISE_DQ)
     done, verdict, residual = run_steps(
         ctx[C_STEP], model, data,
-        ctx[C_LAW], _a1(ctx, C_GAINS), _a1(ctx, C_GEO), _a2(ctx, C_ALPHA)[i : i + 1], _a2(ctx, C_FLAGS)[i],
-        _a2(ctx, C_CENTERS), weights[i : i + 1], _a2(ctx, C_S)[i : i + 1], _a2(ctx, C_OUTPUT)[i : i + 1],
-        _a1(ctx, C_WNORM)[i : i + 1],
+        ctx[C_LAW], _a1(ctx, C_GAINS), _a1(ctx, C_GEO), _row2(ctx, C_ALPHA, i), _row2(ctx, C_FLAGS, i)[0],
+        _a2(ctx, C_CENTERS), _row3(ctx, C_WEIGHTS, i), _row2(ctx, C_S, i), _row2(ctx, C_OUTPUT, i),
+        carray(native.f64_at(ctx[C_WNORM] + 8 * i), (1,)),
         qpos.reshape((1, 4)), qvel.reshape((1, 4)), pose.reshape((1, 3)), _a2(ctx, C_ROWS), ctx[C_J0],
-        ctx[C_COUNT], _a2(ctx, C_U)[i : i + 1], _a2(ctx, C_IO)[i : i + 1], ctrl.reshape((1, 4)), qfrc, xfrc,
+        ctx[C_COUNT], _row2(ctx, C_U, i), _row2(ctx, C_IO, i), ctrl.reshape((1, 4)), qfrc, xfrc,
         joint[:, i : i + 1], payload[:, i : i + 1], ctx[C_SUBSTEPS], noise_q[:, i : i + 1],
-        noise_dq[:, i : i + 1], ctx[C_GRASPED] != 0, _a3(ctx, C_ANCHORS)[i : i + 1], _a2(ctx, C_GEOS)[i],
+        noise_dq[:, i : i + 1], ctx[C_GRASPED] != 0, _row3(ctx, C_ANCHORS, i), _row2(ctx, C_GEOS, i)[0],
         _a1(ctx, C_LIMITS)[i], warnings, ctx[C_WARNINGS : C_WARNINGS + 4], _a1(ctx, C_TIMES), ctx[C_K0],
-        ctx[C_LOG_EVERY], _a3(ctx, C_BUF)[i], arm_constraint,
+        ctx[C_LOG_EVERY], _row3(ctx, C_BUF, i)[0], arm_constraint,
     )  # fmt: skip
     saved[:] = arm_constraint
     results = _a2(ctx, C_RESULTS)[i]
