@@ -44,6 +44,25 @@ def test_a_batch_gives_bit_for_bit_the_single_runs(controller, threads):
     assert not np.array_equal(batch[0].log["q"], batch[1].log["q"])
 
 
+def test_substeps_and_a_payload_force_give_the_single_runs_too():
+    """Two physics steps a control period, each with its own row of the disturbance tables: a
+    joint sine in one simulation, a force on the payload in another, none in the third."""
+    timing = ["time.timestep=2.5e-4", "time.control_period=5e-4", "time.duration=2.3", "time.log_every=2"]
+    window = ["disturbance.start=1.9", "disturbance.end=2.3", "disturbance.frequency=7"]
+    base = with_overrides(load_scenario("uncertain"), [*timing, *window])
+    scenarios = [
+        with_overrides(base, ["seed=4", "disturbance.kind=sine", "disturbance.amplitude=6"]),
+        with_overrides(base, ["seed=5", "disturbance.kind=payload-sine", "disturbance.amplitude=20"]),
+        with_overrides(base, ["seed=6", "disturbance.kind=none", "robot.payload_mass=2"]),
+    ]
+    assert scenarios[0].time.substeps == 2
+    for sc, got in zip(scenarios, simulate_batch(scenarios, "dsc", threads=2), strict=True):
+        alone = simulate(sc, "dsc", "mujoco")
+        assert got.status == alone.status == "ok", (got.reason, alone.reason)
+        for key, value in alone.log.items():
+            np.testing.assert_array_equal(got.log[key], value, err_msg=key)
+
+
 def test_one_diverging_simulation_stops_alone():
     scenarios = perturbed()
     scenarios[1] = with_overrides(
