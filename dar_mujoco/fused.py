@@ -2,12 +2,12 @@
 
 Between two logged rows the runner has nothing to do but call the law and step the physics;
 `run_steps` does that in numba, calling the law kernels of dar_mujoco.kernels (the same ones
-the numpy API and the batch use) and MuJoCo's C function mj_step by its address (dar_mujoco.native), on the
-MjModel/MjData addresses of the plant. It stops early at a non-finite state or command, or at
-a grasp stretched past its limit, and says which step.
+the numpy API and the batch use) and MuJoCo's C function mj_step by its address
+(dar_mujoco.native), on the MjModel/MjData addresses of the plant. It stops early at a
+non-finite state or command, or at a grasp stretched past its limit, and says which step.
 
-If MuJoCo's shared library cannot be found (an unusual build), MJ_STEP is None and the runner
-steps from Python instead: slower, with the same results.
+If MuJoCo's shared library cannot be found (an unusual build), native.MJ_STEP is None and
+the runner steps from Python instead: slower, with the same results.
 
 dar_mujoco.segment runs the same loop for one simulation of a batch, on the batch's threads.
 """
@@ -22,7 +22,6 @@ from . import kernels, native
 LAW_IDS = {kernels.pd_law: 0, kernels.computed_torque_law: 1, kernels.dsc_law: 2, kernels.rbfn_dsc_law: 3}
 
 
-MJ_STEP = native.MJ_STEP  # the address of mj_step, or None
 _EMPTY3 = np.zeros((0, 0, 0))
 
 

@@ -164,15 +164,17 @@ def test_grasp_aware_holds_the_friction_cone_from_the_first_step_after_activatio
     ],
 )
 def test_the_compiled_loop_gives_the_run_step_by_step_does(monkeypatch, name, controller, extra):
-    from dar_mujoco import fused
+    from dar_mujoco import fused, native
 
     scenario = fast(name, "time.duration=2.3", *extra)
     calls, original = [], fused.run_steps
     monkeypatch.setattr(fused, "run_steps", lambda *a: calls.append(a[18]) or original(*a))
     compiled = simulate(scenario, controller, "mujoco")
     assert sum(calls) > 0.99 * scenario.time.control_steps  # nearly every step ran compiled
-    monkeypatch.setattr(fused, "MJ_STEP", None)
+    monkeypatch.setattr(native, "MJ_STEP", None)
+    calls.clear()
     stepwise = simulate(scenario, controller, "mujoco")
+    assert calls == []  # every step from Python
     assert compiled.status == stepwise.status == "ok", (compiled.reason, stepwise.reason)
     assert compiled.log.keys() == stepwise.log.keys()
     for key, value in compiled.log.items():
