@@ -40,7 +40,7 @@ from .controllers import create as create_controller
 from .controllers.base import ControllerBase
 from .errors import DarError
 from .model import Indices, activate_grasp, load_model
-from .plants import _block, quiet_mujoco_warnings
+from .plants import WATCHED_WARNING_IDS, _block, quiet_mujoco_warnings, raised_warnings
 from .reference import Reference
 from .runner import (
     BLOCK_STEPS,
@@ -61,7 +61,6 @@ from .uncertainty import Disturbance
 # the scenario sections a batch shares: the controller's side of the loop
 SHARED = ("time", "reference", "nominal", "controller")
 _LOG = logging.getLogger(__name__)
-_WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADCTRL")
 
 
 class BatchError(DarError):
@@ -115,7 +114,6 @@ class BatchPlant:
         self.constraint = np.zeros((self.n, 4))
         self.geos = np.stack([kernels.geometry(sc.robot) for sc in self.scenarios])
         self.anchors = np.zeros((self.n, 2, 2))
-        self.warning_ids = np.array([int(getattr(mujoco.mjtWarning, w)) for w in _WARNINGS])
         self.payload_body = self.models[0].body("payload").id
         self.grasped = False
         quiet_mujoco_warnings()
@@ -146,10 +144,6 @@ class BatchPlant:
         self.constraint[:] = self._arm_constraint
         self.grasped = True
 
-    def advance(self, alive: np.ndarray | None) -> None:
-        """One control period of the simulations `alive` (ids; None: all), controls held."""
-        self.batch.step(alive, nstep=self.substeps)
-
     def run(self, alive: np.ndarray | None, context: np.ndarray) -> dict[int, str]:
         """segment.apply_segment on the simulations alive (None: all) on the batch's threads;
         returns {simulation: MuJoCo's error} for those in which MuJoCo raised."""
@@ -166,7 +160,7 @@ class BatchPlant:
         ctx[sg.C_ARM_QPOS], ctx[sg.C_PAYLOAD_QPOS] = ix.arm_qpos[0], ix.payload_qpos[0]
         ctx[sg.C_ARM_DOF], ctx[sg.C_MOTORS] = ix.arm_dof[0], ix.actuators[0]
         ctx[sg.C_PAYLOAD_BODY] = self.payload_body
-        ctx[sg.C_WARNINGS : sg.C_WARNINGS + 4] = self.warning_ids
+        ctx[sg.C_WARNINGS : sg.C_WARNINGS + sg.WARNING_SLOTS] = WATCHED_WARNING_IDS
         for slot, array in (
             (sg.C_ANCHORS, self.anchors), (sg.C_GEOS, self.geos), (sg.C_CONSTRAINT, self.constraint),
         ):  # fmt: skip
@@ -175,8 +169,7 @@ class BatchPlant:
 
     def warning_name(self, i: int) -> str:
         """The first of the watched MuJoCo warnings simulation i raised ('' if none)."""
-        counts = self.batch.warning[i, self.warning_ids, 1]
-        return next((w[7:] for w, c in zip(_WARNINGS, counts, strict=True) if c > 0), "")
+        return next(iter(raised_warnings(self.batch.warning[i, WATCHED_WARNING_IDS, 1])), "")
 
 
 def _slice(idx: np.ndarray) -> slice:

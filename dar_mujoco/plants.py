@@ -131,11 +131,21 @@ def _block(arr: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return arr[idx[0] : idx[0] + idx.size]
 
 
+# MuJoCo's warnings that end a run on the mujoco plant (single or batch), and their ids
+WATCHED_WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADCTRL")
+WATCHED_WARNING_IDS = np.array([int(getattr(mujoco.mjtWarning, w)) for w in WATCHED_WARNINGS])
+
+
+def raised_warnings(counts: np.ndarray) -> list[str]:
+    """The names (BADQACC, ...) of the watched warnings whose counters, in WATCHED_WARNINGS
+    order, have gone up."""
+    return [w[7:] for w, c in zip(WATCHED_WARNINGS, counts, strict=True) if c > 0]
+
+
 class MujocoPlant(Plant):
     """The MJCF model stepped by MuJoCo (one MjData; n = 1)."""
 
     name = "mujoco"
-    _WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADCTRL")
 
     def __init__(self, scenario: Scenario, reference: Reference, n: int = 1):
         if n != 1:
@@ -150,7 +160,6 @@ class MujocoPlant(Plant):
         self._true_geo = kernels.geometry(scenario.robot)
         self._anchors = np.zeros((1, 2, 2))
         self._fused_key = None
-        self._warning_ids = np.array([int(getattr(mujoco.mjtWarning, w)) for w in self._WARNINGS])
         quiet_mujoco_warnings()
         # A bad acceleration leaves the state non-finite (caught at the next step) instead of
         # silently resetting the simulation to qpos0.
@@ -257,15 +266,14 @@ class MujocoPlant(Plant):
             fused._EMPTY3 if joint is None else joint, fused._EMPTY3 if payload is None else payload,
             self.substeps, noise_q, noise_dq,
             self.grasped, self._anchors, self._true_geo, self.scenario.grasp.violation_limit,
-            self._warnings, self._warning_ids,
+            self._warnings, WATCHED_WARNING_IDS,
             log.times, log.k0, log.every, log.buf, self._arm_constraint,
         )  # fmt: skip
 
     def problem(self, t: float) -> str | None:
-        counts = self._warnings[self._warning_ids]
-        if not counts.any():
+        raised = raised_warnings(self._warnings[WATCHED_WARNING_IDS])
+        if not raised:
             return None
-        raised = [w[7:] for w, c in zip(self._WARNINGS, counts, strict=True) if c > 0]
         said = _last_warning[0] if _last_warning else ""  # MuJoCo's words for the first one raised
         first = next((w for w in raised if w[3:] in said), raised[0])
         return f"MuJoCo warning {first} at t = {t:.6g} s" + (f": {said}" if said else "")

@@ -31,8 +31,8 @@ from .fused import run_steps
 C_STEP, C_LAW, C_J0, C_COUNT, C_SUBSTEPS, C_GRASPED, C_K0, C_LOG_EVERY = range(92, 100)
 C_OFFSETS = 100
 C_ARM_QPOS, C_PAYLOAD_QPOS, C_ARM_DOF, C_MOTORS, C_PAYLOAD_BODY = range(107, 112)
-C_WARNINGS = 112
-CONTEXT_SIZE = 116
+C_WARNINGS, WARNING_SLOTS = 112, 4
+CONTEXT_SIZE = C_WARNINGS + WARNING_SLOTS
 RESULT_SIZE = 3  # per simulation: steps done, verdict, grasp residual (run_steps' return)
 
 
@@ -96,6 +96,7 @@ def apply_segment(model_ptr, data_ptr, sim, arg):
     xfrc = _field(ctx, data, 4, 6 * ctx[C_PAYLOAD_BODY], 6)
     arm_constraint = _field(ctx, data, 5, ctx[C_ARM_DOF], 4)
     warnings = carray(native.i32_at(data + ctx[C_OFFSETS + 6]), (native.NWARNING, 2))[:, 1]
+    watched = ctx[C_WARNINGS : C_WARNINGS + WARNING_SLOTS]
     saved = _a2(ctx, C_CONSTRAINT)[i]
     arm_constraint[:] = saved
     joint, payload = _a3(ctx, C_JOINT), _a3(ctx, C_PAYLOAD)
@@ -109,7 +110,7 @@ def apply_segment(model_ptr, data_ptr, sim, arg):
         ctx[C_COUNT], _row2(ctx, C_U, i), _row2(ctx, C_IO, i), ctrl.reshape((1, 4)), qfrc, xfrc,
         joint[:, i : i + 1], payload[:, i : i + 1], ctx[C_SUBSTEPS], noise_q[:, i : i + 1],
         noise_dq[:, i : i + 1], ctx[C_GRASPED] != 0, _row3(ctx, C_ANCHORS, i), _row2(ctx, C_GEOS, i)[0],
-        _a1(ctx, C_LIMITS)[i], warnings, ctx[C_WARNINGS : C_WARNINGS + 4], _a1(ctx, C_TIMES), ctx[C_K0],
+        _a1(ctx, C_LIMITS)[i], warnings, watched, _a1(ctx, C_TIMES), ctx[C_K0],
         ctx[C_LOG_EVERY], _row3(ctx, C_BUF, i)[0], arm_constraint,
     )  # fmt: skip
     saved[:] = arm_constraint
