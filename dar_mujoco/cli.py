@@ -275,6 +275,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--video", action="store_true", help="also render a video (see dar render)")
         p.add_argument("--gl", default="auto", help="OpenGL backend for --video: auto (default), egl, osmesa")
 
+    def controllers_arg(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--controllers", default="dsc,rbfn-dsc", help="comma-separated (default dsc,rbfn-dsc)")
+
     run_p = sub.add_parser("run", help="run one controller on a scenario and write a run directory")
     scenario_args(run_p)
     run_p.add_argument("--controller", default="dsc", help="a registered name or package.module:Class")
@@ -283,7 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     cmp_p = sub.add_parser("compare", help="run several controllers on one scenario (the main job)")
     scenario_args(cmp_p)
-    cmp_p.add_argument("--controllers", default="dsc,rbfn-dsc", help="comma-separated (default dsc,rbfn-dsc)")
+    controllers_arg(cmp_p)
     cmp_p.add_argument("--out", default="runs/compare", help="output directory (default runs/compare)")
     cmp_p.add_argument(
         "--no-video",
@@ -316,9 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     scenario_source(sweep_p)
     sweep_p.add_argument("--vary", action="append", default=[], metavar="FIELD=SPEC", help="a field to draw")
     sweep_p.add_argument("--samples", type=int, default=100, help="perturbed plants (default 100)")
-    sweep_p.add_argument(
-        "--controllers", default="dsc,rbfn-dsc", help="comma-separated (default dsc,rbfn-dsc)"
-    )
+    controllers_arg(sweep_p)
     sweep_p.add_argument("--seed", type=int, default=0, help="the draws' seed (default 0)")
     sweep_p.add_argument("--out", default="runs/sweep", help="output directory (default runs/sweep)")
     sweep_p.add_argument("--chunk", type=int, default=64, help="samples per chunk written (default 64)")
