@@ -57,7 +57,7 @@ def bare_fps(
     scene: render the pipeline's own model instead (the table extended and painted with the
     reference paths, drawn as a coarse grid), to show what the scene itself costs.
     """
-    from dar_mujoco.experiments import load_run
+    from dar_mujoco.results import load_run
 
     result = load_run(run_dir)
     if scene:

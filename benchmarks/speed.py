@@ -1,10 +1,13 @@
-"""Speed: the closed loop against raw MuJoCo stepping of the same protocol, in one process.
+"""Speed: the closed loop against MuJoCo's own C loop replaying the same torques, in one process.
 
-The yardstick is a bare Python loop of mj_step on the same model and MjData, with the grasp
-welds switched on at the same step as in the run (so both pay for the constraint rows from the
-grasp on). Each repeat runs the yardstick and every closed loop back to back; the figures are
-medians over the repeats, and the ratios are per repeat, so that machine noise cancels as far
-as it can.
+The yardstick is the true limit: the same physics in C. Each controller's run is replayed
+open-loop through `mujoco.rollout` (MuJoCo's C loop): its own applied torques, logged at every
+control step, from the same initial state, the reach with the welds off, then the welds switched
+on by `activate_grasp` at the grasp state and the carry. A second, labelled yardstick is the bare
+Python loop of mj_step (about 1 us a call more). Each repeat runs the yardsticks and every closed
+loop back to back; the figures are medians over the repeats, and the ratios are per repeat, so
+that machine noise cancels as far as it can. A closed loop's time is its `wall_time_s` (the loop
+alone; loading the compiled code is `load_time_s`, apart).
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ import statistics
 import time
 
 import mujoco
+import numpy as np
+from mujoco import rollout
 
 from dar_mujoco.plants import MujocoPlant
 from dar_mujoco.reference import Reference
@@ -42,12 +47,66 @@ def raw_stepping(scenario) -> float:
     return time.perf_counter() - start
 
 
+class CReplay:
+    """A run's own applied torques replayed through mujoco.rollout (MuJoCo's C loop): the reach
+    with the welds off, then the carry with the welds switched on at the grasp state."""
+
+    def __init__(self, scenario, controller: str):
+        logged = simulate(with_overrides(scenario, ["time.log_every=1"]), controller)
+        if logged.status != "ok":
+            raise RuntimeError(f"{controller}: {logged.reason}")
+        tm = scenario.time
+        self.control = np.repeat(logged.log["u_applied"], tm.substeps, axis=0)[None]
+        self.grasp = int(np.ceil((scenario.grasp_time - 1e-12) / tm.control_period)) * tm.substeps
+        reference = Reference(scenario.reference, scenario.nominal)
+        self.plant = MujocoPlant(scenario, reference)
+        self.q0, self.dq0 = initial_state(scenario, reference)
+        self.spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        m = self.plant.model
+        self.size = mujoco.mj_stateSize(m, self.spec)
+        self.states = [np.empty((1, n, self.size)) for n in (self.grasp, len(self.control[0]) - self.grasp)]
+        self.sensors = [np.empty((1, len(s[0]), m.nsensordata)) for s in self.states]
+
+    def _state(self) -> np.ndarray:
+        out = np.empty((1, self.size))
+        mujoco.mj_getState(self.plant.model, self.plant.data, out[0], self.spec)
+        return out
+
+    def time(self) -> float:
+        """Wall time (s) of the replay: both rollouts and the grasp between them."""
+        plant, m, d = self.plant, self.plant.model, self.plant.data
+        plant.reset(self.q0, self.dq0)
+        start = time.perf_counter()
+        rollout.rollout(
+            m,
+            d,
+            self._state(),
+            self.control[:, : self.grasp],
+            state=self.states[0],
+            sensordata=self.sensors[0],
+        )
+        mujoco.mj_setState(m, d, self.states[0][0, -1], self.spec)
+        plant.grasp()
+        rollout.rollout(
+            m,
+            d,
+            self._state(),
+            self.control[:, self.grasp :],
+            state=self.states[1],
+            sensordata=self.sensors[1],
+        )
+        return time.perf_counter() - start
+
+
 def _median(values: list[float]) -> float:
     return float(statistics.median(values))
 
 
+TARGETS = {"pd": 1.2, "dsc": 1.3, "rbfn-dsc": 1.4}  # closed loop / C replay of its own torques
+
+
 def run(quick: bool = False) -> str:
-    repeats = 3 if quick else 5
+    repeats = 3 if quick else 7
     scenario = load_scenario("paper")
     if quick:
         scenario = with_overrides(scenario, ["time.duration=2.5"])
@@ -56,14 +115,22 @@ def run(quick: bool = False) -> str:
     warm = with_overrides(scenario, ["time.duration=0.01"])
     for name in CONTROLLERS:  # compile (or load) the kernels before timing
         simulate(warm, name)
-    raw, loops, ratios = [], {c: [] for c in CONTROLLERS}, {c: [] for c in CONTROLLERS}
-    for _ in range(repeats):
+    simulate(warm, "dsc", "analytic")
+    replays = {name: CReplay(scenario, name) for name in CONTROLLERS}
+    raw, loads = [], []
+    loops, c_loops, ratios, py_ratios = ({c: [] for c in CONTROLLERS} for _ in range(4))
+    for _ in range(repeats):  # interleaved: each repeat times every loop back to back
         r = raw_stepping(scenario)
         raw.append(r)
         for name in CONTROLLERS:
-            wall = simulate(scenario, name).metrics["wall_time_s"]
+            c = replays[name].time()
+            metrics = simulate(scenario, name).metrics
+            wall = metrics["wall_time_s"]
+            loads.append(metrics["load_time_s"])
             loops[name].append(wall)
-            ratios[name].append(wall / r)
+            c_loops[name].append(c)
+            ratios[name].append(wall / c)
+            py_ratios[name].append(wall / r)
     analytic_wall = simulate(scenario, "dsc", "analytic").metrics["wall_time_s"]
     mujoco_dsc = _median(loops["dsc"])
     figures = {
@@ -71,41 +138,63 @@ def run(quick: bool = False) -> str:
         "duration_s": duration,
         "physics_steps": steps,
         "repeats": repeats,
-        "raw": {"steps_per_s": steps / _median(raw), "wall_s": _median(raw)},
+        "yardstick": "mujoco.rollout replaying each run's own applied torques (welds on at the grasp state)",
+        "raw": {
+            "steps_per_s": steps / _median(raw),
+            "wall_s": _median(raw),
+            "what": "Python loop of mj_step",
+        },
         "closed_loop": {
             name: {
                 "steps_per_s": steps / _median(loops[name]),
                 "wall_s": _median(loops[name]),
+                "us_per_step": _median(loops[name]) / steps * 1e6,
+                "c_replay_wall_s": _median(c_loops[name]),
+                "c_replay_us_per_step": _median(c_loops[name]) / steps * 1e6,
                 "ratio_to_raw": _median(ratios[name]),
                 "ratio_to_raw_all": ratios[name],
+                "ratio_to_python_loop": _median(py_ratios[name]),
+                "target": TARGETS[name],
             }
             for name in CONTROLLERS
         },
+        "load_time_s": _median(loads),
         "analytic_plant": {
             "steps_per_s": steps / analytic_wall,
             "wall_s": analytic_wall,
             "ratio_to_mujoco_plant": analytic_wall / mujoco_dsc,
         },
         "real_time_factor_dsc": duration / mujoco_dsc,
-        "targets": {"dsc": 1.5, "rbfn-dsc": 2.0, "analytic_to_mujoco": 5.0},
+        "targets": {**TARGETS, "analytic_to_mujoco": 5.0},
     }
     figures["scaling"] = scaling(quick)
     write_result("speed", figures)
     lines = [
-        f"### Speed (`paper`, {duration:g} s = {steps} physics steps, median of {repeats} repeats)",
+        f"### Speed (`paper`, {duration:g} s = {steps} physics steps, median of {repeats} interleaved "
+        f"repeats, mujoco {mujoco.__version__})",
         "",
-        "| loop | steps/s | wall (s) | ratio to raw mj_step | target |",
-        "|---|---:|---:|---:|---:|",
-        f"| raw mj_step, welds on at the grasp | {steps / _median(raw):,.0f} | {_median(raw):.3f} | 1 | |",
+        "The yardstick is MuJoCo's C loop (`mujoco.rollout`) replaying each run's own applied torques "
+        "(welds switched on at the grasp state); `ratio_to_raw` in speed.json is against it.",
+        "",
+        "| loop | steps/s | us/step | ratio to C replay | target | ratio to Python mj_step loop |",
+        "|---|---:|---:|---:|---:|---:|",
+        f"| Python loop of mj_step, welds on at the grasp | {steps / _median(raw):,.0f} "
+        f"| {_median(raw) / steps * 1e6:.2f} | | | 1 |",
     ]
     for name in CONTROLLERS:
-        target = figures["targets"].get(name)
+        f = figures["closed_loop"][name]
         lines.append(
-            f"| closed loop, `{name}` | {steps / _median(loops[name]):,.0f} | {_median(loops[name]):.3f} "
-            f"| {_median(ratios[name]):.2f} | {'' if target is None else f'<= {target:g}'} |"
+            f"| C replay of `{name}`'s torques | {steps / f['c_replay_wall_s']:,.0f} "
+            f"| {f['c_replay_us_per_step']:.2f} | 1 | | |"
+        )
+        lines.append(
+            f"| closed loop, `{name}` | {f['steps_per_s']:,.0f} | {f['us_per_step']:.2f} "
+            f"| {f['ratio_to_raw']:.2f} | <= {TARGETS[name]:g} | {f['ratio_to_python_loop']:.2f} |"
         )
     lines += [
         "",
+        f"Loading the compiled code (counted apart, `load_time_s`): {figures['load_time_s'] * 1e3:.0f} ms "
+        "a run. "
         f"Analytic plant under `dsc`: {steps / analytic_wall:,.0f} steps/s, {analytic_wall:.2f} s, "
         f"{analytic_wall / mujoco_dsc:.1f}x the MuJoCo plant (target < 5x). "
         f"Real-time factor of `paper` under `dsc` on MuJoCo: {duration / mujoco_dsc:.1f}.",
@@ -113,9 +202,9 @@ def run(quick: bool = False) -> str:
     sc = figures["scaling"]
     lines += [
         "",
-        "Scaling (cost per physics step, ratio to raw stepping of the same run, medians):",
+        "Scaling (cost per physics step, ratio to the Python mj_step loop of the same run, medians):",
         "",
-        "| run | us/step | ratio to raw |",
+        "| run | us/step | ratio to Python loop |",
         "|---|---:|---:|",
     ]
     lines += [

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import chain, formulas, kernels
+from . import chain, formulas
+from .core.arm import geometry
 from .errors import KinematicsError
 from .params import RobotParams
 
@@ -133,7 +134,7 @@ def forward_dynamics(
         tau = tau + joint_force
     batch, (theta, dtheta, tau) = _flat_rows((theta, 4), (dtheta, 4), (tau, 4))
     acc = np.empty_like(theta)
-    chain.free_arm_accelerations(theta, dtheta, tau, kernels.geometry(params), acc)
+    chain.free_arm_accelerations(theta, dtheta, tau, geometry(params), acc)
     return acc.reshape(batch + (4,))
 
 

@@ -5,13 +5,13 @@ This is the one implementation of both dynamics: dar_mujoco.analytic.forward_dyn
 closed_chain_dynamics are numpy wrappers over the batch kernels here, and the plants step
 their simulations through the RK4 kernels, which call the same single-simulation pieces. The
 arm formulas (M, c, J, tips, J_dot q_dot) come from dar_mujoco.formulas, compiled once in
-dar_mujoco.kernels (tip bias here); the small solves are written out: each arm's 2x2 inertia
+dar_mujoco.core.arm (tip bias here); the small solves are written out: each arm's 2x2 inertia
 block is inverted in closed form, the 4x4 Schur complement G M^-1 G^T (symmetric positive
 definite away from singular arms) is solved by Cholesky.
 
 Layouts (float64):
 
-- cg (CHAIN_SIZE,): kernels.geometry of the robot, then the payload's mass and inertia
+- cg (CHAIN_SIZE,): core.arm.geometry of the robot, then the payload's mass and inertia
   about z; see `chain_geometry`.
 - the closed chain's coordinates q = (theta (4), payload x, y, yaw); the constraints are
   tip_i - end_i = 0, rows x1, y1, x2, y2 (end 1 = centre + d1/2 (cos yaw, sin yaw), the
@@ -27,25 +27,33 @@ import math
 
 import numpy as np
 
-from . import formulas, kernels
-from .kernels import GEO_BASE, GEO_COEF, GEO_DAMPING, GEO_HALF, GEO_LENGTH, GEO_SIZE, _jit
+from .core.arm import coriolis_entries as _coriolis
+from .core.arm import geometry
+from .core.arm import jacobian_entries as _jacobian
+from .core.arm import jit as _jit
+from .core.arm import mass_entries as _mass
+from .core.arm import tip as _tip
+from .core.arm import tip_bias as _tip_bias
+from .core.arm import tips as _tips
+from .core.checks import grasp_residuals
+from .core.laws import grasp_torque
+from .core.layouts import ANALYTIC_STATE, CHAIN, PAPER_STATE
 from .params import RobotParams
 
-_mass, _coriolis, _tip, _jacobian = kernels._mass, kernels._coriolis, kernels._tip, kernels._jacobian
-_tip_bias = _jit(formulas.arm_tip_bias)
-
-# cg: the geo vector, then the payload's mass (kg) and inertia about z (kg m^2).
-CG_MASS, CG_INERTIA = GEO_SIZE, GEO_SIZE + 1
-CHAIN_SIZE = GEO_SIZE + 2
-# The analytic plant's state columns.
-X_THETA, X_POSE, X_DTHETA, X_RATE, X_SIZE = 0, 4, 7, 11, 14
-# The paper plant's state columns.
-P_THETA, P_DTHETA, P_SIZE = 0, 4, 8
+# cg (layouts.CHAIN): the geo vector, then the payload's mass (kg) and inertia about z (kg m^2).
+GEO_COEF, GEO_DAMPING, GEO_LENGTH, GEO_BASE, GEO_HALF, CG_MASS, CG_INERTIA = CHAIN.at
+CHAIN_SIZE = CHAIN.size
+# The analytic plant's state columns (layouts.ANALYTIC_STATE).
+X_THETA, X_POSE, X_DTHETA, X_RATE = ANALYTIC_STATE.at
+X_SIZE = ANALYTIC_STATE.size
+# The paper plant's state columns (layouts.PAPER_STATE).
+P_THETA, P_DTHETA = PAPER_STATE.at
+P_SIZE = PAPER_STATE.size
 
 
 def chain_geometry(params: RobotParams) -> np.ndarray:
     """The cg vector (CHAIN_SIZE,) of a RobotParams."""
-    return np.concatenate([kernels.geometry(params), [params.payload_mass, params.payload_inertia]])
+    return np.concatenate([geometry(params), [params.payload_mass, params.payload_inertia]])
 
 
 # -- one simulation -----------------------------------------------------------------------------
@@ -177,7 +185,7 @@ def _chain_acc(q, dq, pose, rate, tau, wrench, extra, w, cg, acc, lam, force, wo
 def _paper_pose(q, geo, tips, pose):
     """The payload (x, y, yaw) the tips define (their midpoint, the tip-2-to-tip-1 angle), and
     returns | |p1 - p2| - d1 | / 2, the paper plant's grasp violation."""
-    kernels._tips(q, geo, tips)
+    _tips(q, geo, tips)
     dx, dy = tips[0] - tips[2], tips[1] - tips[3]
     pose[0], pose[1] = (tips[0] + tips[2]) / 2, (tips[1] + tips[3]) / 2
     pose[2] = math.atan2(dy, dx)
@@ -286,7 +294,7 @@ def analytic_violation(x, grasped, cg, violation):
     """violation (n,) = the larger |tip_i - end_i| (m) of each state x (n, 14), 0 when not
     grasped; returns the largest."""
     if grasped:
-        kernels.grasp_residuals(x[:, X_THETA:X_POSE], x[:, X_POSE:X_DTHETA], cg, violation)
+        grasp_residuals(x[:, X_THETA:X_POSE], x[:, X_POSE:X_DTHETA], cg, violation)
     else:
         violation[:] = 0.0
     return violation.max()
@@ -296,13 +304,13 @@ def analytic_violation(x, grasped, cg, violation):
 def _paper_derivative(xs, u, joint, grasp_force, grasped, geo, k, work):
     """k (8) = d/dt of the paper plant's state xs (8) (eq. 12) under the grasp forces
     F = grasp_force (4,) when grasped."""
-    tau, tau_f, jac, ref = work
+    tau, tau_f, jac = work
     for j in range(4):
         tau[j] = u[j] + joint[j]
     q = xs[P_THETA:P_DTHETA]
     if grasped:
-        ref[kernels.REF_FORCE : kernels.REF_FORCE + 4] = grasp_force
-        kernels._grasp_torque(q, ref, geo, jac, tau_f)
+        f = grasp_force
+        grasp_torque(q, f[0], f[1], f[2], f[3], 0.0, geo, jac, tau_f)  # the paper's payload: yaw 0
         for j in range(4):
             tau[j] += tau_f[j]
     k[:4] = xs[P_DTHETA:]
@@ -318,7 +326,7 @@ def paper_advance(x, u, joint, h, table, grasped, geo, centre, forces, pose, vio
     paper_pose, whose value it returns."""
     stages = np.empty((5, P_SIZE))
     k1, k2, k3, k4, xs = stages[0], stages[1], stages[2], stages[3], stages[4]
-    work = (np.empty(4), np.empty(4), np.empty((4, 4)), np.zeros(kernels.REF_SIZE))  # ref: yaw 0
+    work = (np.empty(4), np.empty(4), np.empty((4, 4)))
     steps = joint.shape[0]
     for i in range(x.shape[0]):
         xi, ui = x[i], u[i]

@@ -19,3 +19,10 @@ class ModelError(DarError):
 
 class KinematicsError(DarError, ValueError):
     """A Cartesian point is out of reach or at a singularity of an arm."""
+
+
+def short_error(exc: BaseException, limit: int = 200) -> str:
+    """An exception in one line: its type, then its message with whitespace runs collapsed and
+    cut to `limit` characters (the type alone when there is no message)."""
+    text = " ".join(str(exc).split())[:limit]
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

@@ -16,8 +16,6 @@ import os
 import platform
 import shutil
 import tempfile
-import tomllib
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -26,10 +24,10 @@ import numpy as np
 
 from . import __version__
 from .errors import DarError
-from .runner import RunResult, simulate
-from .scenario import Scenario, ScenarioError, from_dict, to_toml
+from .results import RunDirError, RunResult
+from .runner import simulate
+from .scenario import Scenario, to_toml
 
-RUN_FILES = ("scenario.toml", "log.npz", "metrics.json")
 TABLE_KEYS = (
     "status",
     "e_max",
@@ -42,10 +40,6 @@ TABLE_KEYS = (
     "torque_peak",
     "wall_time_s",
 )
-
-
-class RunDirError(DarError):
-    """An output directory that exists or cannot be written, or a run directory that is corrupt."""
 
 
 def versions() -> dict[str, str]:
@@ -259,76 +253,3 @@ def metrics_csv(results: list[RunResult]) -> str:
     writer.writeheader()
     writer.writerows(rows)
     return buf.getvalue()
-
-
-STATUSES = ("ok", "diverged", "interrupted")
-LOG_KEYS = ("t", "q", "q_ref", "e", "u_applied")  # what every run logs, and the figures read
-
-
-def _run_dir_problem(doc: dict[str, Any], metrics: Any, log: dict[str, Any]) -> str | None:
-    """What makes parsed run files unusable (None when they hold together)."""
-    from .scenario import SECTIONS, TOP_LEVEL
-
-    absent = [key for key in (*TOP_LEVEL, *SECTIONS) if key not in doc]
-    if absent:  # write_run writes every section: a file cut short, not a run's scenario
-        return f"scenario.toml lacks {', '.join(absent)}"
-    if not isinstance(metrics, dict):
-        return f"metrics.json is not a JSON object (it holds a {type(metrics).__name__})"
-    if metrics.get("status") not in STATUSES:
-        return f"metrics.json: status {metrics.get('status')!r} is not one of {', '.join(STATUSES)}"
-    if not log:  # a run that stopped before its first logged step
-        return None
-    absent = [key for key in LOG_KEYS if key not in log]
-    if absent:
-        return f"log.npz lacks {', '.join(absent)}"
-    bad = [k for k, v in log.items() if not isinstance(v, np.ndarray) or v.ndim == 0]
-    if bad:
-        return f"log.npz: {bad[0]} is not an array"
-    other = next((k for k, v in log.items() if len(v) != len(log["t"])), None)
-    if other is not None:
-        return f"log.npz: {other} has {len(log[other])} rows but t has {len(log['t'])}"
-    return None
-
-
-def load_run(folder: Path) -> RunResult:
-    """Read a run directory back; RunDirError when it is missing, incomplete or corrupt."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        why = "it is not a directory" if folder.exists() else "it does not exist"
-        raise RunDirError(f"{folder}: not a run directory ({why})")
-    missing = [name for name in RUN_FILES if not (folder / name).is_file()]
-    if missing:
-        raise RunDirError(f"{folder}: incomplete run directory (missing {', '.join(missing)})")
-    name = "scenario.toml"  # the file being read, for the message
-    try:
-        doc = tomllib.loads((folder / name).read_text(encoding="utf-8"))
-        scenario = from_dict(doc)
-        name = "metrics.json"
-        metrics = json.loads((folder / name).read_text(encoding="utf-8"))
-        name = "log.npz"
-        with np.load(folder / name) as npz:
-            log = {k: npz[k] for k in npz.files}
-    except (
-        tomllib.TOMLDecodeError,
-        ScenarioError,
-        json.JSONDecodeError,
-        zipfile.BadZipFile,
-        OSError,
-        ValueError,
-        EOFError,
-        RecursionError,
-    ) as exc:
-        why = " ".join(str(exc).split())[:200] or type(exc).__name__
-        raise RunDirError(f"{folder}: corrupt run directory ({name}: {why})") from None
-    problem = _run_dir_problem(doc, metrics, log)
-    if problem:
-        raise RunDirError(f"{folder}: corrupt run directory ({problem})")
-    return RunResult(
-        scenario,
-        metrics.get("controller", "?"),
-        metrics.get("plant", "?"),
-        log,
-        metrics,
-        metrics.get("status", "?"),
-        metrics.get("reason", ""),
-    )

@@ -1,6 +1,6 @@
 """Metrics of a run, from its log. Keys others read (keep them): e_max, e_rms,
 payload_path_error_max, grasp_hold_fraction, squeeze_min, squeeze_max, chattering_index,
-torque_peak, wall_time_s, status.
+torque_peak, wall_time_s (the loop alone; load_time_s: loading its compiled code), status.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 from . import analytic
 
 if TYPE_CHECKING:
-    from .runner import RunResult
+    from .results import RunResult
 
 SETTLE_TIME = 0.5  # s: errors "after 0.5 s" leave out the initial transient
 TORQUE_SETTLE = 0.05  # s: the torque peak leaves out the first instants

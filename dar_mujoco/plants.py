@@ -21,7 +21,12 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from . import analytic, chain, kernels
+from . import analytic, chain
+from .core import native
+from .core.arm import geometry
+from .core.checks import grasp_force_from_constraint, weld_residual
+from .core.layouts import Stop
+from .core.segment import Context, run_segment
 from .errors import DarError
 from .model import Indices, activate_grasp, load_model
 from .reference import Reference
@@ -91,20 +96,57 @@ class Plant(ABC):
     def grasp_violation(self) -> np.ndarray:
         """(n,): the larger grasp constraint residual, m."""
 
-    def run_compiled(
-        self, controller, rows, j0: int, count: int, u, io, joint, payload, noise, log
-    ) -> tuple | None:
-        """Run control steps j0 .. j0 + count - 1 of the current block as one compiled loop, when
-        this plant can (see MujocoPlant.run_compiled); None: the runner steps them one by one."""
-        return None
+    # control steps a segment may hold (the driver also cuts at block edges and the grasp)
+    segment_steps: ClassVar[int] = 4096
+
+    def prepare(self, loop) -> None:  # noqa: B027 (most plants need nothing)
+        """Get ready to run the loop's segments (after reset)."""
+
+    def run_segment(self, loop, block, j0: int, count: int, alive: np.ndarray) -> None:
+        """Control steps j0 .. j0 + count - 1 of the block, stepped from Python (any plant, any
+        controller; one simulation): sensor noise, the controller's command, the log row, one
+        control period of physics, the checks. Answers (steps done, Stop code, grasp residual)
+        in loop.results[0] (dar_mujoco.driver)."""
+        q, dq, pose, ctrl = self.state_views()
+        sub, every, limit, result = self.substeps, loop.log.every, loop.limits[0], loop.results[0]
+        noisy, disturbed, pushed = (len(a) > 0 for a in (block.noise_q, block.joint, block.payload))
+        for c in range(count):
+            j = j0 + c
+            k, t = block.k0 + j, float(block.times[j])
+            loop.reached = k
+            qm, dqm = (q + block.noise_q[j], dq + block.noise_dq[j]) if noisy else (q, dq)
+            code = loop.command(j, block, qm, dqm, ctrl)
+            if code != Stop.OK:
+                result[:] = c, code, 0.0
+                return
+            joint = block.joint[j * sub : (j + 1) * sub] if disturbed else None
+            if k % every == 0:
+                dist = _NO_DIST if joint is None else joint[0, 0]
+                loop.log_row(k, t, q, dq, ctrl, dist, pose, self.grasp_force[0], self.violation())
+            self.advance(t, joint, block.payload[j * sub : (j + 1) * sub] if pushed else None)
+            if (code := self.stop_code()) != Stop.OK:
+                result[:] = c + 1, code, 0.0
+                return
+            if self.grasped and (violation := self.violation()) > limit:
+                result[:] = c + 1, Stop.GRASP_TORN, violation
+                return
+        result[:] = count, Stop.OK, 0.0
 
     def violation(self) -> float:
         """The largest grasp constraint residual over the simulations, m (0 before the grasp)."""
         return float(self.grasp_violation.max()) if self.grasped else 0.0
 
-    def problem(self, t: float) -> str | None:
-        """Why the physics cannot be trusted any more, found at time t (s); None while it can."""
+    def stop_code(self) -> Stop:
+        """Stop.OK while the physics can be trusted, else why not (checked after each period)."""
+        return Stop.OK
+
+    def problem(self, t: float, sim: int = 0) -> str | None:
+        """Why simulation sim's physics cannot be trusted any more, found at time t (s); None
+        while it can."""
         return None
+
+
+_NO_DIST = np.zeros(0)
 
 
 _LOG = logging.getLogger("dar_mujoco.mujoco")
@@ -142,8 +184,51 @@ def raised_warnings(counts: np.ndarray) -> list[str]:
     return [w[7:] for w, c in zip(WATCHED_WARNINGS, counts, strict=True) if c > 0]
 
 
-class MujocoPlant(Plant):
-    """The MJCF model stepped by MuJoCo (one MjData; n = 1)."""
+def consecutive(idx: np.ndarray) -> slice:
+    """The model's named addresses idx as a slice (PlantError unless they are consecutive)."""
+    view = _block(np.arange(idx.max() + 1), idx)
+    return slice(int(view[0]), int(view[-1]) + 1)
+
+
+class CompiledSegments:
+    """What the MuJoCo plants share to run segments compiled (dar_mujoco.core.segment): the
+    context of a loop, filled from the loop's arrays, the block's tables and the plant's own
+    (ix, payload_body, substeps, and the (n, ...) arrays anchors, geos, constraint)."""
+
+    def compiled_context(self, loop) -> Context | None:
+        """The segment context for the loop, or None where it cannot run compiled (a plugin
+        controller, or a MuJoCo build whose C library the core cannot drive)."""
+        if loop.law is None or native.MJ_STEP is None or native.problem() is not None:
+            return None
+        ix, ctx = self.ix, Context()
+        ctx.arrays(
+            **loop.law.arrays(), u=loop.u, io=loop.io, limits=loop.limits, log=loop.log.buf,
+            results=loop.results, anchors=self.anchors, geos=self.geos, constraint=self.constraint,
+        )  # fmt: skip
+        ctx.scalars(
+            mj_step=native.MJ_STEP, law=int(loop.law.law), substeps=self.substeps, log_every=loop.log.every,
+            data_offsets=[native.DATA_OFFSETS[f] for f in native.DATA_FIELDS],
+            arm_qpos=ix.arm_qpos[0], payload_qpos=ix.payload_qpos[0], arm_dof=ix.arm_dof[0],
+            motors=ix.actuators[0], payload_body=self.payload_body, warnings=WATCHED_WARNING_IDS,
+        )  # fmt: skip
+        self._block = None
+        return ctx
+
+    def pack_segment(self, ctx: Context, block, j0: int, count: int) -> None:
+        """The block's tables (when they changed) and the segment's steps into the context."""
+        if block is not self._block:
+            self._block = block
+            ctx.arrays(
+                rows=block.rows, times=block.times, noise_q=block.noise_q, noise_dq=block.noise_dq,
+                joint=block.joint, payload=block.payload,
+            )  # fmt: skip
+            ctx.scalars(k0=block.k0)
+        ctx.scalars(j0=j0, count=count, grasped=int(self.grasped))
+
+
+class MujocoPlant(CompiledSegments, Plant):
+    """The MJCF model stepped by MuJoCo (one MjData; n = 1). With a built-in controller its
+    segments run compiled (dar_mujoco.core.segment, the batch's body); otherwise from Python."""
 
     name = "mujoco"
 
@@ -155,11 +240,12 @@ class MujocoPlant(Plant):
         self.model.opt.timestep = self.dt
         self.data = mujoco.MjData(self.model)
         self.ix = Indices(self.model)
-        self._payload_body = self.model.body("payload").id
+        self.payload_body = self.model.body("payload").id
         self._default_eq_data = self.model.eq_data.copy()
-        self._true_geo = kernels.geometry(scenario.robot)
-        self._anchors = np.zeros((1, 2, 2))
-        self._fused_key = None
+        self.geos = geometry(scenario.robot)[None]  # the true robot, for the weld residual
+        self.anchors = np.zeros((1, 2, 2))  # the welds' grasp points in the payload frame, m
+        self.constraint = np.zeros((1, 4))  # the arms' constraint force of the last physics step
+        self._ctx: Context | None = None
         quiet_mujoco_warnings()
         # A bad acceleration leaves the state non-finite (caught at the next step) instead of
         # silently resetting the simulation to qpos0.
@@ -183,6 +269,19 @@ class MujocoPlant(Plant):
         self._qfrc = _block(d.qfrc_applied, ix.arm_dof)
         self._warnings = d.warning.number  # a live view of MuJoCo's warning counters
         self._arm_constraint = _block(d.qfrc_constraint, ix.arm_dof)
+        self.constraint[0] = self._arm_constraint
+        self._ctx = None
+
+    def prepare(self, loop) -> None:
+        self._ctx = self.compiled_context(loop)
+        if self._ctx is not None:  # no steps: only loads the compiled segment
+            run_segment(self._ctx.vector, native.pointer_of(self.model), native.pointer_of(self.data), 0)
+
+    def run_segment(self, loop, block, j0: int, count: int, alive: np.ndarray) -> None:
+        if self._ctx is None:
+            return super().run_segment(loop, block, j0, count, alive)
+        self.pack_segment(self._ctx, block, j0, count)
+        run_segment(self._ctx.vector, native.pointer_of(self.model), native.pointer_of(self.data), 0)
 
     def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self._views
@@ -204,8 +303,8 @@ class MujocoPlant(Plant):
             if joint is not None:
                 self._qfrc[:] = joint[j, 0]
             if payload is not None:
-                d.xfrc_applied[self._payload_body, 0:2] = payload[j, 0, 0:2]
-                d.xfrc_applied[self._payload_body, 5] = payload[j, 0, 2]
+                d.xfrc_applied[self.payload_body, 0:2] = payload[j, 0, 0:2]
+                d.xfrc_applied[self.payload_body, 5] = payload[j, 0, 2]
             mujoco.mj_step(m, d)
 
     def grasp(self) -> None:
@@ -215,7 +314,8 @@ class MujocoPlant(Plant):
         else:
             self.data.eq_active[self.ix.welds] = 1
         mujoco.mj_forward(self.model, self.data)  # the welds' constraint rows exist from now on
-        self._anchors = np.ascontiguousarray(self.model.eq_data[self.ix.welds, 0:2])[None]
+        self.anchors[0] = self.model.eq_data[self.ix.welds, 0:2]
+        self.constraint[0] = self._arm_constraint
         self.grasped = True
 
     @property
@@ -229,8 +329,7 @@ class MujocoPlant(Plant):
         out = np.zeros((1, 4))
         if self.grasped:
             q, _, pose, _ = self._views
-            geo, arm = self._true_geo, self._arm_constraint
-            kernels.grasp_force_from_constraint(q[0], arm, pose[0, 2], geo, out[0])
+            grasp_force_from_constraint(q[0], self._arm_constraint, pose[0, 2], self.geos[0], out[0])
         return out
 
     @property
@@ -242,35 +341,12 @@ class MujocoPlant(Plant):
         if not self.grasped:
             return 0.0
         q, _, pose, _ = self._views
-        return kernels.weld_residual(q, pose, self._true_geo, self._anchors)
+        return weld_residual(q, pose, self.geos[0], self.anchors)
 
-    def run_compiled(self, controller, rows, j0: int, count: int, u, io, joint, payload, noise, log) -> tuple:
-        """Control steps j0 .. j0 + count - 1 of the current block in one compiled loop
-        (dar_mujoco.fused.run_steps): the controller's bound law, then mj_step. Returns (steps
-        done, verdict, residual); None when the loop cannot run compiled here."""
-        from . import fused, native
+    def stop_code(self) -> Stop:
+        return Stop.MUJOCO_WARNING if raised_warnings(self._warnings[WATCHED_WARNING_IDS]) else Stop.OK
 
-        if native.MJ_STEP is None or controller.step.func not in fused.LAW_IDS:
-            return None
-        key = id(controller)
-        if self._fused_key != key:
-            self._fused_key = key
-            self._fused_law = fused.law_arguments(controller.step.func, controller.step.args[2:], 1)
-        q, dq, pose, ctrl = self._views
-        noise_q, noise_dq = noise if noise[0] is not None else (fused._EMPTY3, fused._EMPTY3)
-        return fused.run_steps(
-            native.MJ_STEP, self.model._address, self.data._address,
-            *self._fused_law[:1], controller.step.args[0], controller.step.args[1], *self._fused_law[1:],
-            q, dq, pose, rows, j0, count, u, io, ctrl,
-            self._qfrc, self.data.xfrc_applied[self._payload_body],
-            fused._EMPTY3 if joint is None else joint, fused._EMPTY3 if payload is None else payload,
-            self.substeps, noise_q, noise_dq,
-            self.grasped, self._anchors, self._true_geo, self.scenario.grasp.violation_limit,
-            self._warnings, WATCHED_WARNING_IDS,
-            log.times, log.k0, log.every, log.buf, self._arm_constraint,
-        )  # fmt: skip
-
-    def problem(self, t: float) -> str | None:
+    def problem(self, t: float, sim: int = 0) -> str | None:
         raised = raised_warnings(self._warnings[WATCHED_WARNING_IDS])
         if not raised:
             return None
@@ -297,8 +373,11 @@ class _IntegratedPlant(Plant):
     def violation(self) -> float:
         return self._worst if self.grasped else 0.0
 
-    def problem(self, t: float) -> str | None:
-        if np.all(np.isfinite(self.x)):
+    def stop_code(self) -> Stop:
+        return Stop.OK if np.all(np.isfinite(self.x)) else Stop.PLANT_STATE
+
+    def problem(self, t: float, sim: int = 0) -> str | None:
+        if np.all(np.isfinite(self.x[sim])):
             return None
         return f"the {self.state_name} state is not finite at t = {t:.6g} s"
 
@@ -385,7 +464,7 @@ class PaperPlant(_IntegratedPlant):
 
     def __init__(self, scenario: Scenario, reference: Reference, n: int = 1):
         super().__init__(scenario, reference, n)
-        self._geo = kernels.geometry(self.params)
+        self._geo = geometry(self.params)
         self._centre = np.asarray(scenario.task.grasp_center, dtype=float)
         self._period = scenario.time.control_period  # the runner's t = k control_period
         self._no_joint = np.zeros((self.substeps, n, 4))

@@ -234,7 +234,7 @@ def _check_output(out: Path) -> Path:
 
 def _load_log(folder: Path):
     """RunResult of a run directory with a log fit for replay; RenderError (RunDirError) otherwise."""
-    from .experiments import load_run
+    from .results import load_run
 
     result = load_run(folder)
     log = result.log

@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from .controllers.settings import ControllerSettings
+from .controller_settings import ControllerSettings
 from .errors import DarError, ParamsError
 from .params import RobotParams, TaskGeometry
-from .reference import ReferenceSpec
+from .reference_spec import ReferenceSpec
 
 
 class ScenarioError(DarError):

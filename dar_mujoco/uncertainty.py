@@ -2,7 +2,7 @@
 
 One implementation each, written for a leading batch axis of n simulations, shared by the
 single-run loop and the batch. The actuator (dead zone, saturation) is
-formulas.actuator_output, applied inside the laws' kernels (dar_mujoco.kernels).
+formulas.actuator_output, applied at the end of every law (dar_mujoco.core.loop.finish).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ from dar_mujoco.runner import simulate
 from dar_mujoco.scenario import load_scenario, with_overrides
 
 COARSE = ["time.timestep=5e-4", "time.control_period=5e-4", "time.duration=2.3", "time.log_every=2"]
-TIMING = ("wall_time_s", "real_time_factor")
+TIMING = ("wall_time_s", "real_time_factor", "load_time_s")
 
 
 def perturbed(base="uncertain"):
@@ -96,21 +96,23 @@ def test_failures_in_a_batch_stop_where_and_as_they_stop_alone():
 
 
 def test_segments_cut_at_the_grasp_and_every_segment_steps():
-    from dar_mujoco.batch import SEGMENT_STEPS, _segments
+    from dar_mujoco.batch import BatchPlant
+    from dar_mujoco.driver import segments
 
-    assert _segments(0, 100, 40) == [(0, 40), (40, 100)]
-    assert _segments(0, 100, 0) == [(0, 100)]
-    assert _segments(4096, 5000, 400) == [(4096, 4096 + SEGMENT_STEPS), (4096 + SEGMENT_STEPS, 5000)]
-    cuts = _segments(0, 3 * SEGMENT_STEPS + 7, SEGMENT_STEPS + 3)
-    assert cuts[0] == (0, SEGMENT_STEPS) and cuts[1] == (SEGMENT_STEPS, SEGMENT_STEPS + 3)
+    size = BatchPlant.segment_steps
+    assert segments(0, 100, 40, size) == [(0, 40), (40, 100)]
+    assert segments(0, 100, 0, size) == [(0, 100)]
+    assert segments(4096, 5000, 400, size) == [(4096, 4096 + size), (4096 + size, 5000)]
+    cuts = segments(0, 3 * size + 7, size + 3, size)
+    assert cuts[0] == (0, size) and cuts[1] == (size, size + 3)
     assert (
         all(b == c for (_, b), (c, _) in zip(cuts[:-1], cuts[1:], strict=True))
-        and cuts[-1][1] == 3 * SEGMENT_STEPS + 7
+        and cuts[-1][1] == 3 * size + 7
     )
 
 
 def test_without_the_compiled_batch_the_scenarios_run_alone(monkeypatch, caplog):
-    from dar_mujoco import native
+    from dar_mujoco.core import native
 
     scenarios = perturbed()[:2]
     monkeypatch.setattr(native, "problem", lambda: "a build without libmujoco (test)")

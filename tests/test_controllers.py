@@ -198,12 +198,13 @@ def test_a_batch_is_row_by_row_the_same_as_single_runs(name, grasped, asym, rng)
 
 @pytest.mark.parametrize("name", BUILTINS)
 def test_one_bad_simulation_of_a_batch_fails_alone(name, asym, rng):
-    from dar_mujoco import kernels
+    from dar_mujoco.core.layouts import IO, Stop
+    from dar_mujoco.core.loop import loop_io
 
     reference = make_reference(grasped=True, ddpayload=(0.4, -0.7, 0.0))
     batch = started(name, asym, n=3, reference=reference)
     single = started(name, asym, n=1, reference=reference)
-    io, io1 = kernels.loop_io(3), kernels.loop_io(1)
+    io, io1 = loop_io(3), loop_io(1)
     u, u1, ctrl, ctrl1 = np.zeros((3, 4)), np.zeros((1, 4)), np.zeros((3, 4)), np.zeros((1, 4))
     for k in range(4):
         ref = reference(k * DT)
@@ -211,13 +212,13 @@ def test_one_bad_simulation_of_a_batch_fails_alone(name, asym, rng):
         q, dq = off_reference_states(rng, 3, ref)
         if k >= 2:
             q[1, 2] = np.nan  # simulation 1 goes bad at the third step
-        code = batch.step(q, dq, rows, 0, u, io, ctrl)
-        assert single.step(q[2:], dq[2:], rows, 0, u1, io1, ctrl1) == kernels.OK
-        assert code == (kernels.BAD_STATE if k == 2 else kernels.OK)  # reported once, when it fails
+        code = batch.law.step(q, dq, rows, 0, u, io, ctrl)
+        assert single.law.step(q[2:], dq[2:], rows, 0, u1, io1, ctrl1) == Stop.OK
+        assert code == (Stop.BAD_STATE if k == 2 else Stop.OK)  # reported once, when it fails
         np.testing.assert_array_equal(u[2], u1[0])  # the others go on as alone
         np.testing.assert_array_equal(ctrl[2], ctrl1[0])
-    assert io[:, kernels.IO_STATUS].tolist() == [kernels.OK, kernels.BAD_STATE, kernels.OK]
-    assert np.all(ctrl[1] == 0) and io[1, kernels.IO_COUNT] == 2  # frozen at zero torque from then on
+    assert io[:, IO.at.status].tolist() == [Stop.OK, Stop.BAD_STATE, Stop.OK]
+    assert np.all(ctrl[1] == 0) and io[1, IO.at.count] == 2  # frozen at zero torque from then on
 
 
 def test_compute_checks_shapes_and_reset(params):
@@ -675,9 +676,12 @@ def test_entry_point_plugins_are_listed_and_created(plugin_module, monkeypatch):
 
 
 def test_no_controller_module_imports_mujoco():
+    """Nor do the modules of the compiled core that they build their laws from."""
     folder = Path(ctl.__file__).parent
     sources = sorted(folder.glob("*.py"))
-    assert {p.name for p in sources} >= {"base.py", "dsc.py", "rbfn_dsc.py", "registry.py", "settings.py"}
+    assert {p.name for p in sources} >= {"base.py", "dsc.py", "rbfn_dsc.py", "registry.py"}
+    core = folder.parent / "core"
+    sources += [core / f"{name}.py" for name in ("layouts", "arm", "laws", "loop", "checks")]
     for path in sources:
         for node in ast.walk(ast.parse(path.read_text())):
             names = []

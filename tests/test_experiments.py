@@ -7,7 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from dar_mujoco.experiments import RunDirError, load_run, run
+from dar_mujoco.experiments import run
+from dar_mujoco.results import RunDirError, load_run
 from dar_mujoco.runner import RunResult
 from dar_mujoco.scenario import load_scenario, with_overrides
 

@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from dar_mujoco import native
+from dar_mujoco.core import native
 from dar_mujoco.model import load_model
 
 
@@ -13,14 +13,16 @@ def test_the_layout_of_mjdata_is_known_and_matches_a_live_mjdata():
     model = load_model()
     data = mujoco.MjData(model)
     words = np.ctypeslib.as_array(
-        (native.ctypes.c_uint64 * (max(native.DATA_OFFSETS.values()) // 8 + 1)).from_address(data._address)
+        (native.ctypes.c_uint64 * (max(native.DATA_OFFSETS.values()) // 8 + 1)).from_address(
+            native.pointer_of(data)
+        )
     )
     for name in native.DATA_FIELDS[:-1]:
         assert words[native.DATA_OFFSETS[name] // 8] == getattr(data, name).ctypes.data, name
     data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 3
     warn = np.ctypeslib.as_array(
         (native.ctypes.c_int32 * (2 * native.NWARNING)).from_address(
-            data._address + native.DATA_OFFSETS["warning"]
+            native.pointer_of(data) + native.DATA_OFFSETS["warning"]
         )
     )
     assert warn[2 * int(mujoco.mjtWarning.mjWARN_BADQACC) + 1] == 3

@@ -25,8 +25,9 @@ from hypothesis import strategies as st
 
 import dar_mujoco
 from dar_mujoco import DarError, ModelError
-from dar_mujoco.experiments import RunDirError, compare, load_run, run
+from dar_mujoco.experiments import compare, run
 from dar_mujoco.model import default_model_path, load_model
+from dar_mujoco.results import RunDirError, load_run
 from dar_mujoco.runner import RunResult, simulate
 from dar_mujoco.scenario import (
     SECTIONS,
@@ -957,7 +958,7 @@ def _npz(path: Path) -> dict[str, np.ndarray]:
 
 def _metrics(path: Path) -> dict:
     metrics = json.loads(path.read_text())
-    return {k: v for k, v in metrics.items() if k not in ("wall_time_s", "real_time_factor")}
+    return {k: v for k, v in metrics.items() if k not in ("wall_time_s", "real_time_factor", "load_time_s")}
 
 
 @pytest.mark.parametrize("other", ["b", "c/dsc"], ids=["run again", "compare"])

@@ -54,7 +54,7 @@ from dar_mujoco import gl
 backend = gl.select_backend(sys.argv[1])
 import mujoco
 import numpy as np
-from dar_mujoco.experiments import load_run
+from dar_mujoco.results import load_run
 from dar_mujoco.model import Indices, load_model
 from dar_mujoco.render import render_compare, render_run, render_still
 

@@ -164,13 +164,16 @@ def test_grasp_aware_holds_the_friction_cone_from_the_first_step_after_activatio
     ],
 )
 def test_the_compiled_loop_gives_the_run_step_by_step_does(monkeypatch, name, controller, extra):
-    from dar_mujoco import fused, native
+    from dar_mujoco import plants
+    from dar_mujoco.core import native
+    from dar_mujoco.core.layouts import CONTEXT
 
     scenario = fast(name, "time.duration=2.3", *extra)
-    calls, original = [], fused.run_steps
-    monkeypatch.setattr(fused, "run_steps", lambda *a: calls.append(a[18]) or original(*a))
+    calls, original = [], plants.run_segment
+    count = CONTEXT.at.count  # the steps of the segment, in its context
+    monkeypatch.setattr(plants, "run_segment", lambda *a: calls.append(a[0][count]) or original(*a))
     compiled = simulate(scenario, controller, "mujoco")
-    assert sum(calls) > 0.99 * scenario.time.control_steps  # nearly every step ran compiled
+    assert sum(calls) == scenario.time.control_steps  # every step ran compiled
     monkeypatch.setattr(native, "MJ_STEP", None)
     calls.clear()
     stepwise = simulate(scenario, controller, "mujoco")

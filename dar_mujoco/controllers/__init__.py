@@ -6,13 +6,13 @@ a batch of n simulations at once: q, dq, u are (n, 4).
 
 from __future__ import annotations
 
+from ..controller_settings import ControllerSettings
 from .base import Controller, ControllerBase, project_out, squeeze_direction, switching
 from .computed_torque import ComputedTorqueController
 from .dsc import DscController
 from .pd import PdController
 from .rbfn_dsc import RbfnDscController, rbf_activations
 from .registry import ENTRY_POINT_GROUP, ControllerError, available, create
-from .settings import ControllerSettings
 
 __all__ = [
     "ENTRY_POINT_GROUP",

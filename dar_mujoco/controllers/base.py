@@ -11,19 +11,25 @@ squeeze with the grasp forces F therefore commands u = ... - tau_F(F).
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from .. import analytic, kernels
+from .. import analytic
+from ..controller_settings import ControllerSettings
+from ..core.arm import geometry
+from ..core.laws import CompiledLaw, gains, project_rows, reference_rows, squeeze_directions, switch_values
+from ..core.layouts import LawId, Switching
+from ..core.loop import loop_io
 from ..params import RobotParams
 from .registry import ControllerError
-from .settings import ControllerSettings
 
 if TYPE_CHECKING:
     from ..reference import RefSample
+
+
+SWITCHING = {kind.name.lower(): int(kind) for kind in Switching}  # ControllerSettings.switching
 
 
 @runtime_checkable
@@ -59,11 +65,11 @@ class Controller(Protocol):
 
 def switching(s: np.ndarray, kind: str, boundary_layer: float) -> np.ndarray:
     """sign(s), sat(s/phi) or tanh(s/phi), elementwise; same shape as s, dimensionless."""
-    if kind not in kernels.SWITCH_CODES:
+    if kind not in SWITCHING:
         raise ControllerError(f"switching: unknown kind {kind!r}")
     flat = np.ascontiguousarray(s, dtype=float).ravel()
     out = np.empty_like(flat)
-    kernels.switch_values(flat, kernels.SWITCH_CODES[kind], float(boundary_layer), out)
+    switch_values(flat, SWITCHING[kind], float(boundary_layer), out)
     return out.reshape(np.shape(s))
 
 
@@ -88,14 +94,14 @@ def squeeze_direction(q: np.ndarray, params: RobotParams) -> np.ndarray:
     """
     q = _rows_of(q)
     out = np.empty_like(q)
-    kernels.squeeze_directions(q, kernels.geometry(params), out)
+    squeeze_directions(q, geometry(params), out)
     return out
 
 
 def project_out(u: np.ndarray, g: np.ndarray) -> np.ndarray:
     """u - (u.g)/(g.g) g row by row, (n, 4); rows with g = 0 are left as they are."""
     out = _rows_of(u).copy()
-    kernels.project_rows(out, _rows_of(g))
+    project_rows(out, _rows_of(g))
     return out
 
 
@@ -138,8 +144,8 @@ class ControllerBase:
         self.q0 = self._rows("q0", q0)
         self.dq0 = self._rows("dq0", dq0)
         self._extras = {}
-        self._geo = kernels.geometry(nominal)
-        self._gains = kernels.gains(settings, self.control_period)
+        self._geo = geometry(nominal)
+        self._gains = gains(settings, self.control_period)
         self._on_reset()
         self._ready = True
 
@@ -147,24 +153,25 @@ class ControllerBase:
         """Hook: set up the controller's own state after reset stored the common one."""
 
     def reference_rows(self, ref: RefSample) -> np.ndarray:
-        """The kernels' reference rows (..., REF_SIZE) of a RefSample, F_ref on the nominal model."""
+        """The law's reference rows (..., REF.size) of a RefSample, F_ref on the nominal model."""
         force = reference_grasp_force(ref, self.nominal, margin=self.settings.grasp_margin)
-        return kernels.reference_rows(ref, force)
+        return reference_rows(ref, force)
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray, ref: RefSample) -> np.ndarray:
         """The command u (n, 4), N m (see Controller.compute)."""
         q, dq = self._state(q, dq)
         u = np.empty((self.n, 4))
         rows = np.atleast_2d(self.reference_rows(ref))
-        io, applied = kernels.loop_io(self.n), np.empty((self.n, 4))
-        self.step(np.ascontiguousarray(q), np.ascontiguousarray(dq), rows, 0, u, io, applied)
+        io, applied = loop_io(self.n), np.empty((self.n, 4))
+        self.law.step(np.ascontiguousarray(q), np.ascontiguousarray(dq), rows, 0, u, io, applied)
         return u
 
-    def _bind(self, law: Callable, *state: np.ndarray) -> None:
-        """Bind the compiled law to the settings, nominal model and state arrays of this run:
-        self.step(q, dq, rows, j, u, io, ctrl) -> kernels.OK | BAD_STATE | BAD_COMMAND is then
-        the closed loop's one call per control step (see dar_mujoco.kernels)."""
-        self.step = functools.partial(law, self._gains, self._geo, *state)
+    def _bind(self, law: LawId, centers: np.ndarray | None = None) -> CompiledLaw:
+        """The compiled law of this run (settings, nominal model, fresh state for n simulations):
+        self.law.step(q, dq, rows, j, u, io, ctrl) is the closed loop's one call per control
+        step (see dar_mujoco.core.laws)."""
+        self.law = CompiledLaw.make(law, self._gains, self._geo, self.n, centers)
+        return self.law
 
     def extras(self) -> dict[str, np.ndarray]:
         """Copies of the values logged by the last compute."""

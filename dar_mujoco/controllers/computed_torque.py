@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from .. import kernels
+from ..core.layouts import LawId
 from .base import ControllerBase
 
 
@@ -12,10 +12,10 @@ class ComputedTorqueController(ControllerBase):
     """u = M (ddq_ref - kp e - kd e_dot) + c + B dq - tau_F(F_ref), nominal model, (n, 4), N m.
 
     e = q - q_ref; -tau_F squeezes the payload with eq. 8/10's forces once grasped. The law is
-    dar_mujoco.kernels.computed_torque_law.
+    dar_mujoco.core.laws.computed_torque_law.
     """
 
     name: ClassVar[str] = "computed-torque"
 
     def _on_reset(self) -> None:
-        self._bind(kernels.computed_torque_law)
+        self._bind(LawId.COMPUTED_TORQUE)

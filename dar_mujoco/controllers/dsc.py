@@ -1,16 +1,14 @@
 """Dynamic surface control, eq. 16-28, on the nominal model (the paper's "certain" DSC).
 
-The law is dar_mujoco.kernels.dsc_law; its front end (errors, virtual control, filter,
-sliding surface, eq. 16-23) is shared with RBFN-DSC inside the kernels.
+The law is dar_mujoco.core.laws.dsc_law; its front end (errors, virtual control, filter,
+sliding surface, eq. 16-23) is shared with RBFN-DSC inside the laws.
 """
 
 from __future__ import annotations
 
 from typing import ClassVar
 
-import numpy as np
-
-from .. import kernels
+from ..core.layouts import LawId
 from .base import ControllerBase
 
 
@@ -27,7 +25,6 @@ class DscController(ControllerBase):
 
     def _on_reset(self) -> None:
         self.settings.validate_timing(self.control_period)
-        self.alpha_f = np.zeros((self.n, 4))
-        self._s = np.zeros((self.n, 4))
-        self._extras = {"s": self._s}
-        self._bind(kernels.dsc_law, self.alpha_f, np.zeros(1), self._s)
+        law = self._bind(LawId.DSC)
+        self.alpha_f = law.alpha_f
+        self._extras = {"s": law.s}

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from .. import kernels
+from ..core.layouts import LawId
 from .base import ControllerBase
 
 
 class PdController(ControllerBase):
     """u = -kp (q - q_ref) - kd (dq - dq_ref), (n, 4), N m; no feed-forward, no grasp model.
 
-    The law is dar_mujoco.kernels.pd_law.
+    The law is dar_mujoco.core.laws.pd_law.
     """
 
     name: ClassVar[str] = "pd"
 
     def _on_reset(self) -> None:
-        self._bind(kernels.pd_law)
+        self._bind(LawId.PD)

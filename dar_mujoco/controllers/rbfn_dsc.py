@@ -13,7 +13,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from .. import kernels
+from ..core.laws import rbf_layer
+from ..core.layouts import LawId
 from .base import ControllerBase
 from .registry import ControllerError
 
@@ -28,13 +29,13 @@ def rbf_activations(x: np.ndarray, centers: np.ndarray, width: float) -> np.ndar
     D_i = |x - rho_i|^2. Computed as a softmax with the largest logit subtracted, so h sums to
     1 however far x is from every centre (the nearest one wins); a row whose distances all
     overflow to inf gets the uniform h. A NaN input gives NaN, never a warning.
-    (dar_mujoco.kernels.rbf_layer, the layer the law itself uses.)
+    (dar_mujoco.core.laws.rbf_layer, the layer the law itself uses.)
     """
     x = np.asarray(x, dtype=float)
     flat = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))
     centers = np.ascontiguousarray(centers, dtype=float)
     h = np.empty((flat.shape[0], centers.shape[0]))
-    kernels.rbf_layer(flat, centers, float(width), h)
+    rbf_layer(flat, centers, float(width), h)
     return h.reshape(x.shape[:-1] + (centers.shape[0],))
 
 
@@ -53,21 +54,9 @@ class RbfnDscController(ControllerBase):
 
     def _on_reset(self) -> None:
         self.settings.validate_timing(self.control_period)
-        self.centers = np.ascontiguousarray(self._place_centers())
-        self.weights = np.zeros((self.n, self.settings.rbf_neurons, 4))
-        self.alpha_f = np.zeros((self.n, 4))
-        self._s, self._output, self._w_norm = np.zeros((self.n, 4)), np.zeros((self.n, 4)), np.zeros(self.n)
-        self._extras = {"s": self._s, "w_norm": self._w_norm, "network_output": self._output}
-        self._bind(
-            kernels.rbfn_dsc_law,
-            self.alpha_f,
-            np.zeros(1),
-            self.centers,
-            self.weights,
-            self._s,
-            self._output,
-            self._w_norm,
-        )
+        law = self._bind(LawId.RBFN_DSC, self._place_centers())
+        self.centers, self.weights, self.alpha_f = law.centers, law.weights, law.alpha_f
+        self._extras = {"s": law.s, "w_norm": law.w_norm, "network_output": law.output}
 
     def _place_centers(self) -> np.ndarray:
         """rho (N, 8): (q_ref, dq_ref) at N evenly spaced times, or uniform in their bounding box.

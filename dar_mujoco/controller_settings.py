@@ -14,13 +14,14 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ParamsError
-from ..params import _per_link, _scalar
+from .core.layouts import RbfnVariant, Switching
+from .errors import ParamsError
+from .params import _per_link, _scalar
 
 PER_JOINT_FIELDS = ("lam", "c1", "c2", "c3", "kp", "kd")
-SWITCHING = ("sign", "sat", "tanh")
+SWITCHING = tuple(kind.name.lower() for kind in Switching)
 RBF_CENTERS = ("reference", "random")
-RBFN_VARIANTS = ("paper", "delta")
+RBFN_VARIANTS = tuple(variant.name.lower() for variant in RbfnVariant)
 _CHOICES = {"switching": SWITCHING, "rbf_centers": RBF_CENTERS, "rbfn_variant": RBFN_VARIANTS}
 _FLAGS = ("squeeze_projection", "rbfn_grasp_feedforward")
 _INTEGERS = ("rbf_neurons",)

@@ -1,6 +1,6 @@
 """MuJoCo's C library for compiled code: libmujoco through ctypes, mjData's layout, mjBatch.
 
-The compiled loops (dar_mujoco.fused) call MuJoCo's C functions themselves, without Python in
+The compiled segment (dar_mujoco.core.segment) calls MuJoCo's C functions themselves, without Python in
 between:
 
 - `LIB` is the libmujoco the mujoco package loaded (the same library, so the same globals), and
@@ -30,10 +30,9 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from .errors import DarError
+from ..errors import DarError
+from .layouts import DATA_FIELDS
 
-# mjData fields the compiled loops use
-DATA_FIELDS = ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied", "qfrc_constraint", "warning")
 NWARNING = int(mujoco.mjtWarning.mjNWARNING)
 
 
@@ -93,6 +92,11 @@ def _struct(name: str, made: dict):
     return made[name]
 
 
+def pointer_of(obj) -> int:
+    """The C address of an MjModel or MjData (the binding's private `_address`, read here only)."""
+    return obj._address
+
+
 def _data_offsets() -> tuple[dict[str, int] | None, str | None]:
     """(offsets of DATA_FIELDS in mjData, None), or (None, why not)."""
     if LIB is None:
@@ -104,7 +108,7 @@ def _data_offsets() -> tuple[dict[str, int] | None, str | None]:
             "<actuator><motor joint='j'/></actuator></mujoco>"
         )
         data = mujoco.MjData(model)
-        raw = ctypes.cast(data._address, ctypes.POINTER(layout)).contents
+        raw = ctypes.cast(pointer_of(data), ctypes.POINTER(layout)).contents
     except Exception as exc:  # noqa: BLE001 (any failure means: not this way)
         why = f"{type(exc).__name__}: {exc}"
         return None, f"mjData's layout could not be read from mujoco.introspect ({why})"
@@ -121,7 +125,7 @@ DATA_OFFSETS, _WHY = _data_offsets()
 
 
 def problem() -> str | None:
-    """Why the compiled batch loop cannot run on this mujoco build, or None when it can."""
+    """Why the compiled segment cannot run on this mujoco build, or None when it can."""
     return _WHY
 
 
@@ -232,7 +236,7 @@ class MjBatch:
             raise NativeError(f"a compiled batch cannot run here: {problem()}")
         lib = self._lib = _functions()
         error = ctypes.create_string_buffer(1000)
-        ptr = lib.mjb_makeBatch(model._address, nsim, ctypes.byref(_Config(nthread, False)), error, 1000)
+        ptr = lib.mjb_makeBatch(pointer_of(model), nsim, ctypes.byref(_Config(nthread, False)), error, 1000)
         if not ptr:
             raise NativeError(f"mjb_makeBatch: {error.value.decode(errors='replace')}")
         self._ptr, self.nsim, self._model = ptr, nsim, model
@@ -263,7 +267,7 @@ class MjBatch:
     def set_models(self, models: list[mujoco.MjModel]) -> None:
         """Simulation i on models[i] (kept alive here)."""
         self._models = list(models)
-        self._model_ptrs = (ctypes.c_void_p * self.nsim)(*[m._address for m in self._models])
+        self._model_ptrs = (ctypes.c_void_p * self.nsim)(*[pointer_of(m) for m in self._models])
         self._lib.mjb_setModels(self._ptr, self._model_ptrs)
 
     def _ids(self, ids: np.ndarray | None):
@@ -292,7 +296,7 @@ class MjBatch:
 
     def get_data(self, sim: int, data: mujoco.MjData) -> None:
         """Simulation sim's state into data (of the batch's sizes)."""
-        self._lib.mjb_getData(self._ptr, sim, data._address)
+        self._lib.mjb_getData(self._ptr, sim, pointer_of(data))
 
     def apply(self, ids: np.ndarray | None, function: int, arg: int) -> dict[int, str]:
         """Run the C function void f(const mjModel*, mjData*, int sim, void* arg) at address

@@ -1,0 +1,182 @@
+"""The compiled core's data layouts, each declared once: names and shapes, offsets derived.
+
+The compiled loop passes its data as flat float64 (or int64) vectors, so that one call carries
+everything. Each vector's layout is one `Layout` below; every offset anywhere (the kernels, the
+plants, the log's reader, the batch context) comes from it, as `LAYOUT.at.<field>`, a tuple of
+integers that numba folds into constants. Codes (switching kinds, law ids, stop codes) are
+integer enums; where a float vector carries one, it holds the enum's integer value.
+
+Nothing here imports numba or mujoco.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+from enum import IntEnum
+
+import numpy as np
+
+
+class Layout:
+    """A flat vector's fields, in order: name -> shape (() for a scalar).
+
+    `at` holds each field's first index (a namedtuple, usable inside numba code), `size` the
+    vector's length; `view` and `fill` read and write a field by name on (..., size) arrays.
+    """
+
+    def __init__(self, name: str, fields: dict[str, tuple[int, ...]]):
+        self.name, self.shapes = name, dict(fields)
+        self.widths = {key: math.prod(shape) for key, shape in self.shapes.items()}
+        offsets, start = {}, 0
+        for key, width in self.widths.items():
+            offsets[key], start = start, start + width
+        self.size = start
+        self.at = namedtuple(f"{name.title()}Offsets", list(offsets))(**offsets)
+
+    def slice(self, field: str) -> slice:
+        """The field's columns."""
+        start = getattr(self.at, field)
+        return slice(start, start + self.widths[field])
+
+    def view(self, array: np.ndarray, field: str) -> np.ndarray:
+        """The field of array (..., size) as (..., *shape)."""
+        block = array[..., self.slice(field)]
+        return block.reshape(array.shape[:-1] + self.shapes[field])
+
+    def fill(self, array: np.ndarray, **values) -> np.ndarray:
+        """Write fields of array (..., size) by name; returns array."""
+        for key, value in values.items():
+            array[..., self.slice(key)] = np.reshape(value, np.shape(value)[: array.ndim - 1] + (-1,))
+        return array
+
+    def zeros(self, *lead: int, dtype=float) -> np.ndarray:
+        return np.zeros((*lead, self.size), dtype=dtype)
+
+
+# -- codes -------------------------------------------------------------------------------------
+
+
+class Switching(IntEnum):
+    """sw(s) of the sliding-mode term: sign(s), sat(s/phi), tanh(s/phi)."""
+
+    SIGN = 0
+    SAT = 1
+    TANH = 2
+
+
+class RbfnVariant(IntEnum):
+    """Eq. 35's two readings (ERRATA, "Control law")."""
+
+    PAPER = 0
+    DELTA = 1
+
+
+class LawId(IntEnum):
+    """The built-in compiled laws."""
+
+    PD = 0
+    COMPUTED_TORQUE = 1
+    DSC = 2
+    RBFN_DSC = 3
+
+
+class Stop(IntEnum):
+    """Why a simulation stopped in a segment (OK: it did not). The law's codes leave that step
+    undone; the others come after the step's physics ran."""
+
+    OK = 0
+    BAD_STATE = 1  # q or dq not finite: the law computed nothing
+    BAD_COMMAND = 2  # the command or the law's state not finite
+    GRASP_TORN = 3  # the grasp residual passed grasp.violation_limit
+    MUJOCO_WARNING = 4  # one of the watched MuJoCo warning counters went up
+    PLANT_STATE = 5  # an integrating plant's own state is not finite
+    PLUGIN_RAISED = 6  # a plugin controller raised
+    MUJOCO_ERROR = 7  # MuJoCo raised inside a batch call
+
+
+# Stops that come after the step's physics ran (the step counts as done).
+AFTER_PHYSICS = (Stop.GRASP_TORN, Stop.MUJOCO_WARNING, Stop.PLANT_STATE)
+
+
+# -- the law's inputs --------------------------------------------------------------------------
+
+# The robot as the kernels see it: dynamic coefficients a1..a6 (arm 1, then arm 2), damping (4),
+# link lengths (4), base x, y of arm 1 then arm 2, half the payload length.
+GEO = Layout("geo", {"coef": (6,), "damping": (4,), "length": (4,), "base": (4,), "half": ()})
+
+# One reference sample: q, dq, ddq (rad, rad/s, rad/s^2), the reference grasp forces
+# F_ref = [F1, Fs1y, F2, Fs2y] (N, zero before the grasp), the payload's reference yaw (rad),
+# and 1.0 once grasped (0.0 before).
+REF = Layout("ref", {"q": (4,), "dq": (4,), "ddq": (4,), "force": (4,), "yaw": (), "grasped": ()})
+
+# The controller settings at a control period: per-joint gains, the filter's tau (s) and its
+# one-period decay 1 - exp(-T/tau), sw(s)'s kind (Switching) and boundary layer, the squeeze
+# projection flag, the RBFN variant (RbfnVariant) and grasp feed-forward flag, the network's
+# gamma, sigma and width, and the control period T (s).
+GAINS = Layout(
+    "gains",
+    {
+        "lam": (4,), "c1": (4,), "c2": (4,), "c3": (4,), "kp": (4,), "kd": (4,),
+        "tau": (), "decay": (), "switch": (), "phi": (), "project": (), "variant": (),
+        "feedforward": (), "gamma": (), "sigma": (), "width": (), "period": (),
+    },
+)  # fmt: skip
+
+# The closed loop's own slots, one row per simulation: the previous command (N m), the
+# chattering sum and the count of commands, the actuator's dead zone and saturation (N m, 0 =
+# off), and the simulation's status (a Stop; OK until it fails).
+IO = Layout("io", {"prev": (4,), "chatter": (), "count": (), "deadzone": (), "saturation": (), "status": ()})
+
+# One log row: t, q, dq, u_cmd, u_applied, the joint disturbance, the payload pose (x, y, yaw),
+# the grasp force [N1, T1, N2, T2], the grasp residual, and the built-in laws' extras s, |W|,
+# W^T h (zero for a law without them).
+LOG = Layout(
+    "log",
+    {
+        "t": (), "q": (4,), "dq": (4,), "u_cmd": (4,), "u_applied": (4,), "disturbance": (4,),
+        "payload": (3,), "grasp_force": (2, 2), "grasp_violation": (), "s": (4,), "w_norm": (),
+        "network_output": (4,),
+    },
+)  # fmt: skip
+LOG_EXTRAS = ("s", "w_norm", "network_output")  # logged only for the laws that have them
+
+# -- the compiled segment's context (int64) ------------------------------------------------------
+
+# The arrays a segment reads and writes: each takes an address and up to three dimensions. The
+# per-simulation ones have the simulations on their first axis (the block's tables on their
+# second) and each simulation works on its own rows.
+CONTEXT_ARRAYS = (
+    "gains", "geo", "alpha_f", "started", "centers", "weights", "s", "output", "w_norm", "rows", "u",
+    "io", "joint", "payload", "noise_q", "noise_dq", "anchors", "geos", "limits", "times", "log",
+    "constraint", "results",
+)  # fmt: skip
+# mjData fields the segment uses, in this order (their byte offsets sit in the context).
+DATA_FIELDS = ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied", "qfrc_constraint", "warning")
+WATCHED_SLOTS = 4  # MuJoCo warnings watched (plants.WATCHED_WARNINGS)
+CONTEXT = Layout(
+    "context",
+    {
+        **{name: (4,) for name in CONTEXT_ARRAYS},
+        # mj_step's address, the law (LawId), the segment's first step within the block and
+        # its count, physics steps a control period, whether grasped, the block's first global
+        # step, log_every
+        "mj_step": (), "law": (), "j0": (), "count": (), "substeps": (), "grasped": (), "k0": (),
+        "log_every": (),
+        "data_offsets": (len(DATA_FIELDS),),
+        # first index of the arm qpos, payload qpos, arm dofs, motors; the payload body's id
+        "arm_qpos": (), "payload_qpos": (), "arm_dof": (), "motors": (), "payload_body": (),
+        "warnings": (WATCHED_SLOTS,),
+    },
+)  # fmt: skip
+# A segment's answer, per simulation: steps done, stop code (Stop), grasp residual (m).
+RESULT = Layout("result", {"done": (), "stop": (), "residual": ()})
+
+# -- the integrating plants' vectors (dar_mujoco.chain) -------------------------------------------
+
+# The closed chain's geometry: GEO, then the payload's mass (kg) and inertia about z (kg m^2).
+CHAIN = Layout("chain", {**GEO.shapes, "payload_mass": (), "payload_inertia": ()})
+# The analytic plant's state: joint angles, payload pose (x, y, yaw), their rates.
+ANALYTIC_STATE = Layout("analytic_state", {"theta": (4,), "pose": (3,), "dtheta": (4,), "rate": (3,)})
+# The paper plant's state: joint angles and rates.
+PAPER_STATE = Layout("paper_state", {"theta": (4,), "dtheta": (4,)})

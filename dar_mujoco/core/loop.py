@@ -1,0 +1,128 @@
+"""The closed loop's per-step bookkeeping, compiled: finite checks, the actuator model, the
+chattering sum, the per-simulation status, the log row.
+
+Every law ends with `finish` (dar_mujoco.core.laws); a command computed elsewhere (a plugin)
+goes through `actuate`, the same code. Layouts: IO and LOG of dar_mujoco.core.layouts.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import formulas
+from .arm import inline, jit
+from .layouts import IO, LOG, Stop
+
+IO_AT, L = IO.at, LOG.at
+OK, BAD_STATE, BAD_COMMAND = int(Stop.OK), int(Stop.BAD_STATE), int(Stop.BAD_COMMAND)
+_actuator = inline(formulas.actuator_output)
+
+
+def loop_io(n: int, deadzone: float | np.ndarray = 0.0, saturation: float | np.ndarray = 0.0) -> np.ndarray:
+    """Fresh io rows (n, IO.size) with the actuator's dead zone and saturation (N m, 0 = off)."""
+    io = IO.zeros(n)
+    io[:, IO_AT.deadzone], io[:, IO_AT.saturation] = deadzone, saturation
+    return io
+
+
+def chattering_index(io_row: np.ndarray) -> float:
+    """Mean |u_k - u_{k-1}| over the joints and the steps from the second on, N m (one io row)."""
+    return float(io_row[IO_AT.chatter]) / max(io_row[IO_AT.count] - 1, 1)
+
+
+@inline
+def all_finite(x):
+    """Whether every entry of a 1-D array is finite (an index loop: no copy, no view)."""
+    for k in range(x.shape[0]):
+        if not math.isfinite(x[k]):
+            return False
+    return True
+
+
+@inline
+def all_finite_rows(x):
+    """Whether every entry of a 2-D array is finite."""
+    for r in range(x.shape[0]):
+        if not all_finite(x[r]):
+            return False
+    return True
+
+
+@inline
+def failed(io):
+    """How many simulations had failed before this call (io's status column)."""
+    count = 0
+    for i in range(io.shape[0]):
+        if io[i, IO_AT.status] != OK:
+            count += 1
+    return count
+
+
+@inline
+def skip(i, q, dq, u, io):
+    """True when simulation i is not to be computed: it failed before, or its state is not
+    finite now (marked BAD_STATE); its command is then 0."""
+    if io[i, IO_AT.status] == OK and not (all_finite(q[i]) and all_finite(dq[i])):
+        io[i, IO_AT.status] = BAD_STATE
+    if io[i, IO_AT.status] != OK:
+        u[i, :] = 0.0
+        return True
+    return False
+
+
+@inline
+def finish(u, io, ctrl, before):
+    """The loop's part of a step, simulation by simulation: a non-finite command fails it
+    (BAD_COMMAND); for the others, the motors' output for u into ctrl (n, 4) (the plant's
+    actuator input, e.g. MjData.ctrl), the chattering sum (mean |u - u_prev| over the
+    joints, from the second step on), u_prev = u. A failed simulation gets ctrl 0. Returns OK,
+    or a failed simulation's code when more than `before` (those failed earlier) have failed."""
+    code = OK
+    for i in range(u.shape[0]):
+        if io[i, IO_AT.status] == OK and not all_finite(u[i]):
+            io[i, IO_AT.status] = BAD_COMMAND
+        if io[i, IO_AT.status] != OK:
+            ctrl[i, :] = 0.0
+            continue
+        total = 0.0
+        for j in range(4):
+            total += abs(u[i, j] - io[i, IO_AT.prev + j])
+            ctrl[i, j] = _actuator(u[i, j], io[i, IO_AT.deadzone], io[i, IO_AT.saturation])
+            io[i, IO_AT.prev + j] = u[i, j]
+        if io[i, IO_AT.count] > 0:
+            io[i, IO_AT.chatter] += total / 4.0
+        io[i, IO_AT.count] += 1.0
+    if failed(io) > before:
+        for i in range(io.shape[0]):
+            if io[i, IO_AT.status] != OK:
+                code = int(io[i, IO_AT.status])
+                break
+    return code
+
+
+@jit
+def actuate(u, io, ctrl):
+    """The loop's part of a step for a command computed elsewhere (a plugin): see finish."""
+    return finish(u, io, ctrl, failed(io))
+
+
+@jit
+def log_row(row, i, t, q, dq, u, ctrl, dist, pose, force, violation, s, w_norm, output):
+    """Write simulation i's log row (LOG.size,): its q, dq, u (command), ctrl (applied), pose
+    rows of (n, ...) arrays; dist its (4,) joint disturbance, or empty (none); force (4,) and
+    violation (m) its grasp's; s, w_norm, output the law's extras (zeros for a law without)."""
+    row[L.t] = t
+    for k in range(4):
+        row[L.q + k], row[L.dq + k], row[L.u_cmd + k], row[L.u_applied + k] = (
+            q[i, k],
+            dq[i, k],
+            u[i, k],
+            ctrl[i, k],
+        )
+        row[L.disturbance + k] = dist[k] if dist.shape[0] > 0 else 0.0
+        row[L.grasp_force + k], row[L.s + k], row[L.network_output + k] = force[k], s[i, k], output[i, k]
+    for k in range(3):
+        row[L.payload + k] = pose[i, k]
+    row[L.grasp_violation], row[L.w_norm] = violation, w_norm[i]

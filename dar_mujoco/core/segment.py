@@ -1,0 +1,216 @@
+"""The compiled segment: control steps of one MuJoCo simulation, law and physics in one loop.
+
+`run_segment(ctx, model, data, sim)` runs control steps j0 .. j0 + count - 1 of the current
+block for simulation `sim`: sensor noise, the law (dar_mujoco.core.laws.law_step), the log row,
+`substeps` calls of MuJoCo's mj_step by its address with that step's disturbance, then the
+checks (MuJoCo's warnings, the weld residual). It reads everything from `ctx`, an int64 vector
+laid out as layouts.CONTEXT (addresses, sizes, indices; `Context` fills it by name), and
+mjData's fields at the byte offsets of dar_mujoco.core.native. Its answer goes into row `sim`
+of the context's results (layouts.RESULT: steps done, Stop code, grasp residual).
+
+A single run calls it from Python with its own MjModel and MjData (sim 0 of a batch of one);
+a batch runs it on each simulation on the batch's threads through mjb_apply
+(dar_mujoco.core.apply). It is the one compiled body of both.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import carray
+
+from . import native
+from .arm import jit
+from .checks import grasp_force_from_constraint, weld_residual
+from .laws import law_step
+from .layouts import CONTEXT, CONTEXT_ARRAYS, DATA_FIELDS, RESULT, WATCHED_SLOTS, Stop
+from .loop import log_row
+
+C, F = CONTEXT.at, {name: k for k, name in enumerate(DATA_FIELDS)}
+QPOS, QVEL, CTRL, QFRC, XFRC, CONSTRAINT, WARNING = (F[name] for name in DATA_FIELDS)
+OK, TORN, WARNED = int(Stop.OK), int(Stop.GRASP_TORN), int(Stop.MUJOCO_WARNING)
+DONE, STOP, RESIDUAL = RESULT.at
+
+
+class Context:
+    """A layouts.CONTEXT vector filled by name: arrays (float64, C-contiguous, up to three
+    dimensions) by address and shape, scalars as integers. The arrays must outlive its use."""
+
+    def __init__(self) -> None:
+        self.vector = CONTEXT.zeros(dtype=np.int64)
+        self._keep: dict[str, np.ndarray] = {}
+
+    def arrays(self, **arrays: np.ndarray) -> None:
+        for name, array in arrays.items():
+            if name not in CONTEXT_ARRAYS:
+                raise KeyError(f"context: no array field {name!r}")
+            if array.dtype != np.float64 or not array.flags.c_contiguous or array.ndim > 3:
+                raise ValueError(
+                    f"context array {name}: a C-contiguous float64 array of <= 3 dimensions is needed"
+                )
+            start = getattr(C, name)
+            self.vector[start] = array.ctypes.data
+            self.vector[start + 1 : start + 4] = 1
+            self.vector[start + 1 : start + 1 + array.ndim] = array.shape
+            self._keep[name] = array
+
+    def scalars(self, **values) -> None:
+        for name, value in values.items():
+            if name in CONTEXT_ARRAYS:
+                raise KeyError(f"context: {name!r} is an array field")
+            self.vector[CONTEXT.slice(name)] = value
+
+    @property
+    def address(self) -> int:
+        return self.vector.ctypes.data
+
+
+@jit
+def _a1(ctx, field):
+    return carray(native.f64_at(ctx[field]), (ctx[field + 1],))
+
+
+@jit
+def _a2(ctx, field):
+    return carray(native.f64_at(ctx[field]), (ctx[field + 1], ctx[field + 2]))
+
+
+@jit
+def _a3(ctx, field):
+    return carray(native.f64_at(ctx[field]), (ctx[field + 1], ctx[field + 2], ctx[field + 3]))
+
+
+@jit
+def _row1(ctx, field, i):
+    """Entry i of a 1-D context array as a (1,) array."""
+    return carray(native.f64_at(ctx[field] + 8 * i), (1,))
+
+
+@jit
+def _row2(ctx, field, i):
+    """Row i of a 2-D context array as a C-contiguous (1, m) array."""
+    return carray(native.f64_at(ctx[field] + 8 * i * ctx[field + 2]), (1, ctx[field + 2]))
+
+
+@jit
+def _row3(ctx, field, i):
+    """Row i of a 3-D context array as a C-contiguous (1, m, k) array."""
+    size = ctx[field + 2] * ctx[field + 3]
+    return carray(native.f64_at(ctx[field] + 8 * i * size), (1, ctx[field + 2], ctx[field + 3]))
+
+
+@jit
+def _data(ctx, data, which, start, size):
+    """A (size,) view of the mjtNum array field DATA_FIELDS[which] of mjData from index start."""
+    return carray(native.f64_at(native.word_at(data + ctx[C.data_offsets + which]) + 8 * start), (size,))
+
+
+@jit
+def run_segment(ctx, model, data, i):
+    """Simulation i's control steps j0 .. j0 + count - 1 of the block (see the module docstring).
+
+    A law's failure (BAD_STATE, BAD_COMMAND) leaves its step undone; GRASP_TORN and
+    MUJOCO_WARNING come after that step's physics. Steps whose global index k0 + j is a multiple
+    of log_every write log row (k0 + j) // log_every after the law and before the physics; the
+    grasp force there is the last physics step's (qfrc_constraint at the arms, which is saved in
+    the context's constraint[i] between calls, as a batch's MjData serves many simulations)."""
+    q = _data(ctx, data, QPOS, ctx[C.arm_qpos], 4).reshape((1, 4))
+    pose = _data(ctx, data, QPOS, ctx[C.payload_qpos], 3).reshape((1, 3))
+    dq = _data(ctx, data, QVEL, ctx[C.arm_dof], 4).reshape((1, 4))
+    ctrl = _data(ctx, data, CTRL, ctx[C.motors], 4).reshape((1, 4))
+    qfrc = _data(ctx, data, QFRC, ctx[C.arm_dof], 4)
+    xfrc = _data(ctx, data, XFRC, 6 * ctx[C.payload_body], 6)
+    arm_constraint = _data(ctx, data, CONSTRAINT, ctx[C.arm_dof], 4)
+    warnings = carray(native.i32_at(data + ctx[C.data_offsets + WARNING]), (native.NWARNING, 2))[:, 1]
+    watched = ctx[C.warnings : C.warnings + WATCHED_SLOTS]
+    saved = _a2(ctx, C.constraint)[i]
+    arm_constraint[:] = saved
+    law, gains, geo, centers = ctx[C.law], _a1(ctx, C.gains), _a1(ctx, C.geo), _a2(ctx, C.centers)
+    alpha_f, started, weights = _row2(ctx, C.alpha_f, i), _row1(ctx, C.started, i), _row3(ctx, C.weights, i)
+    s, output, w_norm = _row2(ctx, C.s, i), _row2(ctx, C.output, i), _row1(ctx, C.w_norm, i)
+    u, io, rows, times = _row2(ctx, C.u, i), _row2(ctx, C.io, i), _a2(ctx, C.rows), _a1(ctx, C.times)
+    joint, payload = _a3(ctx, C.joint)[:, i : i + 1], _a3(ctx, C.payload)[:, i : i + 1]
+    noise_q, noise_dq = _a3(ctx, C.noise_q)[:, i : i + 1], _a3(ctx, C.noise_dq)[:, i : i + 1]
+    anchors, true_geo, limit = _row3(ctx, C.anchors, i), _a2(ctx, C.geos)[i], _a1(ctx, C.limits)[i]
+    log, result = _row3(ctx, C.log, i)[0], _a2(ctx, C.results)[i]
+    mj_step, substeps, grasped = ctx[C.mj_step], ctx[C.substeps], ctx[C.grasped] != 0
+    j0, count, k0, log_every = ctx[C.j0], ctx[C.count], ctx[C.k0], ctx[C.log_every]
+
+    qm, dqm = np.empty((1, 4)), np.empty((1, 4))
+    force, no_dist = np.zeros(4), np.zeros(0)
+    noisy, disturbed, pushed = noise_q.shape[0] > 0, joint.shape[0] > 0, payload.shape[0] > 0
+    done, stop, residual = count, OK, 0.0
+    for c in range(count):
+        j = j0 + c
+        for k in range(4):
+            qm[0, k], dqm[0, k] = q[0, k], dq[0, k]
+            if noisy:
+                qm[0, k] += noise_q[j, 0, k]
+                dqm[0, k] += noise_dq[j, 0, k]
+        code = law_step(
+            law,
+            gains,
+            geo,
+            alpha_f,
+            started,
+            centers,
+            weights,
+            s,
+            output,
+            w_norm,
+            qm,
+            dqm,
+            rows,
+            j,
+            u,
+            io,
+            ctrl,
+        )
+        if code != OK:
+            done, stop = c, code
+            break
+        step = k0 + j
+        if step % log_every == 0:
+            violation = 0.0
+            if grasped:
+                grasp_force_from_constraint(q[0], arm_constraint, pose[0, 2], true_geo, force)
+                violation = weld_residual(q, pose, true_geo, anchors)
+            dist = joint[j * substeps, 0] if disturbed else no_dist
+            log_row(
+                log[step // log_every],
+                0,
+                times[j],
+                q,
+                dq,
+                u,
+                ctrl,
+                dist,
+                pose,
+                force,
+                violation,
+                s,
+                w_norm,
+                output,
+            )
+        for sub in range(substeps):
+            row = j * substeps + sub
+            if disturbed:
+                for k in range(4):
+                    qfrc[k] = joint[row, 0, k]
+            if pushed:
+                xfrc[0], xfrc[1], xfrc[5] = payload[row, 0, 0], payload[row, 0, 1], payload[row, 0, 2]
+            native.call2(mj_step, model, data)
+        warned = False
+        for w in watched:
+            if warnings[w] > 0:
+                warned = True
+        if warned:
+            done, stop = c + 1, WARNED
+            break
+        if grasped:
+            residual = weld_residual(q, pose, true_geo, anchors)
+            if residual > limit:
+                done, stop = c + 1, TORN
+                break
+            residual = 0.0
+    saved[:] = arm_constraint
+    result[DONE], result[STOP], result[RESIDUAL] = done, stop, residual

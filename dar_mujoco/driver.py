@@ -1,0 +1,392 @@
+"""The one closed loop: reference -> sensor -> controller -> actuator -> plant -> log, for n
+simulations that share the controller's side (one for a single run, N for a batch).
+
+`drive` cuts a run into blocks (BLOCK_STEPS control steps whose references, sensor noise and
+disturbance tables are computed in one go) and the blocks into segments (at the grasp, and at
+the plant's `segment_steps`), switches the grasp on between two segments, and asks the plant
+to advance each segment: `plant.run_segment(loop, block, j0, count, alive)` answers, for each
+simulation alive, (steps done, Stop code, grasp residual) in `loop.results`. Three plants
+implement it: stepping from Python (any plant, any controller: `Plant.run_segment`), the
+compiled single MuJoCo run and the compiled batch (both dar_mujoco.core.segment). Stop codes
+become reasons in one place, `stop_reason`; `outcomes` turns what happened into RunResults.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import analytic
+from .controllers import create as create_controller
+from .controllers.base import Controller, ControllerBase
+from .controllers.registry import ControllerError
+from .core.layouts import AFTER_PHYSICS, LOG, LOG_EXTRAS, RESULT, Stop
+from .core.loop import chattering_index, log_row, loop_io
+from .errors import DarError, short_error
+from .reference import Reference, RefSample
+from .results import RunResult
+from .scenario import Scenario
+from .uncertainty import Disturbance, Sensor
+
+# Control steps whose references, sensor noise and disturbances are computed in one go: large
+# enough that the per-block numpy work is negligible, small enough to keep memory flat.
+BLOCK_STEPS = 4096
+DONE, STOP, RESIDUAL = RESULT.at
+
+
+def initial_state(scenario: Scenario, reference: Reference) -> tuple[np.ndarray, np.ndarray]:
+    """theta(0), theta_d(0) as (1, 4): the scenario's, or the reference's start."""
+    init = scenario.initial
+    q0 = reference(0.0).q if isinstance(init.theta, str) else np.asarray(init.theta)
+    return np.asarray(q0, dtype=float)[None, :], np.asarray(init.dtheta, dtype=float)[None, :]
+
+
+def random_streams(scenario: Scenario) -> tuple[Sensor, np.random.Generator]:
+    """The run's sensor (its noise streams) and the controller's generator, drawn in that order
+    from one generator seeded by scenario.seed: the one derivation a single run and a batch share."""
+    rng = np.random.default_rng(scenario.seed)
+    sensor = Sensor(scenario.sensor, np.random.default_rng(rng.integers(2**63)))
+    return sensor, np.random.default_rng(rng.integers(2**63))
+
+
+def grasp_step(scenario: Scenario) -> int:
+    """The first control step at or after the grasp time (where the grasp switches on)."""
+    return int(np.ceil((scenario.grasp_time - 1e-12) / scenario.time.control_period))
+
+
+def segments(b0: int, b1: int, grasp_k: int, size: int) -> list[tuple[int, int]]:
+    """The block's steps [b0, b1) in runs of at most `size`, one starting at grasp_k."""
+    cuts = sorted({b0, b1, *range(b0, b1, size)} | ({grasp_k} if b0 < grasp_k < b1 else set()))
+    return list(zip(cuts[:-1], cuts[1:], strict=True))
+
+
+@dataclass
+class Block:
+    """The tables of control steps k0 .. k0 + len(times) - 1, simulations on axis 1: the
+    reference (RefSample and the law's rows (m, REF.size)), sensor noise (m, n, 4) each, the
+    disturbance of every physics step (m * substeps, n, 4) N m and (m * substeps, n, 3); an
+    empty first axis where there is none."""
+
+    k0: int
+    times: np.ndarray
+    refs: RefSample
+    rows: np.ndarray | None
+    noise_q: np.ndarray
+    noise_dq: np.ndarray
+    joint: np.ndarray
+    payload: np.ndarray
+
+    def sample(self, j: int) -> RefSample:
+        """The reference at step j of the block."""
+        return RefSample(**{f.name: getattr(self.refs, f.name)[j] for f in dataclasses.fields(RefSample)})
+
+
+class Log:
+    """Each simulation's log: a row (layouts.LOG) every `every` control steps, preallocated,
+    (n, rows, LOG.size), written by core.loop.log_row from Python or from the compiled segment;
+    a plugin's own extras beside it (one simulation)."""
+
+    def __init__(self, n: int, steps: int, every: int, extras: list[str]) -> None:
+        self.rows = -(-steps // every)
+        self.buf = np.zeros((n, self.rows, LOG.size))
+        self.every = every
+        self.extras = extras  # the built-in extras kept
+        self.plugin: dict[str, list[np.ndarray]] = {}
+
+    def arrays(self, i: int, steps: int) -> dict[str, np.ndarray]:
+        """Simulation i's columns over its first `steps` control steps."""
+        count = -(-steps // self.every)
+        out = {}
+        for key in LOG.shapes:
+            if key in LOG_EXTRAS and key not in self.extras:
+                continue
+            out[key] = LOG.view(self.buf[i, :count], key).copy()
+        if count and self.plugin:
+            rows = min([count, *(len(v) for v in self.plugin.values())])
+            out.update({k: np.stack(v[:rows]) for k, v in self.plugin.items()})
+        return out
+
+
+class Loop:
+    """The controller's side of n simulations and what they share: the scenarios, reference,
+    controller (a built-in's CompiledLaw, or a plugin's compute), command u (n, 4), io rows, the
+    log, the sensors and disturbances, and where each simulation stands."""
+
+    def __init__(self, scenarios: list[Scenario], controller: str | Controller, reference: Reference):
+        self.scenarios, self.reference = scenarios, reference
+        self.n = n = len(scenarios)
+        first = scenarios[0]
+        self.time = tm = first.time
+        self.steps, self.grasp_k = tm.control_steps, grasp_step(first)
+        self.times = np.arange(self.steps) * tm.control_period
+        self.controller = ctl = create_controller(controller) if isinstance(controller, str) else controller
+        self.name = controller if isinstance(controller, str) else getattr(ctl, "name", type(ctl).__name__)
+        starts = [initial_state(sc, reference) for sc in scenarios]
+        self.q0 = np.concatenate([s[0] for s in starts])
+        self.dq0 = np.concatenate([s[1] for s in starts])
+        streams = [random_streams(sc) for sc in scenarios]
+        self.sensors = [sensor for sensor, _ in streams]
+        # one controller: its generator is the first's (a batch's scenarios share what it draws)
+        reset_controller(ctl, self.name, first, reference, self.q0, self.dq0, streams[0][1])
+        self.law = ctl.law if isinstance(ctl, ControllerBase) else None
+        self.disturbances = [Disturbance(sc.disturbance, 1) for sc in scenarios]
+        self.u = np.zeros((n, 4))
+        self.io = loop_io(
+            n,
+            np.array([sc.actuator.deadzone for sc in scenarios]),
+            [sc.actuator.saturation for sc in scenarios],
+        )
+        self.limits = np.array([sc.grasp.violation_limit for sc in scenarios])
+        self.log = Log(n, self.steps, tm.log_every, list(ctl.extras()) if self.law is not None else [])
+        self.outputs = _law_outputs(self.law, n)
+        self.results = RESULT.zeros(n)
+        self.failure: list[str] = []  # what a plugin raised, if it did
+        self.status, self.reason = ["ok"] * n, [""] * n
+        self.stop = np.full(n, self.steps)  # the step each simulation stopped at
+        self.logged = np.full(n, self.steps)  # the steps whose log rows stand
+        self.active = np.ones(n, dtype=bool)
+        self.reached = 0  # every simulation still active has run the steps before this one
+        self.wall = self.load_time = 0.0  # s: the loop alone; loading its compiled code
+
+    def block(self, b0: int, b1: int) -> Block:
+        """The tables of steps b0 .. b1 - 1."""
+        n, sub, times = self.n, self.time.substeps, self.times[b0:b1]
+        refs = self.reference(times)
+        rows = self.controller.reference_rows(refs) if self.law is not None else None
+        if any(s.active for s in self.sensors):
+            noise = [sensor.block(b1 - b0) for sensor in self.sensors]
+            noise_q, noise_dq = (np.concatenate([x[w] for x in noise], axis=1) for w in (0, 1))
+        else:
+            noise_q = noise_dq = np.zeros((0, n, 4))
+        t = (times[:, None] + np.arange(sub) * self.time.timestep).ravel()
+        tables = [d.tables(t) for d in self.disturbances]
+        joint, payload = (_stack(tables, which, width, t.size, n) for which, width in ((0, 4), (1, 3)))
+        return Block(b0, np.ascontiguousarray(times), refs, rows, noise_q, noise_dq, joint, payload)
+
+    def command(self, j: int, block: Block, qm: np.ndarray, dqm: np.ndarray, ctrl: np.ndarray) -> int:
+        """The controller's command at step j of the block from the measured qm, dqm (n, 4) into
+        u, and the actuator's output into ctrl; a Stop code."""
+        if self.law is not None:
+            return self.law.step(qm, dqm, block.rows, j, self.u, self.io, ctrl)
+        return _plugin_step(self, float(block.times[j]), qm, dqm, block.sample(j), ctrl)
+
+    def log_row(self, step: int, t: float, q, dq, ctrl, dist, pose, force, violation: float) -> None:
+        """Simulation 0's log row of control step `step` (a multiple of log_every), from Python."""
+        s, w_norm, output = self.outputs
+        log_row(
+            self.log.buf[0, step // self.log.every],
+            0,
+            t,
+            q,
+            dq,
+            self.u,
+            ctrl,
+            dist,
+            pose,
+            force,
+            violation,
+            s,
+            w_norm,
+            output,
+        )
+        if self.law is None:
+            for name, value in self.controller.extras().items():
+                self.log.plugin.setdefault(name, []).append(np.asarray(value)[0].copy())
+
+    def settle(self, s0: int, alive: np.ndarray, plant) -> None:
+        """Read the segment from s0 that the simulations alive ran: a stop ends a simulation."""
+        for i in alive:
+            done, code = int(self.results[i, DONE]), Stop(int(self.results[i, STOP]))
+            if code == Stop.OK:
+                continue
+            ran = code in AFTER_PHYSICS  # that step ran; its physics went wrong
+            k = s0 + done - int(ran)
+            why = stop_reason(
+                code, self.times, k, s0, self.results[i, RESIDUAL], self.limits[i], plant, i, self.failure
+            )
+            self.status[i], self.reason[i], self.active[i] = "diverged", why, False
+            self.stop[i], self.logged[i] = k, k + int(ran)
+
+    def interrupt(self, reached: int) -> None:
+        """Ctrl-C: every simulation alive stops at the step `reached`."""
+        t = float(self.times[min(reached, self.steps - 1)])
+        for i in np.flatnonzero(self.active):
+            self.status[i], self.reason[i] = "interrupted", f"interrupted at t = {t:.6g} s"
+            self.stop[i] = self.logged[i] = reached
+        self.active[:] = False
+
+
+def _stack(tables, which: int, width: int, size: int, n: int) -> np.ndarray:
+    """One kind of disturbance table of every simulation, (size, n, width); (0, n, width) when
+    none has it."""
+    if all(tab[which] is None for tab in tables):
+        return np.zeros((0, n, width))
+    return np.concatenate(
+        [np.zeros((size, 1, width)) if tab[which] is None else tab[which] for tab in tables], axis=1
+    )
+
+
+def _law_outputs(law, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s, w_norm, network_output) arrays the law writes (zeros for a plugin)."""
+    if law is None:
+        return np.zeros((n, 4)), np.zeros(n), np.zeros((n, 4))
+    return law.s, law.w_norm, law.output
+
+
+def _plugin_step(loop: Loop, t: float, qm, dqm, ref: RefSample, ctrl) -> int:
+    """A Controller-protocol object's command into u, then the actuator kernel."""
+    from .core.loop import actuate
+
+    ctl = loop.controller
+    try:
+        out = np.asarray(ctl.compute(t, np.array(qm), np.array(dqm), ref), dtype=float)
+        extras = ctl.extras()
+    except (KeyboardInterrupt, DarError):
+        raise
+    except Exception as exc:  # a plugin's own failure ends its run, keeping what was simulated
+        loop.failure.append(short_error(exc))
+        return Stop.PLUGIN_RAISED
+    if out.shape != loop.u.shape or not np.all(np.isfinite(out)):
+        return Stop.BAD_COMMAND
+    if any(not np.all(np.isfinite(v)) for v in extras.values()):
+        return Stop.BAD_COMMAND
+    loop.u[:] = out
+    return actuate(loop.u, loop.io, ctrl)
+
+
+def reset_controller(
+    ctl: Controller, name: str, scenario: Scenario, reference: Reference, q0, dq0, rng
+) -> None:
+    """ctl.reset for len(q0) simulations of the scenario's controller side; a plugin's own
+    exception becomes a one-line ControllerError."""
+    tm = scenario.time
+    try:
+        ctl.reset(
+            n=len(q0),
+            nominal=scenario.nominal,
+            settings=scenario.controller,
+            control_period=tm.control_period,
+            q0=q0,
+            dq0=dq0,
+            reference=reference,
+            duration=tm.duration,
+            rng=rng,
+        )
+    except (KeyboardInterrupt, DarError):
+        raise
+    except Exception as exc:
+        raise ControllerError(f"controller {name}: reset failed: {short_error(exc)}") from exc
+
+
+def stop_reason(
+    code: Stop, times, k: int, s0: int, residual: float, limit: float, plant, i: int, failure
+) -> str:
+    """Why simulation i stopped with `code` at control step k (the segment began at s0)."""
+    t = float(times[k])
+    if code == Stop.GRASP_TORN:
+        return (
+            f"grasp constraint violated by {residual:.3g} m at t = {t:.6g} s "
+            f"(grasp.violation_limit = {limit} m)"
+        )
+    if code == Stop.PLUGIN_RAISED:
+        return f"the controller raised {failure[0] if failure else 'an error'} at t = {t:.6g} s"
+    if code == Stop.MUJOCO_ERROR:
+        return f"MuJoCo raised after t = {float(times[s0]):.6g} s: {plant.error(i)}"
+    if code in (Stop.MUJOCO_WARNING, Stop.PLANT_STATE, Stop.BAD_STATE):
+        if (problem := plant.problem(t, i)) is not None:
+            return problem
+    if code == Stop.BAD_STATE:
+        return f"non-finite state at t = {t:.6g} s"
+    return f"non-finite or misshapen torque, or non-finite controller state, at t = {t:.6g} s"
+
+
+def drive(loop: Loop, plant, *, bar=None) -> None:
+    """Run the loop's simulations on the plant to the end (see the module docstring); the
+    outcome stays in the loop (status, reason, stop, logged, wall)."""
+    start = time.perf_counter()
+    if loop.law is not None:
+        loop.law.load()
+    plant.reset(loop.q0, loop.dq0)
+    plant.prepare(loop)  # loads its compiled segment, if it has one
+    loop.load_time = time.perf_counter() - start
+    start = time.perf_counter()
+    try:
+        for b0 in range(0, loop.steps, BLOCK_STEPS):
+            b1 = min(b0 + BLOCK_STEPS, loop.steps)
+            block = loop.block(b0, b1)
+            for s0, s1 in segments(b0, b1, loop.grasp_k, plant.segment_steps):
+                if s0 == loop.grasp_k:
+                    plant.grasp()
+                alive = np.flatnonzero(loop.active)
+                loop.results[alive], loop.reached = 0.0, s0
+                plant.run_segment(loop, block, s0 - b0, s1 - s0, alive)
+                loop.settle(s0, alive, plant)
+                loop.reached = s1
+                if bar is not None:
+                    bar.update(s1 - bar.n)
+                if not loop.active.any():
+                    return
+    except KeyboardInterrupt:
+        loop.interrupt(loop.reached)
+    finally:
+        loop.wall = time.perf_counter() - start
+
+
+def outcomes(loop: Loop, plant_name: str, *, keep_logs: bool = True) -> list[RunResult]:
+    """The RunResult of each simulation: its log up to where it stopped, and its metrics."""
+    from .metrics import compute_metrics
+
+    tm, results, full_ref = loop.time, [], None  # full_ref: the reference at every log row
+    for i, sc in enumerate(loop.scenarios):
+        arrays = loop.log.arrays(i, int(loop.logged[i]))
+        if arrays and len(arrays["t"]):
+            whole = len(arrays["t"]) == loop.log.rows
+            if whole and full_ref is None:
+                full_ref = loop.reference(arrays["t"])
+            arrays = derived(arrays, loop.reference, sc, full_ref if whole else None)
+        else:
+            arrays = {}
+        result = RunResult(sc, loop.name, plant_name, arrays, status=loop.status[i], reason=loop.reason[i])
+        ok = loop.status[i] == "ok"
+        simulated = (
+            loop.steps * tm.control_period
+            if ok
+            else float(loop.times[min(int(loop.stop[i]), loop.steps - 1)])
+        )
+        result.metrics = compute_metrics(
+            result,
+            chattering_index=chattering_index(loop.io[i]),
+            wall_time=loop.wall / loop.n,
+            simulated_time=simulated,
+        )
+        result.metrics["load_time_s"] = loop.load_time / loop.n
+        if not keep_logs:
+            result.log = {}
+        results.append(result)
+    return results
+
+
+def derived(
+    log: dict[str, np.ndarray], reference: Reference, scenario: Scenario, ref: RefSample | None = None
+) -> dict[str, Any]:
+    """The log's columns computed from the logged state after the run, all rows at once; ref:
+    the reference at log["t"] when the caller has it already."""
+    ref = reference(log["t"]) if ref is None else ref
+    out = dict(log)
+    out.update(
+        q_ref=ref.q,
+        dq_ref=ref.dq,
+        e=log["q"] - ref.q,
+        payload_ref=ref.payload,
+        tips=analytic.tip_positions(log["q"], scenario.robot),
+        tips_ref=ref.tips,
+        mu_required=analytic.friction_required(log["grasp_force"].reshape(-1, 4), scenario.robot),
+        phase=ref.phase,
+    )
+    order = ["t", "q", "dq", "q_ref", "dq_ref", "e", "u_cmd", "u_applied", "disturbance", "payload"]
+    order += ["payload_ref", "tips", "tips_ref", "grasp_force", "mu_required", "phase", "grasp_violation"]
+    return {key: out[key] for key in order + [k for k in out if k not in order]}
