@@ -4,7 +4,8 @@ N simulations of `paper` (64 payload masses over 1-3 kg, cycled), stepped throug
 under `dsc` (each simulation's law, log, checks and physics on the batch's threads), against
 mujoco.batch.Batch.step alone on the same models with the controls held, called once per
 control step and once for all steps: simulation steps per second, all N together, medians of
-repeats, at 1 and 2 threads.
+repeats, at 1 and 2 threads. The window holds a grasp at its middle (grasp.time), so that half
+of it runs with the welds on, as a carry does; the yardstick switches them on at the same step.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 from mujoco.batch import Batch
 
 from dar_mujoco.batch import BatchPlant, simulate_batch
+from dar_mujoco.driver import grasp_step
 from dar_mujoco.reference import Reference
 from dar_mujoco.runner import initial_state
 from dar_mujoco.scenario import load_scenario, with_overrides
@@ -27,7 +29,9 @@ SIM_STEPS = 1_000_000  # control steps of all N together per timed loop (at most
 
 
 def _scenarios(n: int, duration: float):
-    base = with_overrides(load_scenario("paper"), [f"time.duration={duration}"])
+    # the welds close mid-reach, where the tips are: a looser limit keeps that grasp from counting as torn
+    grasp = [f"grasp.time={duration / 2}", "grasp.violation_limit=1"]
+    base = with_overrides(load_scenario("paper"), [f"time.duration={duration}", *grasp])
     masses = np.resize(np.linspace(1.0, 3.0, min(n, DISTINCT)), n)
     return [
         with_overrides(base, [f"robot.payload_mass={m}", f"nominal.payload_mass={base.nominal.payload_mass}"])
@@ -37,24 +41,32 @@ def _scenarios(n: int, duration: float):
 
 def bare(scenarios, threads: int) -> tuple[float, float]:
     """Seconds for the scenarios' control steps as mujoco.batch.Batch.step calls alone, on the
-    same models from the same state, controls held: (one call per control step, as a closed
-    loop must, one call for all the steps, the physics' own best)."""
-    plant = BatchPlant(scenarios, threads=threads)
+    same models from the same state, controls held, the welds switched on (BatchPlant.grasp, as
+    the closed loop does) at the grasp step: (one call per control step, as a closed loop must,
+    one call for all the steps on each side of the grasp, the physics' own best)."""
     reference = Reference(scenarios[0].reference, scenarios[0].nominal)
     q0 = np.concatenate([initial_state(sc, reference)[0] for sc in scenarios])
-    plant.reset(q0, np.zeros_like(q0))
-    steps, sub = scenarios[0].time.control_steps, plant.substeps
+    steps, grasp = scenarios[0].time.control_steps, grasp_step(scenarios[0])
     out = []
     for per_step in (True, False):
+        plant = BatchPlant(scenarios, threads=threads)
+        plant.reset(q0, np.zeros_like(q0))
+        sub = plant.substeps
         batch = Batch(plant.models[0], len(scenarios), nthread=threads)
         batch.set_models(plant.models)
         batch.state[:] = plant.batch.state
         start = time.perf_counter()
-        if per_step:
-            for _ in range(steps):
-                batch.step(nstep=sub)
-        else:
-            batch.step(nstep=steps * sub)
+        for k0, k1 in ((0, grasp), (grasp, steps)):
+            if k0 == grasp:  # the welds on where the tips are, in this batch's state too
+                plant.batch.state[:] = batch.state
+                plant.grasp()
+                batch.set_models(plant.models)
+                batch.state[:] = plant.batch.state
+            if per_step:
+                for _ in range(k0, k1):
+                    batch.step(nstep=sub)
+            else:
+                batch.step(nstep=(k1 - k0) * sub)
         out.append(time.perf_counter() - start)
     return out[0], out[1]
 
@@ -62,7 +74,7 @@ def bare(scenarios, threads: int) -> tuple[float, float]:
 def run(quick: bool = False) -> str:
     sizes = (64, 256) if quick else (64, 256, 1024, 4096)
     repeats = 1 if quick else 3
-    figures: dict = {"controller": "dsc", "repeats": repeats, "results": {}}
+    figures: dict = {"controller": "dsc", "repeats": repeats, "window": "grasp at its middle", "results": {}}
     lines = [
         f"### Batch throughput (`paper`, `dsc`; medians of {repeats} interleaved repeats)",
         "",

@@ -67,6 +67,14 @@ class CReplay:
         self.states = [np.empty((1, n, self.size)) for n in (self.grasp, len(self.control[0]) - self.grasp)]
         self.sensors = [np.empty((1, len(s[0]), m.nsensordata)) for s in self.states]
 
+    # the carry's controls hold the welds on: rollout starts each call from the model's eq_active
+    carry_spec = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_EQ_ACTIVE
+
+    def _with_eq_active(self, control: np.ndarray) -> np.ndarray:
+        """control (1, nstep, nu) with the data's eq_active (welds on) appended to every row."""
+        active = np.broadcast_to(self.plant.data.eq_active, (*control.shape[:2], self.plant.model.neq))
+        return np.concatenate([control, active], axis=-1)
+
     def _state(self) -> np.ndarray:
         out = np.empty((1, self.size))
         mujoco.mj_getState(self.plant.model, self.plant.data, out[0], self.spec)
@@ -91,7 +99,9 @@ class CReplay:
             m,
             d,
             self._state(),
-            self.control[:, self.grasp :],
+            self._with_eq_active(self.control[:, self.grasp :]),
+            control_spec=self.carry_spec,
+            initial_warmstart=d.qacc_warmstart[None].copy(),  # as the closed loop carries it on
             state=self.states[1],
             sensordata=self.sensors[1],
         )
