@@ -22,7 +22,7 @@ def main() -> int:
     args = parser.parse_args()
     names = args.only or BENCHMARKS
     if "render" in names:
-        from dar_mujoco.gl import select_backend
+        from dar_mujoco.tools.gl import select_backend
 
         select_backend(args.gl)
     from .common import RESULTS, environment

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from dar_mujoco import RobotParams, printed
-from dar_mujoco.check import MujocoProbe, check_model, format_table, sample_free_states
-from dar_mujoco.model import load_model
+from dar_mujoco.robot.check import MujocoProbe, check_model, format_table, sample_free_states
+from dar_mujoco.robot.model import load_model
 
 from .common import write_result
 

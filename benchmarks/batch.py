@@ -16,11 +16,11 @@ import time
 import numpy as np
 from mujoco.batch import Batch
 
-from dar_mujoco.batch import BatchPlant, simulate_batch
-from dar_mujoco.driver import grasp_step
-from dar_mujoco.reference import Reference
-from dar_mujoco.runner import initial_state
-from dar_mujoco.scenario import load_scenario, with_overrides
+from dar_mujoco.loop.batch import BatchPlant, simulate_batch
+from dar_mujoco.loop.driver import grasp_step
+from dar_mujoco.loop.reference import Reference
+from dar_mujoco.loop.runner import initial_state
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
 
 from .common import write_result
 

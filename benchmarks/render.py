@@ -1,7 +1,7 @@
 """Video throughput: the render pipeline against bare mujoco.Renderer.render, in one process.
 
 bare: `update_scene` + `render` of the plain model (a carry-phase state, fixed), nothing else.
-pipeline: `dar_mujoco.render.render_run`'s frame loop: the replay of the log into MjData,
+pipeline: `dar_mujoco.tools.render.render_run`'s frame loop: the replay of the log into MjData,
 reference paths and fading trails, weld markers, the text overlay, and H.264 encoding, timed
 from the first frame to the finished file (setup excluded). Both at the same size and quality
 settings, interleaved, repeated; the figures are medians. The pipeline should keep at least
@@ -22,11 +22,11 @@ import mujoco
 import numpy as np
 
 from dar_mujoco import gl
-from dar_mujoco.experiments import write_run
-from dar_mujoco.model import Indices, load_model
-from dar_mujoco.render import DEFAULT_MULTISAMPLES, DEFAULT_SHADOWS, DEFAULT_SIZE, render_run
-from dar_mujoco.runner import simulate
-from dar_mujoco.scenario import load_scenario, with_overrides
+from dar_mujoco.loop.runner import simulate
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
+from dar_mujoco.robot.model import Indices, load_model
+from dar_mujoco.tools.experiments import write_run
+from dar_mujoco.tools.render import DEFAULT_MULTISAMPLES, DEFAULT_SHADOWS, DEFAULT_SIZE, render_run
 
 from .common import write_result
 
@@ -57,11 +57,11 @@ def bare_fps(
     scene: render the pipeline's own model instead (the table extended and painted with the
     reference paths, drawn as a coarse grid), to show what the scene itself costs.
     """
-    from dar_mujoco.results import load_run
+    from dar_mujoco.loop.results import load_run
 
     result = load_run(run_dir)
     if scene:
-        from dar_mujoco.render import VideoSettings, _Replay  # benchmark only: the pipeline's model
+        from dar_mujoco.tools.render import VideoSettings, _Replay  # benchmark only: the pipeline's model
 
         replay = _Replay(result, VideoSettings(size=size, shadows=shadows, multisamples=multisamples), 1.0)
         model = replay.model

@@ -19,10 +19,10 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from dar_mujoco.plants import MujocoPlant
-from dar_mujoco.reference import Reference
-from dar_mujoco.runner import initial_state, simulate
-from dar_mujoco.scenario import load_scenario, with_overrides
+from dar_mujoco.loop.plants import MujocoPlant
+from dar_mujoco.loop.reference import Reference
+from dar_mujoco.loop.runner import initial_state, simulate
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
 
 from .common import write_result
 

@@ -18,9 +18,9 @@ import numpy as np
 
 from dar_mujoco import analytic
 from dar_mujoco.controllers.base import reference_grasp_force
-from dar_mujoco.reference import Reference
-from dar_mujoco.runner import simulate
-from dar_mujoco.scenario import load_scenario, with_overrides
+from dar_mujoco.loop.reference import Reference
+from dar_mujoco.loop.runner import simulate
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
 
 from .common import write_result
 

@@ -1,7 +1,24 @@
-"""dar-mujoco: a MuJoCo testbed for the dual-arm robot of Pham et al. (DSC and RBFN-DSC)."""
+"""dar-mujoco: a MuJoCo testbed for the dual-arm robot of Pham et al. (DSC and RBFN-DSC).
+
+The package's layers, each importing only those below it (tests/test_layers.py):
+
+- errors, params, formulas, controller_settings: the data and the formulas written once;
+- core: the compiled core (layouts, laws, the compiled segment, MuJoCo's C library);
+- robot: the robot's model (analytic, chain, printed, model = the MJCF, check);
+- controllers: the control laws' classes;
+- loop: scenario, reference, plants, the driver, runner, batch, metrics, results;
+- tools: experiments, figures, sweep, render, gl, cli.
+
+The modules that sat at the top level before the layers (dar_mujoco.analytic, .model, .runner,
+.batch, .render, ...) import under their old names too: `_MOVED` maps each to its layer.
+"""
 
 from __future__ import annotations
 
+import importlib
+import importlib.abc
+import importlib.util
+import sys
 from importlib.metadata import PackageNotFoundError, version
 
 from .errors import DarError, KinematicsError, ModelError, ParamsError
@@ -11,6 +28,42 @@ try:
     __version__ = version("dar-mujoco")
 except PackageNotFoundError:  # running from a source tree that was never installed
     __version__ = "0+unknown"
+
+_LAYERS = {
+    "robot": ("analytic", "chain", "printed", "model", "check"),
+    "loop": (
+        "scenario", "reference_spec", "reference", "uncertainty", "plants", "driver", "metrics", "results",
+        "runner", "batch",
+    ),
+    "tools": ("experiments", "figures", "sweep", "render", "gl", "cli"),
+}  # fmt: skip
+_MOVED = {f"{__name__}.{m}": f"{__name__}.{layer}.{m}" for layer, mods in _LAYERS.items() for m in mods}
+
+
+class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """`import dar_mujoco.analytic` (an old name) gives the module dar_mujoco.robot.analytic itself."""
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname in _MOVED:
+            return importlib.util.spec_from_loader(fullname, self)
+        return None
+
+    def create_module(self, spec):
+        return importlib.import_module(_MOVED[spec.name])
+
+    def exec_module(self, module):
+        pass  # imported already, under its own name
+
+
+sys.meta_path.append(_MovedModules())
+
+
+def __getattr__(name: str):
+    """dar_mujoco.analytic and the other old names as attributes of the package, loaded lazily."""
+    if f"{__name__}.{name}" in _MOVED:
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "DarError",

@@ -10,13 +10,29 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import Any
 
 import numpy as np
 
-from .core.layouts import RbfnVariant, Switching
 from .errors import ParamsError
 from .params import _per_link, _scalar
+
+
+class Switching(IntEnum):
+    """sw(s) of the sliding-mode term: sign(s), sat(s/phi), tanh(s/phi)."""
+
+    SIGN = 0
+    SAT = 1
+    TANH = 2
+
+
+class RbfnVariant(IntEnum):
+    """Eq. 35's two readings (ERRATA, "Control law")."""
+
+    PAPER = 0
+    DELTA = 1
+
 
 PER_JOINT_FIELDS = ("lam", "c1", "c2", "c3", "kp", "kd")
 SWITCHING = tuple(kind.name.lower() for kind in Switching)

@@ -3,7 +3,7 @@
 Each function is plain elementwise arithmetic (np.sin, np.cos, + - * /) on its arguments and
 returns a tuple, so that the same source serves two callers:
 
-- dar_mujoco.analytic calls them on arrays (any leading axes) to build M, c, J, ...;
+- dar_mujoco.robot.analytic calls them on arrays (any leading axes) to build M, c, J, ...;
 - dar_mujoco.core (arm, laws, checks) compiles them with numba and calls them on floats, inside the control
   laws and monitors that run once per physics step.
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from dar_mujoco import RobotParams
-from dar_mujoco.model import load_model
+from dar_mujoco.robot.model import load_model
 
 
 @pytest.fixture(scope="session")

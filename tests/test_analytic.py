@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from dar_mujoco import KinematicsError, RobotParams, analytic
-from dar_mujoco.check import MujocoProbe, check_model, grasp_tolerance, sample_grasped_states
-from dar_mujoco.model import load_model
+from dar_mujoco.robot.check import MujocoProbe, check_model, grasp_tolerance, sample_grasped_states
+from dar_mujoco.robot.model import load_model
 
 ROWS = {r.quantity: r for r in check_model(states=1000, seed=0)}
 

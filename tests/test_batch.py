@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from dar_mujoco.batch import BatchError, simulate_batch
-from dar_mujoco.runner import simulate
-from dar_mujoco.scenario import load_scenario, with_overrides
+from dar_mujoco.loop.batch import BatchError, simulate_batch
+from dar_mujoco.loop.runner import simulate
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
 
 COARSE = ["time.timestep=5e-4", "time.control_period=5e-4", "time.duration=2.3", "time.log_every=2"]
 TIMING = ("wall_time_s", "real_time_factor", "load_time_s")
@@ -96,8 +96,8 @@ def test_failures_in_a_batch_stop_where_and_as_they_stop_alone():
 
 
 def test_segments_cut_at_the_grasp_and_every_segment_steps():
-    from dar_mujoco.batch import BatchPlant
-    from dar_mujoco.driver import segments
+    from dar_mujoco.loop.batch import BatchPlant
+    from dar_mujoco.loop.driver import segments
 
     size = BatchPlant.segment_steps
     assert segments(0, 100, 40, size) == [(0, 40), (40, 100)]

@@ -1,5 +1,5 @@
-"""The compiled dynamics (dar_mujoco.chain) against dense numpy formulations, and the analytic and
-paper plants' compiled RK4 steps against RK4 steps built from dar_mujoco.analytic."""
+"""The compiled dynamics (dar_mujoco.robot.chain) against dense numpy formulations, and the analytic and
+paper plants' compiled RK4 steps against RK4 steps built from dar_mujoco.robot.analytic."""
 
 import dataclasses
 
@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from dar_mujoco import analytic, chain
-from dar_mujoco.check import sample_grasped_states
-from dar_mujoco.plants import BAUMGARTE_RATE, create_plant
-from dar_mujoco.reference import Reference
-from dar_mujoco.scenario import load_scenario, with_overrides
+from dar_mujoco.loop.plants import BAUMGARTE_RATE, create_plant
+from dar_mujoco.loop.reference import Reference
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
+from dar_mujoco.robot.check import sample_grasped_states
 
 # 1e-4 s physics steps, three of them a control period: the stage indexing is exercised.
 TIME = ["time.timestep=1e-4", "time.control_period=3e-4", "time.duration=3.0"]
@@ -138,7 +138,7 @@ def _rk4(f, t, x, h):
 
 
 def _analytic_derivative(u, joint, wrench, grasped, p, forces):
-    """The analytic plant's right-hand side from dar_mujoco.analytic (Baumgarte in numpy)."""
+    """The analytic plant's right-hand side from dar_mujoco.robot.analytic (Baumgarte in numpy)."""
 
     def f(t, x):
         theta, pose, dtheta, rate = x[:, :4], x[:, 4:7], x[:, 7:11], x[:, 11:]
@@ -242,7 +242,7 @@ def test_grasped_chain_keeps_its_constraint_and_dissipates_its_energy(scenario, 
 
 
 def _paper_derivative(u, joint, plant, reference):
-    """Eq. 12 from dar_mujoco.analytic, F from the reference at every stage time (the direct way)."""
+    """Eq. 12 from dar_mujoco.robot.analytic, F from the reference at every stage time (the direct way)."""
     p = plant.params
 
     def f(t, x):

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from dar_mujoco import analytic, printed
-from dar_mujoco.check import MujocoProbe, sample_free_states
-from dar_mujoco.model import load_model
+from dar_mujoco.robot.check import MujocoProbe, sample_free_states
+from dar_mujoco.robot.model import load_model
 
 N = 200
 

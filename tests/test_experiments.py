@@ -7,10 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from dar_mujoco.experiments import run
-from dar_mujoco.results import RunDirError, load_run
-from dar_mujoco.runner import RunResult
-from dar_mujoco.scenario import load_scenario, with_overrides
+from dar_mujoco.loop.results import RunDirError, load_run
+from dar_mujoco.loop.runner import RunResult
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
+from dar_mujoco.tools.experiments import run
 
 FAST = [
     "--set",

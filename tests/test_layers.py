@@ -88,6 +88,27 @@ def test_the_import_graph_has_no_cycle():
     assert cycle is None, " -> ".join(cycle)
 
 
+# Each module imports only its own layer and those below (the package's docstring).
+LAYER_OF = {"core": 1, "robot": 2, "controllers": 3, "loop": 4, "tools": 5}
+
+
+def _layer(module: str) -> int | None:
+    parts = module.split(".")
+    if module in ("dar_mujoco", "dar_mujoco.__main__"):
+        return None  # the package's own entry points may reach any layer
+    return LAYER_OF.get(parts[1], 0) if len(parts) > 1 else 0
+
+
+def test_every_import_goes_down_the_layers():
+    wrong = [
+        f"{a} -> {b}"
+        for a, targets in import_graph().items()
+        for b in targets
+        if _layer(a) is not None and _layer(b) is not None and _layer(b) > _layer(a)
+    ]
+    assert wrong == []
+
+
 def test_the_cycle_finder_finds_one():
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert _cycle({"a": {"b"}, "b": set()}) is None
@@ -96,15 +117,33 @@ def test_the_cycle_finder_finds_one():
 def test_the_graph_sees_function_level_and_relative_imports():
     graph = import_graph()
     assert "dar_mujoco.core.native" in graph["dar_mujoco.core.segment"]  # from . import native
-    assert "dar_mujoco.metrics" in graph["dar_mujoco.driver"]  # imported inside a function
+    assert "dar_mujoco.loop.metrics" in graph["dar_mujoco.loop.driver"]  # imported inside a function
 
 
 def test_the_scenario_validator_loads_no_compiled_code():
     """Only the layouts' names (plain numpy) from the compiled core; no numba, no mujoco."""
     code = (
-        "import sys, dar_mujoco.scenario; "
+        "import sys, dar_mujoco.loop.scenario; "
         "print(sorted(m for m in sys.modules if m in ('numba', 'mujoco') or m.startswith(("
         "'dar_mujoco.core.', 'dar_mujoco.controllers')) and m != 'dar_mujoco.core.layouts'))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_the_public_imports_the_readme_shows_still_work():
+    """The modules that sat at the top level import under their old names, as the same modules."""
+    code = (
+        "import sys, dar_mujoco\n"
+        "from dar_mujoco import RobotParams, analytic\n"
+        "from dar_mujoco.model import load_model\n"
+        "from dar_mujoco.batch import simulate_batch\n"
+        "import dar_mujoco.runner\n"
+        "assert analytic is sys.modules['dar_mujoco.robot.analytic']\n"
+        "assert dar_mujoco.runner is sys.modules['dar_mujoco.loop.runner']\n"
+        "assert callable(dar_mujoco.render.render_run) and callable(dar_mujoco.gl.select_backend)\n"
+        "assert load_model.__module__ == 'dar_mujoco.robot.model' and callable(simulate_batch)\n"
+        "try:\n    dar_mujoco.no_such_thing\nexcept AttributeError:\n    print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from dar_mujoco import ModelError, RobotParams, analytic
-from dar_mujoco.check import check_model
-from dar_mujoco.model import (
+from dar_mujoco.robot.check import check_model
+from dar_mujoco.robot.model import (
     REQUIRED_NAMES,
     Indices,
     activate_grasp,
@@ -129,7 +129,7 @@ def test_every_field_is_covered_here():
 
 def test_model_is_found_from_any_working_directory(tmp_path):
     code = (
-        "from dar_mujoco.model import load_model, default_model_path; "
+        "from dar_mujoco.robot.model import load_model, default_model_path; "
         "load_model(); print(default_model_path())"
     )
     out = subprocess.run(

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from dar_mujoco.core import native
-from dar_mujoco.model import load_model
+from dar_mujoco.robot.model import load_model
 
 
 def test_the_layout_of_mjdata_is_known_and_matches_a_live_mjdata():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dar_mujoco import KinematicsError, ParamsError, RobotParams, analytic
-from dar_mujoco.reference import Reference, ReferenceSpec
+from dar_mujoco.loop.reference import Reference, ReferenceSpec
 
 SPEC = ReferenceSpec()
 T_G, T_C, T_END = SPEC.grasp_time, SPEC.carry_end, SPEC.duration

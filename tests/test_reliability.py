@@ -25,11 +25,9 @@ from hypothesis import strategies as st
 
 import dar_mujoco
 from dar_mujoco import DarError, ModelError
-from dar_mujoco.experiments import compare, run
-from dar_mujoco.model import default_model_path, load_model
-from dar_mujoco.results import RunDirError, load_run
-from dar_mujoco.runner import RunResult, simulate
-from dar_mujoco.scenario import (
+from dar_mujoco.loop.results import RunDirError, load_run
+from dar_mujoco.loop.runner import RunResult, simulate
+from dar_mujoco.loop.scenario import (
     SECTIONS,
     Scenario,
     ScenarioError,
@@ -37,6 +35,8 @@ from dar_mujoco.scenario import (
     load_scenario,
     with_overrides,
 )
+from dar_mujoco.robot.model import default_model_path, load_model
+from dar_mujoco.tools.experiments import compare, run
 
 # A coarse physics step: runs of a few tenths of a second cost well under a second.
 COARSE = ["time.timestep=1e-3", "time.control_period=1e-3", "controller.filter_tau=1e-3"]
@@ -461,7 +461,7 @@ def test_debug_shows_the_traceback_of_a_bad_scenario(tmp_path):
 
 
 def _commands() -> list[str]:
-    from dar_mujoco.cli import build_parser
+    from dar_mujoco.tools.cli import build_parser
 
     (sub,) = [a for a in build_parser()._actions if a.dest == "command"]
     return sorted(sub.choices)
@@ -861,7 +861,7 @@ def test_ctrl_c_stops_a_comparison_and_keeps_the_runs_so_far(tmp_path, plugin_di
 
 
 def test_ctrl_c_while_replacing_a_run_directory_keeps_the_old_one(tmp_path, monkeypatch):
-    import dar_mujoco.experiments as experiments
+    import dar_mujoco.tools.experiments as experiments
 
     scenario = with_overrides(load_scenario("paper-consistent"), [*COARSE, "time.duration=0.02"])
     run(scenario, "pd", "mujoco", tmp_path / "r", figures=False)

@@ -1,4 +1,4 @@
-"""Off-screen video (dar_mujoco.render, dar_mujoco.gl, `dar render`), on EGL and on OSMesa.
+"""Off-screen video (dar_mujoco.tools.render, dar_mujoco.tools.gl, `dar render`), on EGL and on OSMesa.
 
 MUJOCO_GL is read once per process, at mujoco's import, and this process imported mujoco in
 conftest: every rendering check runs in a fresh subprocess. Pixel checks look at colours in
@@ -19,10 +19,10 @@ import pytest
 
 from dar_mujoco import gl
 from dar_mujoco.errors import DarError
-from dar_mujoco.experiments import write_run
-from dar_mujoco.render import RenderError, VideoSettings, frame_times, nearest_samples, parse_size
-from dar_mujoco.runner import simulate
-from dar_mujoco.scenario import load_scenario, with_overrides
+from dar_mujoco.loop.runner import simulate
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
+from dar_mujoco.tools.experiments import write_run
+from dar_mujoco.tools.render import RenderError, VideoSettings, frame_times, nearest_samples, parse_size
 
 BACKENDS = ("egl", "osmesa")
 DURATION = 2.5  # s: the reach, the grasp at 2 s and the start of the carry
@@ -54,9 +54,9 @@ from dar_mujoco import gl
 backend = gl.select_backend(sys.argv[1])
 import mujoco
 import numpy as np
-from dar_mujoco.results import load_run
-from dar_mujoco.model import Indices, load_model
-from dar_mujoco.render import render_compare, render_run, render_still
+from dar_mujoco.loop.results import load_run
+from dar_mujoco.robot.model import Indices, load_model
+from dar_mujoco.tools.render import render_compare, render_run, render_still
 
 run_dir, out = Path(sys.argv[2]), Path(sys.argv[3])
 W, H = json.loads(sys.argv[4])
@@ -299,7 +299,7 @@ def test_gl_names_the_packages_when_no_backend_works(monkeypatch):
 
 
 def test_render_run_from_a_process_that_imported_mujoco_uses_a_subprocess(run_dir, tmp_path):
-    from dar_mujoco.render import render_run
+    from dar_mujoco.tools.render import render_run
 
     out = render_run(run_dir, tmp_path / "v.mp4", gl="osmesa", size=(160, 120), fps=10)
     meta, frames = decode(out)

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from dar_mujoco.runner import simulate
-from dar_mujoco.scenario import load_scenario, with_overrides
+from dar_mujoco.loop.runner import simulate
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
 
 FAST = ["time.timestep=5e-4", "time.control_period=5e-4", "time.duration=2.6", "time.log_every=2"]
 

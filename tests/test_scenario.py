@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dar_mujoco.scenario import (
+from dar_mujoco.loop.scenario import (
     Scenario,
     ScenarioError,
     from_dict,

@@ -6,7 +6,7 @@ import sys
 import pytest
 
 from dar_mujoco import sweep as sw
-from dar_mujoco.scenario import load_scenario, with_overrides
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
 
 COARSE = ["time.timestep=5e-4", "time.control_period=5e-4", "time.duration=2.3", "time.log_every=4"]
 
@@ -188,7 +188,7 @@ def test_bad_keep_logs_specs(text):
 def test_kept_logs_are_the_batch_runs_in_full(base, finished):
     import numpy as np
 
-    from dar_mujoco.runner import RunResult
+    from dar_mujoco.loop.runner import RunResult
 
     out, rows = finished
     written = sw.keep_logs(plan(base), rows, out, "worst:1,ids:2")

@@ -1,6 +1,6 @@
 """Controllers of the dual-arm robot: PD, computed torque, DSC and RBFN-DSC, and plugins.
 
-They see the robot only through dar_mujoco.analytic with the nominal parameters, and work on
+They see the robot only through dar_mujoco.robot.analytic with the nominal parameters, and work on
 a batch of n simulations at once: q, dq, u are (n, 4).
 """
 

@@ -1,7 +1,7 @@
 """The controller protocol and the helpers the built-ins share.
 
 Every array has a leading batch axis of n simulations: q, dq, u are (n, 4), in rad, rad/s and
-N m. A controller knows the robot only through dar_mujoco.analytic with the *nominal*
+N m. A controller knows the robot only through dar_mujoco.robot.analytic with the *nominal*
 RobotParams it is given at reset; it never sees the plant (nor imports mujoco).
 
 Sign convention of the grasp (ERRATA, "Dynamics"): M q_dd + c + B q_d = u + tau_F - T_d, where
@@ -16,17 +16,17 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from .. import analytic
-from ..controller_settings import ControllerSettings
+from ..controller_settings import ControllerSettings, Switching
 from ..core.arm import geometry
 from ..core.laws import CompiledLaw, gains, project_rows, reference_rows, squeeze_directions, switch_values
-from ..core.layouts import LawId, Switching
+from ..core.layouts import LawId
 from ..core.loop import loop_io
 from ..params import RobotParams
+from ..robot import analytic
 from .registry import ControllerError
 
 if TYPE_CHECKING:
-    from ..reference import RefSample
+    from ..loop.reference import RefSample
 
 
 SWITCHING = {kind.name.lower(): int(kind) for kind in Switching}  # ControllerSettings.switching

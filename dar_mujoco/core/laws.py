@@ -22,8 +22,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from ..controller_settings import RbfnVariant, Switching
 from .arm import coriolis_entries, inline, jacobian_rows, jit, mass_times, tips
-from .layouts import GAINS, GEO, IO, REF, LawId, RbfnVariant, Switching
+from .layouts import GAINS, GEO, IO, REF, LawId
 from .loop import BAD_COMMAND, all_finite, all_finite_rows, failed, finish, skip
 
 R, K, G = REF.at, GAINS.at, GEO.at

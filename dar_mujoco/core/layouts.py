@@ -4,9 +4,10 @@ The compiled loop passes its data as flat float64 (or int64) vectors, so that on
 everything. Each vector's layout is one `Layout` below; every offset anywhere (the kernels, the
 plants, the log's reader, the batch context) comes from it, as `LAYOUT.at.<field>`, a tuple of
 integers that numba folds into constants. Codes (switching kinds, law ids, stop codes) are
-integer enums; where a float vector carries one, it holds the enum's integer value.
+integer enums (LawId, Stop here); where a float vector carries one, it holds the enum's integer value.
 
-Nothing here imports numba or mujoco.
+Nothing here imports numba or mujoco. The settings' own codes (Switching, RbfnVariant) live with
+the settings, in dar_mujoco.controller_settings.
 """
 
 from __future__ import annotations
@@ -55,21 +56,6 @@ class Layout:
 
 
 # -- codes -------------------------------------------------------------------------------------
-
-
-class Switching(IntEnum):
-    """sw(s) of the sliding-mode term: sign(s), sat(s/phi), tanh(s/phi)."""
-
-    SIGN = 0
-    SAT = 1
-    TANH = 2
-
-
-class RbfnVariant(IntEnum):
-    """Eq. 35's two readings (ERRATA, "Control law")."""
-
-    PAPER = 0
-    DELTA = 1
 
 
 class LawId(IntEnum):
@@ -172,7 +158,7 @@ CONTEXT = Layout(
 # A segment's answer, per simulation: steps done, stop code (Stop), grasp residual (m).
 RESULT = Layout("result", {"done": (), "stop": (), "residual": ()})
 
-# -- the integrating plants' vectors (dar_mujoco.chain) -------------------------------------------
+# -- the integrating plants' vectors (dar_mujoco.robot.chain) -------------------------------------------
 
 # The closed chain's geometry: GEO, then the payload's mass (kg) and inertia about z (kg m^2).
 CHAIN = Layout("chain", {**GEO.shapes, "payload_mass": (), "payload_inertia": ()})

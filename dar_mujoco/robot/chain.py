@@ -1,7 +1,7 @@
 """Compiled (numba) dynamics of the free arms and of the grasped closed chain, and the RK4 steps
 of the `analytic` and `paper` plants.
 
-This is the one implementation of both dynamics: dar_mujoco.analytic.forward_dynamics and
+This is the one implementation of both dynamics: dar_mujoco.robot.analytic.forward_dynamics and
 closed_chain_dynamics are numpy wrappers over the batch kernels here, and the plants step
 their simulations through the RK4 kernels, which call the same single-simulation pieces. The
 arm formulas (M, c, J, tips, J_dot q_dot) come from dar_mujoco.formulas, compiled once in
@@ -16,7 +16,7 @@ Layouts (float64):
 - the closed chain's coordinates q = (theta (4), payload x, y, yaw); the constraints are
   tip_i - end_i = 0, rows x1, y1, x2, y2 (end 1 = centre + d1/2 (cos yaw, sin yaw), the
   payload's right end, held by arm 1); lambda is the world-frame force of the payload on the
-  tips, F = [F1, Fs1y, F2, Fs2y] the same force in the payload frame (dar_mujoco.analytic).
+  tips, F = [F1, Fs1y, F2, Fs2y] the same force in the payload frame (dar_mujoco.robot.analytic).
 - the analytic plant's state x (n, 14): theta, payload pose, theta_d, payload rate.
 - the paper plant's state x (n, 8): theta, theta_d.
 """
@@ -27,18 +27,18 @@ import math
 
 import numpy as np
 
-from .core.arm import coriolis_entries as _coriolis
-from .core.arm import geometry
-from .core.arm import jacobian_entries as _jacobian
-from .core.arm import jit as _jit
-from .core.arm import mass_entries as _mass
-from .core.arm import tip as _tip
-from .core.arm import tip_bias as _tip_bias
-from .core.arm import tips as _tips
-from .core.checks import grasp_residuals
-from .core.laws import grasp_torque
-from .core.layouts import ANALYTIC_STATE, CHAIN, PAPER_STATE
-from .params import RobotParams
+from ..core.arm import coriolis_entries as _coriolis
+from ..core.arm import geometry
+from ..core.arm import jacobian_entries as _jacobian
+from ..core.arm import jit as _jit
+from ..core.arm import mass_entries as _mass
+from ..core.arm import tip as _tip
+from ..core.arm import tip_bias as _tip_bias
+from ..core.arm import tips as _tips
+from ..core.checks import grasp_residuals
+from ..core.laws import grasp_torque
+from ..core.layouts import ANALYTIC_STATE, CHAIN, PAPER_STATE
+from ..params import RobotParams
 
 # cg (layouts.CHAIN): the geo vector, then the payload's mass (kg) and inertia about z (kg m^2).
 GEO_COEF, GEO_DAMPING, GEO_LENGTH, GEO_BASE, GEO_HALF, CG_MASS, CG_INERTIA = CHAIN.at
@@ -192,7 +192,7 @@ def _paper_pose(q, geo, tips, pose):
     return abs(math.sqrt(dx * dx + dy * dy) - 2.0 * geo[GEO_HALF]) / 2
 
 
-# -- batch kernels for dar_mujoco.analytic ----------------------------------------------------
+# -- batch kernels for dar_mujoco.robot.analytic ----------------------------------------------------
 
 
 @_jit

@@ -12,8 +12,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from .errors import ModelError
-from .params import RobotParams, TaskGeometry
+from ..errors import ModelError
+from ..params import RobotParams, TaskGeometry
 
 #: Names other code and users rely on, by MuJoCo object type.
 REQUIRED_NAMES: dict[str, tuple[str, ...]] = {
@@ -44,7 +44,7 @@ def default_model_path() -> Path:
     try:
         return Path(str(importlib.resources.files("dar_mujoco.models").joinpath("dual_arm.xml")))
     except ModuleNotFoundError:
-        checkout = Path(__file__).resolve().parent.parent / "models" / "dual_arm.xml"
+        checkout = Path(__file__).resolve().parents[2] / "models" / "dual_arm.xml"
         if checkout.is_file():
             return checkout
         raise

@@ -12,7 +12,7 @@ Three phases, in seconds from the start of the run:
   "Scenario") or s itself, the paper's literal constant rate, whose velocity jumps at the grasp.
 - hold, t >= grasp_time + T_s: everything at the final pose, at rest.
 
-Joint references come from the tips by the inverse kinematics of dar_mujoco.analytic (elbows
+Joint references come from the tips by the inverse kinematics of dar_mujoco.robot.analytic (elbows
 out), unwrapped to stay continuous; their rates and accelerations from J^-1. Every quantity is
 analytic (no finite differences) and vectorised over any leading axes of t.
 """
@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import analytic
-from .errors import KinematicsError, ParamsError
-from .params import RobotParams
+from ..errors import KinematicsError, ParamsError
+from ..params import RobotParams
+from ..robot import analytic
 from .reference_spec import ReferenceSpec, _scalar
 
 # Largest step of the unwrapped joint reference between two check samples, rad.

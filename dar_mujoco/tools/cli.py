@@ -14,9 +14,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from . import __version__
-from .errors import DarError, ParamsError
-from .params import RobotParams
+from .. import __version__
+from ..errors import DarError, ParamsError
+from ..params import RobotParams
 
 
 def _parse_param(text: str) -> tuple[str, Any]:
@@ -42,14 +42,14 @@ def robot_params_from(assignments: Sequence[str]) -> RobotParams:
 
 
 def _scenario_from(args: argparse.Namespace):
-    from .scenario import load_scenario, with_overrides
+    from ..loop.scenario import load_scenario, with_overrides
 
     return with_overrides(load_scenario(args.scenario), args.set)
 
 
 def _warn_initial(scenario) -> None:
-    from .reference import Reference
-    from .runner import initial_error_warning
+    from ..loop.reference import Reference
+    from ..loop.runner import initial_error_warning
 
     warning = initial_error_warning(scenario, Reference(scenario.reference, scenario.nominal))
     if warning:
@@ -159,7 +159,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from .controllers import available
+    from ..controllers import available
     from .sweep import SweepError, SweepPlan, parse_vary, sweep
 
     scenario = _scenario_from(args)
@@ -202,7 +202,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
-    from .scenario import load_scenario, preset_names
+    from ..loop.scenario import load_scenario, preset_names
 
     for name in preset_names():
         print(f"{name:18s} {load_scenario(name).description}")
@@ -210,7 +210,7 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def _cmd_check_model(args: argparse.Namespace) -> int:
-    from .check import check_model, format_table
+    from ..robot.check import check_model, format_table
 
     if args.states < 1:
         raise ParamsError(f"--states: must be >= 1, got {args.states}")
@@ -243,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
         "check-model",
         help="compare MuJoCo with the corrected analytic model over random states",
         description="Compare MuJoCo (mj_fullM, qfrc_bias, sites, mj_jacSite, qacc, weld forces) "
-        "with dar_mujoco.analytic over seeded random states; exit 0 only when every row holds.",
+        "with dar_mujoco.robot.analytic over seeded random states; exit 0 only when every row holds.",
     )
     check.add_argument("--states", type=int, default=1000, help="random states per row (default 1000)")
     check.add_argument("--seed", type=int, default=0, help="seed of the random states (default 0)")

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import analytic
+from ..robot import analytic
 
 if TYPE_CHECKING:
     from .results import RunResult

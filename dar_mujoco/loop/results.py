@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DarError
+from ..errors import DarError
 from .scenario import SECTIONS, TOP_LEVEL, Scenario, ScenarioError, from_dict
 
 RUN_FILES = ("scenario.toml", "log.npz", "metrics.json")

@@ -1,16 +1,16 @@
 """The paper's formulas exactly as printed, misprints included, to measure what they change.
 
-Use dar_mujoco.analytic for anything that should be right. Each function here names the
+Use dar_mujoco.robot.analytic for anything that should be right. Each function here names the
 printed display it reproduces; docs/errata.md says what is wrong with it and which test
-shows it against MuJoCo. Shapes as in dar_mujoco.analytic (leading batch axes allowed).
+shows it against MuJoCo. Shapes as in dar_mujoco.robot.analytic (leading batch axes allowed).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..params import RobotParams
 from .analytic import damping_torque, mass_matrix
-from .params import RobotParams
 
 
 def coriolis(theta: np.ndarray, dtheta: np.ndarray, params: RobotParams) -> np.ndarray:

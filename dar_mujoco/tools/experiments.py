@@ -22,11 +22,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from . import __version__
-from .errors import DarError
-from .results import RunDirError, RunResult
-from .runner import simulate
-from .scenario import Scenario, to_toml
+from .. import __version__
+from ..errors import DarError
+from ..loop.results import RunDirError, RunResult
+from ..loop.runner import simulate
+from ..loop.scenario import Scenario, to_toml
 
 TABLE_KEYS = (
     "status",
@@ -87,8 +87,8 @@ def check_output(out: Path, force: bool) -> None:
 
 def check_inputs(controllers: list[str], plant: str, out: Path, force: bool) -> None:
     """Everything about a run's or comparison's inputs that can fail before simulating."""
-    from .controllers import create
-    from .plants import plant_class
+    from ..controllers import create
+    from ..loop.plants import plant_class
 
     if not controllers or len(set(controllers)) != len(controllers):
         raise DarError(

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from ..params import RobotParams
 from . import analytic
 from .model import Indices, load_model
-from .params import RobotParams
 
 # Sampling boxes for the random states (rad, rad/s, N m; m, m/s for the payload).
 JOINT_SPEED = 5.0
@@ -136,7 +136,7 @@ def _rel(err: np.ndarray, scale: np.ndarray) -> float:
 
 
 def check_model(params: RobotParams | None = None, *, states: int = 1000, seed: int = 0) -> list[CheckRow]:
-    """Compare MuJoCo with dar_mujoco.analytic over `states` seeded random states per row."""
+    """Compare MuJoCo with dar_mujoco.robot.analytic over `states` seeded random states per row."""
     params = params or RobotParams()
     model = load_model(params)
     probe = MujocoProbe(model)

@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from .controller_settings import ControllerSettings
-from .errors import DarError, ParamsError
-from .params import RobotParams, TaskGeometry
+from ..controller_settings import ControllerSettings
+from ..errors import DarError, ParamsError
+from ..params import RobotParams, TaskGeometry
 from .reference_spec import ReferenceSpec
 
 

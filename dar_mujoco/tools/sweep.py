@@ -4,7 +4,7 @@
 --out DIR`. Each --vary draws N values of one scenario field (SPEC below); sample i is the base
 scenario with those values and its own seed, and every controller runs on the same samples
 (paired). Samples are cut into chunks of --chunk; a chunk is one or more batches
-(dar_mujoco.batch.simulate_batch) whose rows go to DIR/chunks/ atomically, so a sweep that was
+(dar_mujoco.loop.batch.simulate_batch) whose rows go to DIR/chunks/ atomically, so a sweep that was
 interrupted continues where it stopped when run again with the same --out, and ends with the
 table an uninterrupted run gives. The engine `local` runs chunks here; `ray` makes them Ray
 tasks (retried on failure) on a cluster, with the same table.
@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DarError
-from .scenario import Scenario, ScenarioError, to_toml, with_overrides
+from ..errors import DarError
+from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
 
 SPEC_KINDS = ("uniform", "normal", "loguniform", "grid", "choice")
 # The metrics of a row, with per-joint lists spread into one column per joint.
@@ -157,7 +157,7 @@ def _plain(value: Any) -> Any:
 
 def run_chunk(samples: Sequence[Sample], controller: str, threads: int) -> list[dict[str, Any]]:
     """The rows of one controller on some samples: batches of samples that can share one."""
-    from .batch import shared_key, simulate_batch
+    from ..loop.batch import shared_key, simulate_batch
 
     rows: dict[int, dict[str, Any]] = {}
     groups: dict[tuple, list[Sample]] = {}
@@ -321,9 +321,9 @@ def parse_keep(text: str | None) -> tuple[int, int, list[int]]:
 def keep_logs(plan: SweepPlan, rows: list[dict[str, str]], out: Path, keep: str | None) -> list[Path]:
     """Full run directories (out/logs/CONTROLLER/sample-I) of the runs asked for: the worst and
     best by the worst joint's e_max, and given sample ids. Each is the sample run alone, which
-    gives bit for bit the batch's run (dar_mujoco.batch), so only these pay for a whole log."""
+    gives bit for bit the batch's run (dar_mujoco.loop.batch), so only these pay for a whole log."""
+    from ..loop.runner import simulate
     from .experiments import write_run
-    from .runner import simulate
 
     worst, best, ids = parse_keep(keep)
     if not (worst or best or ids):
@@ -373,7 +373,7 @@ def _prepare(out: Path, plan: SweepPlan, force: bool) -> Path:
     elif out.exists() and any(out.iterdir()) and not force:
         raise SweepError(f"--out {out}: exists and is not a sweep directory; use --force or another --out")
     (out / "chunks").mkdir(parents=True, exist_ok=True)
-    from . import __version__
+    from .. import __version__
 
     _atomic_write(
         marker,

@@ -12,10 +12,10 @@ mujoco itself:
   process.
 - When mujoco is already imported, its backend is fixed: select_backend returns it when it
   is the one asked for (or "auto" was asked and it is EGL or OSMesa), and raises
-  GLMismatchError otherwise. `dar_mujoco.render` then renders in a fresh subprocess.
+  GLMismatchError otherwise. `dar_mujoco.tools.render` then renders in a fresh subprocess.
 
 The `dar` command calls select_backend first thing for `render` and for `run` / `compare`
-with `--video`, before it imports anything that imports mujoco (dar_mujoco.model, plants,
+with `--video`, before it imports anything that imports mujoco (dar_mujoco.robot.model, plants,
 experiments, check). Leave PYOPENGL_PLATFORM unset: MuJoCo sets it to match MUJOCO_GL.
 """
 
@@ -25,7 +25,7 @@ import os
 import subprocess
 import sys
 
-from .errors import DarError
+from ..errors import DarError
 
 BACKENDS = ("egl", "osmesa")
 CHOICES = ("auto", *BACKENDS)
@@ -130,7 +130,7 @@ def select_backend(gl: str = "auto") -> str:
             return current
         raise GLMismatchError(
             f"mujoco is already imported in this process with MUJOCO_GL={current}, so --gl {gl} "
-            "cannot take effect: call dar_mujoco.gl.select_backend() before anything imports mujoco, "
+            "cannot take effect: call dar_mujoco.tools.gl.select_backend() before anything imports mujoco, "
             "or set MUJOCO_GL in the environment"
         )
     env = os.environ.get("MUJOCO_GL", "").strip().lower()

@@ -10,7 +10,7 @@ matplotlib.use("Agg")  # headless: figures go to files only
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .results import RunResult  # noqa: E402
+from ..loop.results import RunResult  # noqa: E402
 
 JOINTS = ("theta1", "theta2", "theta3", "theta4")
 

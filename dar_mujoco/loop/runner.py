@@ -1,5 +1,5 @@
 """A single run: one scenario under one controller on one plant, through the one closed loop
-(dar_mujoco.driver).
+(dar_mujoco.loop.driver).
 
 `simulate` returns a RunResult with the decimated log and the metrics. A run that goes wrong
 (non-finite state, torque or controller state, a MuJoCo warning, a grasp stretched past
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import analytic
-from .controllers.base import Controller
+from ..controllers.base import Controller
+from ..robot import analytic
 from .driver import Loop, drive, initial_state, outcomes
 from .plants import Plant, create_plant
 from .reference import Reference
@@ -32,7 +32,7 @@ def simulate(
     """Run the scenario's protocol once; see the module docstring for how a run ends.
 
     Args:
-      scenario: the validated scenario (dar_mujoco.scenario.load_scenario).
+      scenario: the validated scenario (dar_mujoco.loop.scenario.load_scenario).
       controller: a controller's name (`dar controllers`) or an object of the Controller protocol.
       plant: "mujoco", "analytic" or "paper", or a Plant built for this scenario.
       progress: show a progress bar on a terminal for runs longer than a couple of seconds.

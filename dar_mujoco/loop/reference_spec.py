@@ -1,6 +1,6 @@
 """The scenario's [reference] section as data: where the tips go and when (validated once).
 
-dar_mujoco.reference builds the trajectories from it; this module stays free of the model's
+dar_mujoco.loop.reference builds the trajectories from it; this module stays free of the model's
 compiled code so that validating a scenario is cheap.
 """
 
@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ParamsError
-from .params import TaskGeometry
+from ..errors import ParamsError
+from ..params import TaskGeometry
 
 CARRY_TIMINGS = ("quintic", "linear")
 

@@ -3,7 +3,7 @@
 - `mujoco`: the MJCF model stepped by MuJoCo; the grasp is two point welds switched on at the
   grasp time; joint disturbances enter through qfrc_applied, payload forces through
   xfrc_applied; grasp forces are read from the welds' constraint forces.
-- `analytic`: the corrected closed chain (dar_mujoco.analytic, Lagrange multipliers), fixed-step
+- `analytic`: the corrected closed chain (dar_mujoco.robot.analytic, Lagrange multipliers), fixed-step
   RK4 with Baumgarte stabilisation of the grasp constraints.
 - `paper`: eq. 12 as the paper means it (corrected formulas): the arms are uncoupled except
   through F of eq. 8/10 evaluated on the reference payload accelerations; the chain is never
@@ -21,14 +21,14 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from . import analytic, chain
-from .core import native
-from .core.arm import geometry
-from .core.checks import grasp_force_from_constraint, weld_residual
-from .core.layouts import Stop
-from .core.segment import Context, run_segment
-from .errors import DarError
-from .model import Indices, activate_grasp, load_model
+from ..core import native
+from ..core.arm import geometry
+from ..core.checks import grasp_force_from_constraint, weld_residual
+from ..core.layouts import Stop
+from ..core.segment import Context, run_segment
+from ..errors import DarError
+from ..robot import analytic, chain
+from ..robot.model import Indices, activate_grasp, load_model
 from .reference import Reference
 from .scenario import Scenario
 
@@ -106,7 +106,7 @@ class Plant(ABC):
         """Control steps j0 .. j0 + count - 1 of the block, stepped from Python (any plant, any
         controller; one simulation): sensor noise, the controller's command, the log row, one
         control period of physics, the checks. Answers (steps done, Stop code, grasp residual)
-        in loop.results[0] (dar_mujoco.driver)."""
+        in loop.results[0] (dar_mujoco.loop.driver)."""
         q, dq, pose, ctrl = self.state_views()
         sub, every, limit, result = self.substeps, loop.log.every, loop.limits[0], loop.results[0]
         noisy, disturbed, pushed = (len(a) > 0 for a in (block.noise_q, block.joint, block.payload))
@@ -385,7 +385,7 @@ class _IntegratedPlant(Plant):
 class AnalyticPlant(_IntegratedPlant):
     """The corrected closed chain, fixed-step RK4. State x = (theta, payload pose, rates).
 
-    Each control period is one call of the compiled dar_mujoco.chain.analytic_advance. The
+    Each control period is one call of the compiled dar_mujoco.robot.chain.analytic_advance. The
     grasp violation is max_i |tip_i - end_i|, m (0 before the grasp), as of the last advance."""
 
     name = "analytic"
@@ -454,7 +454,7 @@ PAPER_TABLE_PERIODS = 4096
 class PaperPlant(_IntegratedPlant):
     """Eq. 12: free arms driven by u + tau_F(F) - T_d, F from eq. 8/10 on the reference.
 
-    Each control period is one call of the compiled dar_mujoco.chain.paper_advance; F at the
+    Each control period is one call of the compiled dar_mujoco.robot.chain.paper_advance; F at the
     RK4 stage times (every half physics step) comes from a table of PAPER_TABLE_PERIODS control
     periods, computed from the reference ahead of the run as it reaches them. The grasp
     violation is how far the tips are from holding a payload of length d1: | |p1 - p2| - d1 | / 2."""

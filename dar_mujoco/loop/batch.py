@@ -4,7 +4,7 @@
 (robot parameters, initial state, disturbance, actuator, sensor noise, seed, grasp limits) as
 one batch: N MuJoCo simulations, each on its own MjModel compiled from its RobotParams, on a
 thread pool (an mjBatch, dar_mujoco.core.native.MjBatch), through the same closed loop as
-dar_mujoco.runner.simulate (dar_mujoco.driver: reference, sensor-noise streams, disturbance
+dar_mujoco.loop.runner.simulate (dar_mujoco.loop.driver: reference, sensor-noise streams, disturbance
 tables, grasp activation, log rows, stop reasons).
 
 The closed loop itself runs on the batch's threads: for a segment of control steps at a
@@ -34,15 +34,15 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
-from .controllers import create as create_controller
-from .controllers.base import ControllerBase
-from .core import native
-from .core.apply import APPLY_SEGMENT
-from .core.arm import geometry
-from .core.layouts import Stop
+from ..controllers import create as create_controller
+from ..controllers.base import ControllerBase
+from ..core import native
+from ..core.apply import APPLY_SEGMENT
+from ..core.arm import geometry
+from ..core.layouts import Stop
+from ..errors import DarError
+from ..robot.model import Indices, activate_grasp, load_model
 from .driver import Loop, drive, outcomes
-from .errors import DarError
-from .model import Indices, activate_grasp, load_model
 from .plants import (
     WATCHED_WARNING_IDS,
     CompiledSegments,

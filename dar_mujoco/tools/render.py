@@ -19,7 +19,7 @@ thread that overlaps encoding with rendering: memory stays flat however long the
 video is written to a temporary file beside the target and renamed into place, so a failure
 or Ctrl-C leaves no partial file.
 
-OpenGL: `gl` is "auto" (EGL, else OSMesa), "egl" or "osmesa"; see dar_mujoco.gl. This module
+OpenGL: `gl` is "auto" (EGL, else OSMesa), "egl" or "osmesa"; see dar_mujoco.tools.gl. This module
 imports mujoco only inside its functions, after the backend is chosen, so importing it never
 fixes the backend. When mujoco is already imported in this process with another backend (or
 none), the video is rendered by a fresh `python -m dar_mujoco render` subprocess instead.
@@ -48,8 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import DarError
 from . import gl as _gl
-from .errors import DarError
 
 DEFAULT_FPS = 30.0
 DEFAULT_SIZE = (1280, 720)
@@ -234,7 +234,7 @@ def _check_output(out: Path) -> Path:
 
 def _load_log(folder: Path):
     """RunResult of a run directory with a log fit for replay; RenderError (RunDirError) otherwise."""
-    from .results import load_run
+    from ..loop.results import load_run
 
     result = load_run(folder)
     log = result.log
@@ -511,8 +511,8 @@ class _Replay:
     def __init__(self, result, settings: VideoSettings, t_end: float) -> None:
         import mujoco
 
-        from .model import Indices, load_spec
-        from .reference import Reference
+        from ..loop.reference import Reference
+        from ..robot.model import Indices, load_spec
 
         self.result, self.settings, self.mj = result, settings, mujoco
         scenario = result.scenario
@@ -802,7 +802,7 @@ def _subprocess_render(run_dirs: Sequence[Path], out: Path, s: VideoSettings, gl
     env.pop("MUJOCO_GL", None)
     if env.get("PYOPENGL_PLATFORM", "").lower() == (_gl.imported_backend() or ""):
         env.pop("PYOPENGL_PLATFORM")  # set by mujoco's own import here, not by the user
-    package_root = str(Path(__file__).resolve().parents[1])
+    package_root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH", "")) if p)
     done = subprocess.run(args, env=env, capture_output=True, text=True)
     lines = [line for line in done.stderr.splitlines() if line.strip()]

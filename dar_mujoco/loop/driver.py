@@ -20,13 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from . import analytic
-from .controllers import create as create_controller
-from .controllers.base import Controller, ControllerBase
-from .controllers.registry import ControllerError
-from .core.layouts import AFTER_PHYSICS, LOG, LOG_EXTRAS, RESULT, Stop
-from .core.loop import chattering_index, log_row, loop_io
-from .errors import DarError, short_error
+from ..controllers import create as create_controller
+from ..controllers.base import Controller, ControllerBase
+from ..controllers.registry import ControllerError
+from ..core.layouts import AFTER_PHYSICS, LOG, LOG_EXTRAS, RESULT, Stop
+from ..core.loop import chattering_index, log_row, loop_io
+from ..errors import DarError, short_error
+from ..robot import analytic
 from .reference import Reference, RefSample
 from .results import RunResult
 from .scenario import Scenario
@@ -239,7 +239,7 @@ def _law_outputs(law, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _plugin_step(loop: Loop, t: float, qm, dqm, ref: RefSample, ctrl) -> int:
     """A Controller-protocol object's command into u, then the actuator kernel."""
-    from .core.loop import actuate
+    from ..core.loop import actuate
 
     ctl = loop.controller
     try:

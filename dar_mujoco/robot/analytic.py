@@ -20,10 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import chain, formulas
-from .core.arm import geometry
-from .errors import KinematicsError
-from .params import RobotParams
+from .. import formulas
+from ..core.arm import geometry
+from ..errors import KinematicsError
+from ..params import RobotParams
+from . import chain
 
 # Two links of one arm: (first joint, second joint) indices into theta.
 ARM_JOINTS = ((0, 1), (2, 3))
@@ -127,7 +128,7 @@ def forward_dynamics(
     """Free-arm accelerations from M theta_dd + c + B theta_d = u (+ joint_force), (..., 4).
 
     joint_force: any further joint torque (e.g. tau_F - T_d), (..., 4), N m.
-    The compiled kernel dar_mujoco.chain.free_arm_accelerations does the work.
+    The compiled kernel dar_mujoco.robot.chain.free_arm_accelerations does the work.
     """
     tau = np.asarray(u, dtype=float)
     if joint_force is not None:
@@ -390,7 +391,7 @@ def closed_chain_dynamics(
     on the tips. joint_force: extra joint torque (..., 4); payload_force: (fx, fy, mz)
     applied to the payload, (..., 3); constraint_acceleration: a term added to the right of
     G q_dd = -G_dot q_d (..., 4), e.g. Baumgarte's -2w G q_d - w^2 (tip - end) for integration.
-    The compiled kernel dar_mujoco.chain.closed_chain_accelerations does the work.
+    The compiled kernel dar_mujoco.robot.chain.closed_chain_accelerations does the work.
     """
     tau = np.asarray(u, dtype=float)
     if joint_force is not None:
