@@ -16,7 +16,7 @@ a batch runs it on each simulation on the batch's threads through mjb_apply
 from __future__ import annotations
 
 import numpy as np
-from numba import carray
+from numba import carray, njit
 
 from . import native
 from .arm import jit
@@ -104,7 +104,7 @@ def _data(ctx, data, which, start, size):
     return carray(native.f64_at(native.word_at(data + ctx[C.data_offsets + which]) + 8 * start), (size,))
 
 
-@jit
+@njit(cache=True, nogil=True)
 def run_segment(ctx, model, data, i):
     """Simulation i's control steps j0 .. j0 + count - 1 of the block (see the module docstring).
 

@@ -81,6 +81,7 @@ class BatchPlant(CompiledSegments, Plant):
 
     name = "mujoco"
     segment_steps = 512  # control steps per mjb_apply call: what a Ctrl-C waits for at most
+    releases_gil = True  # ctypes releases it for the mjb_apply call
 
     def __init__(self, scenarios: Sequence[Scenario], *, threads: int = 1):
         self.scenarios = list(scenarios)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -314,10 +315,19 @@ def drive(loop: Loop, plant, *, bar=None) -> None:
     plant.prepare(loop)  # loads its compiled segment, if it has one
     loop.load_time = time.perf_counter() - start
     start = time.perf_counter()
+    edges = [(b0, min(b0 + BLOCK_STEPS, loop.steps)) for b0 in range(0, loop.steps, BLOCK_STEPS)]
+    # Where the plant's segments release the GIL, the next block's tables are computed on a
+    # second thread while the current block runs: the same tables, in the same order.
+    pool = ThreadPoolExecutor(1, thread_name_prefix="dar-block") if plant.releases_gil and edges else None
+    upcoming = pool.submit(loop.block, *edges[0]) if pool is not None else None
     try:
-        for b0 in range(0, loop.steps, BLOCK_STEPS):
-            b1 = min(b0 + BLOCK_STEPS, loop.steps)
-            block = loop.block(b0, b1)
+        for n_block, (b0, b1) in enumerate(edges):
+            if upcoming is None:
+                block = loop.block(b0, b1)
+            else:
+                block = upcoming.result()
+                later = n_block + 1 < len(edges)
+                upcoming = pool.submit(loop.block, *edges[n_block + 1]) if later else None
             for s0, s1 in segments(b0, b1, loop.grasp_k, plant.segment_steps):
                 if s0 == loop.grasp_k:
                     plant.grasp()
@@ -333,6 +343,8 @@ def drive(loop: Loop, plant, *, bar=None) -> None:
     except KeyboardInterrupt:
         loop.interrupt(loop.reached)
     finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)  # a block being computed ends first
         loop.wall = time.perf_counter() - start
 
 

@@ -98,6 +98,9 @@ class Plant(ABC):
 
     # control steps a segment may hold (the driver also cuts at block edges and the grasp)
     segment_steps: ClassVar[int] = 4096
+    # whether run_segment lets other Python threads run (the driver then computes the next
+    # block's tables beside it); stepping from Python does not
+    releases_gil = False
 
     def prepare(self, loop) -> None:  # noqa: B027 (most plants need nothing)
         """Get ready to run the loop's segments (after reset)."""
@@ -274,6 +277,7 @@ class MujocoPlant(CompiledSegments, Plant):
 
     def prepare(self, loop) -> None:
         self._ctx = self.compiled_context(loop)
+        self.releases_gil = self._ctx is not None  # core.segment.run_segment is compiled nogil
         if self._ctx is not None:  # no steps: only loads the compiled segment
             run_segment(self._ctx.vector, native.pointer_of(self.model), native.pointer_of(self.data), 0)
 
