@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import time
+
+from dar_mujoco.files import write_text
 
 # Imported lazily: the render benchmark must choose MuJoCo's GL backend before anything imports
 # mujoco (benchmarks.common and every benchmark module do), see dar_mujoco/gl.py.
@@ -39,9 +40,7 @@ def main() -> int:
     report = "\n\n".join(sections) + "\n"
     print(report)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    tmp = RESULTS / "REPORT.md.tmp"
-    tmp.write_text(report)
-    os.replace(tmp, RESULTS / "REPORT.md")
+    write_text(RESULTS / "REPORT.md", report)
     return 0
 
 

@@ -17,7 +17,6 @@ import numpy as np
 from mujoco.batch import Batch
 
 from dar_mujoco.loop.batch import BatchPlant, simulate_batch
-from dar_mujoco.loop.driver import grasp_step
 from dar_mujoco.loop.reference import Reference
 from dar_mujoco.loop.runner import initial_state
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
@@ -46,7 +45,7 @@ def bare(scenarios, threads: int) -> tuple[float, float]:
     one call for all the steps on each side of the grasp, the physics' own best)."""
     reference = Reference(scenarios[0].reference, scenarios[0].nominal)
     q0 = np.concatenate([initial_state(sc, reference)[0] for sc in scenarios])
-    steps, grasp = scenarios[0].time.control_steps, grasp_step(scenarios[0])
+    steps, grasp = scenarios[0].time.control_steps, scenarios[0].grasp_step
     out = []
     for per_step in (True, False):
         plant = BatchPlant(scenarios, threads=threads)

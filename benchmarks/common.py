@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 
 import dar_mujoco
+from dar_mujoco.files import write_text
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -41,7 +42,7 @@ def write_result(name: str, figures: dict[str, Any]) -> Path:
     """RESULTS/NAME.json with the figures and the environment, written atomically."""
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"{name}.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"benchmark": name, "environment": environment(), **figures}, indent=2) + "\n")
-    os.replace(tmp, path)
+    write_text(
+        path, json.dumps({"benchmark": name, "environment": environment(), **figures}, indent=2) + "\n"
+    )
     return path

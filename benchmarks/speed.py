@@ -37,7 +37,7 @@ def raw_stepping(scenario) -> float:
     plant.reset(q0, dq0)
     tm = scenario.time
     steps = tm.control_steps * tm.substeps
-    grasp_step = int(round(scenario.grasp_time / tm.timestep))
+    grasp_step = scenario.grasp_step * tm.substeps
     m, d = plant.model, plant.data
     start = time.perf_counter()
     for k in range(steps):
@@ -57,7 +57,7 @@ class CReplay:
             raise RuntimeError(f"{controller}: {logged.reason}")
         tm = scenario.time
         self.control = np.repeat(logged.log["u_applied"], tm.substeps, axis=0)[None]
-        self.grasp = int(np.ceil((scenario.grasp_time - 1e-12) / tm.control_period)) * tm.substeps
+        self.grasp = scenario.grasp_step * tm.substeps
         reference = Reference(scenario.reference, scenario.nominal)
         self.plant = MujocoPlant(scenario, reference)
         self.q0, self.dq0 = initial_state(scenario, reference)

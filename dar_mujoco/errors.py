@@ -21,8 +21,16 @@ class KinematicsError(DarError, ValueError):
     """A Cartesian point is out of reach or at a singularity of an arm."""
 
 
-def short_error(exc: BaseException, limit: int = 200) -> str:
-    """An exception in one line: its type, then its message with whitespace runs collapsed and
-    cut to `limit` characters (the type alone when there is no message)."""
-    text = " ".join(str(exc).split())[:limit]
+def short_error(
+    exc: BaseException, *, named: bool = True, limit: int | None = 200, first_line: bool = False
+) -> str:
+    """An exception in one line: its message (only its first line with first_line) with
+    whitespace runs collapsed and cut to `limit` characters (None: whole), after its type when
+    named (the type alone when there is no message)."""
+    message = str(exc).strip()
+    if first_line:
+        message = message.splitlines()[0] if message else ""
+    text = " ".join(message.split())[:limit]
+    if not named:
+        return text or type(exc).__name__
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

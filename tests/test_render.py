@@ -371,3 +371,10 @@ def test_run_with_video(tmp_path):
     assert "dar: rendering with EGL (--gl egl)" in out.stderr
     meta, frames = decode(tmp_path / "r" / "video.mp4")
     assert meta["size"] == (1280, 720) and len(frames) == 9  # 0.3 s at 30 fps
+
+
+def test_an_unknown_video_setting_is_refused_in_one_line(tmp_path):
+    from dar_mujoco.tools.render import RenderError, render_run
+
+    with pytest.raises(RenderError, match=r"unknown video setting 'colour' \(the settings: fps, size"):
+        render_run(tmp_path, colour="red")

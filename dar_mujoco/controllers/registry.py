@@ -9,11 +9,12 @@ extras; it is instantiated with no arguments. Register one in a package's metada
 
 from __future__ import annotations
 
+import functools
 import importlib
 from importlib.metadata import EntryPoint, entry_points
 from typing import TYPE_CHECKING, Any
 
-from ..errors import DarError
+from ..errors import DarError, short_error
 
 if TYPE_CHECKING:
     from .base import Controller
@@ -32,6 +33,10 @@ class ControllerError(DarError):
     """A controller cannot be found, imported, built or driven; the message is one line."""
 
 
+# a plugin's error as its type and the first line of its message (the rest is its traceback's)
+_first_line = functools.partial(short_error, first_line=True, limit=None)
+
+
 def _plugins() -> dict[str, EntryPoint]:
     return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
@@ -39,11 +44,6 @@ def _plugins() -> dict[str, EntryPoint]:
 def available() -> list[str]:
     """Every controller name create() accepts, sorted: the built-ins and the registered plugins."""
     return sorted(set(BUILTINS) | set(_plugins()))
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
 def _load_path(spec: str) -> Any:
@@ -54,7 +54,7 @@ def _load_path(spec: str) -> Any:
         obj: Any = importlib.import_module(module_name)
     except (Exception, SystemExit) as exc:  # a plugin may fail in any way (even sys.exit); report it
         raise ControllerError(
-            f"controller {spec!r}: cannot import {module_name!r}: {_one_line(exc)}"
+            f"controller {spec!r}: cannot import {module_name!r}: {_first_line(exc)}"
         ) from None
     for part in attr.split("."):
         try:
@@ -81,14 +81,14 @@ def create(spec: str) -> Controller:
             factory = plugins[spec].load()
         except (Exception, SystemExit) as exc:  # a plugin may fail in any way (even sys.exit)
             raise ControllerError(
-                f"controller {spec!r}: cannot load plugin {plugins[spec].value!r}: {_one_line(exc)}"
+                f"controller {spec!r}: cannot load plugin {plugins[spec].value!r}: {_first_line(exc)}"
             ) from None
     if not callable(factory):
         raise ControllerError(f"controller {spec!r}: {factory!r} is not a class")
     try:
         controller = factory()
     except Exception as exc:  # a plugin may fail in any way
-        raise ControllerError(f"controller {spec!r}: cannot instantiate it: {_one_line(exc)}") from None
+        raise ControllerError(f"controller {spec!r}: cannot instantiate it: {_first_line(exc)}") from None
     missing = [m for m in REQUIRED_METHODS if not callable(getattr(controller, m, None))]
     if missing:
         raise ControllerError(

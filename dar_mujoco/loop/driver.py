@@ -54,11 +54,6 @@ def random_streams(scenario: Scenario) -> tuple[Sensor, np.random.Generator]:
     return sensor, np.random.default_rng(rng.integers(2**63))
 
 
-def grasp_step(scenario: Scenario) -> int:
-    """The first control step at or after the grasp time (where the grasp switches on)."""
-    return int(np.ceil((scenario.grasp_time - 1e-12) / scenario.time.control_period))
-
-
 def segments(b0: int, b1: int, grasp_k: int, size: int) -> list[tuple[int, int]]:
     """The block's steps [b0, b1) in runs of at most `size`, one starting at grasp_k."""
     cuts = sorted({b0, b1, *range(b0, b1, size)} | ({grasp_k} if b0 < grasp_k < b1 else set()))
@@ -122,7 +117,7 @@ class Loop:
         self.n = n = len(scenarios)
         first = scenarios[0]
         self.time = tm = first.time
-        self.steps, self.grasp_k = tm.control_steps, grasp_step(first)
+        self.steps, self.grasp_k = tm.control_steps, first.grasp_step
         self.times = np.arange(self.steps) * tm.control_period
         self.controller = ctl = create_controller(controller) if isinstance(controller, str) else controller
         self.name = controller if isinstance(controller, str) else getattr(ctl, "name", type(ctl).__name__)

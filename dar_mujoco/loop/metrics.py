@@ -94,7 +94,7 @@ def compute_metrics(
         metrics["payload_tracking_error_max"] = float(tracking.max())
         # The grasp is judged from the first control step after activation: at the activation
         # instant the motors still apply the last pre-grasp command, which squeezes nothing.
-        held = carry & (t > scenario.grasp_time + 1e-12)
+        held = carry & scenario.grasped_at(t, after=True)
         held = held if held.any() else carry
         normal = log["grasp_force"][held, :, 0]
         mu_req = log["mu_required"][held]

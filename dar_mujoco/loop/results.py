@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DarError
+from ..errors import DarError, short_error
 from .scenario import SECTIONS, TOP_LEVEL, Scenario, ScenarioError, from_dict
 
 RUN_FILES = ("scenario.toml", "log.npz", "metrics.json")
@@ -94,7 +94,7 @@ def load_run(folder: Path) -> RunResult:
         EOFError,
         RecursionError,
     ) as exc:
-        why = " ".join(str(exc).split())[:200] or type(exc).__name__
+        why = short_error(exc, named=False)
         raise RunDirError(f"{folder}: corrupt run directory ({name}: {why})") from None
     problem = _run_dir_problem(doc, metrics, log)
     if problem:

@@ -33,6 +33,8 @@ class ScenarioError(DarError):
 # The most control periods one run may take: far beyond any protocol (7 s at 1e-4 s is 7e4), and
 # below the sizes at which the per-step arrays of a run could not even be allocated.
 MAX_CONTROL_STEPS = 10**9
+# s: times this close to the grasp time count as the grasp time (its control step is k T)
+GRASP_TIME_TOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -197,6 +199,18 @@ class Scenario:
     @property
     def grasp_time(self) -> float:
         return self.reference.grasp_time if self.grasp.time < 0 else self.grasp.time
+
+    @property
+    def grasp_step(self) -> int:
+        """The first control step at or after the grasp time: where the grasp switches on."""
+        return int(math.ceil((self.grasp_time - GRASP_TIME_TOL) / self.time.control_period))
+
+    def grasped_at(self, t, *, after: bool = False):
+        """Whether the grasp is on at time(s) t (s); with after, strictly after the grasp instant.
+        Times within GRASP_TIME_TOL of the grasp time count as the grasp time."""
+        if after:
+            return np.asarray(t) > self.grasp_time + GRASP_TIME_TOL
+        return np.asarray(t) >= self.grasp_time - GRASP_TIME_TOL
 
     @property
     def task(self) -> TaskGeometry:

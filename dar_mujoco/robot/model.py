@@ -12,7 +12,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ..errors import ModelError
+from ..errors import ModelError, short_error
 from ..params import RobotParams, TaskGeometry
 
 #: Names other code and users rely on, by MuJoCo object type.
@@ -57,11 +57,7 @@ def _spec_from(path: Path | str) -> mujoco.MjSpec:
     try:
         return mujoco.MjSpec.from_file(str(path))
     except ValueError as exc:  # MuJoCo reports XML and schema errors as ValueError
-        raise ModelError(f"cannot parse model {path}: {_one_line(exc)}") from exc
-
-
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split())
+        raise ModelError(f"cannot parse model {path}: {short_error(exc, named=False, limit=None)}") from exc
 
 
 def missing_names(spec_or_model: mujoco.MjSpec | mujoco.MjModel) -> list[str]:
@@ -163,7 +159,7 @@ def _compile(spec: mujoco.MjSpec) -> mujoco.MjModel:
     try:
         return spec.compile()
     except ValueError as exc:
-        raise ModelError(f"cannot compile model: {_one_line(exc)}") from exc
+        raise ModelError(f"cannot compile model: {short_error(exc, named=False, limit=None)}") from exc
 
 
 class Indices:

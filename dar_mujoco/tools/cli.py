@@ -7,6 +7,7 @@ written); 130 interrupted. `--debug` shows the traceback of an error instead of 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import signal
 import sys
 import tomllib
@@ -137,23 +138,13 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from .render import VideoSettings, expand_run_dirs, parse_size, render_compare
 
     settings = VideoSettings(  # checked before any GL work
-        fps=args.fps, size=parse_size(args.size), speed=args.speed, camera=args.camera, multisamples=args.msaa
-    )
+        fps=args.fps, size=parse_size(args.size), speed=args.speed, camera=args.camera,
+        multisamples=args.msaa, panel=args.panel, shadows=args.shadows,
+    )  # fmt: skip
     expand_run_dirs(args.run_dirs)
     backend = _select_gl(args.gl)
-    out = render_compare(
-        args.run_dirs,
-        args.out,
-        fps=settings.fps,
-        size=settings.size,
-        speed=settings.speed,
-        camera=settings.camera,
-        gl=backend,
-        panel=args.panel,
-        shadows=args.shadows,
-        multisamples=settings.multisamples,
-        on_start=_say_backend(args.gl),
-    )
+    video = dataclasses.asdict(settings)
+    out = render_compare(args.run_dirs, args.out, gl=backend, on_start=_say_backend(args.gl), **video)
     print(f"wrote {out}")
     return 0
 

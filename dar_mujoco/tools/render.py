@@ -32,6 +32,7 @@ about 2x again; see benchmarks/render.py and the README's "Rendering" section.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import os
 import queue
@@ -49,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DarError
+from ..files import atomic
 from . import gl as _gl
 
 DEFAULT_FPS = 30.0
@@ -151,6 +153,15 @@ class VideoSettings:
     def tile_width(self) -> int:
         """Width (px) of one run's tile: the scene plus its panel."""
         return self.size[0] + self.panel_width
+
+
+def video_settings(video: dict) -> VideoSettings:
+    """VideoSettings from keywords; RenderError naming the fields for a keyword that is not one."""
+    known = [f.name for f in dataclasses.fields(VideoSettings)]
+    unknown = [key for key in video if key not in known]
+    if unknown:
+        raise RenderError(f"unknown video setting {unknown[0]!r} (the settings: {', '.join(known)})")
+    return VideoSettings(**video)
 
 
 def frame_times(t_log: np.ndarray, fps: float, speed: float, t_end: float | None = None) -> np.ndarray:
@@ -519,7 +530,7 @@ class _Replay:
         log = result.log
         self.t, self.q, self.payload = log["t"], log["q"], log["payload"]
         self.tips, self.e, self.phase = log["tips"], log["e"], log["phase"]
-        self.grasp_time = scenario.grasp_time
+        self.scenario = scenario
         self.t_last = float(self.t[-1])
 
         # The model rendered is the run's, with its table extended to the frame's edges and the
@@ -582,7 +593,7 @@ class _Replay:
                 self.brush.polyline(
                     frame, project(self.model, self.data, cam, world, self.size), _TRAIL_RGB[arm], alpha
                 )
-        if t >= self.grasp_time - 1e-12:
+        if self.scenario.grasped_at(t):
             world = self.data.site_xpos[self.ix.tip_sites].copy()
             world[:, 2] = _TRAIL_Z
             for px in project(self.model, self.data, cam, world, self.size):
@@ -600,7 +611,7 @@ class _Replay:
         self.view.update(self.data)
         phase = int(self.phase[k])
         state = PHASES[phase] if 0 <= phase < len(PHASES) else str(phase)
-        if t >= self.grasp_time - 1e-12:
+        if self.scenario.grasped_at(t):
             state += ", grasped"
         if t > self.t_last + 1e-9 and self.result.status != "ok":
             state = f"{self.result.status} at {self.t_last:.3f} s"
@@ -822,16 +833,10 @@ def render_compare(
     run_dirs: Sequence[Path | str],
     out: Path | str | None = None,
     *,
-    fps: float = DEFAULT_FPS,
-    size: tuple[int, int] | str = DEFAULT_SIZE,
-    speed: float = 1.0,
-    camera: str = DEFAULT_CAMERA,
     gl: str = "auto",
-    panel: bool = False,
-    shadows: bool = DEFAULT_SHADOWS,
-    multisamples: int = DEFAULT_MULTISAMPLES,
     stats: dict | None = None,
     on_start: Callable[[str], None] | None = None,
+    **video,
 ) -> Path:
     """One video of several runs side by side (each tile `size`), on one clock; returns its path.
 
@@ -841,17 +846,10 @@ def render_compare(
     with "frames", "backend", "setup_s" (loading, models, renderers) and "frames_s" (the frame
     loop, encoding included, s). on_start: called with the backend's name ("egl", "osmesa")
     once the runs are read and rendering starts. Raises RenderError (or RunDirError, GLError:
-    all DarError) with a one-line message.
+    all DarError) with a one-line message. video: any field of VideoSettings (fps, size, speed,
+    camera, panel, shadows, multisamples), its default where not given.
     """
-    s = VideoSettings(
-        fps=fps,
-        size=size,
-        speed=speed,
-        camera=camera,
-        panel=panel,
-        shadows=shadows,
-        multisamples=multisamples,
-    )
+    s = video_settings(video)
     dirs = expand_run_dirs(run_dirs)
     out = _check_output(Path(out) if out is not None else default_output(run_dirs))
     if not _in_process(gl):
@@ -904,38 +902,20 @@ def render_run(
     run_dir: Path | str,
     out: Path | str | None = None,
     *,
-    fps: float = DEFAULT_FPS,
-    size: tuple[int, int] | str = DEFAULT_SIZE,
-    speed: float = 1.0,
-    camera: str = DEFAULT_CAMERA,
     gl: str = "auto",
-    panel: bool = False,
-    shadows: bool = DEFAULT_SHADOWS,
-    multisamples: int = DEFAULT_MULTISAMPLES,
     stats: dict | None = None,
     on_start: Callable[[str], None] | None = None,
+    **video,
 ) -> Path:
     """The video of one run directory (default RUN_DIR/video.mp4; .gif for a GIF); returns its path.
 
-    fps: frames per video second; size: (width, height) px or "WxH"; speed: run seconds per
-    video second (0.5 = slow motion); camera: a camera of the model; gl: "auto", "egl" or
-    "osmesa"; panel: the joint-error plot beside the scene; shadows, multisamples: quality
-    (defaults chosen for software rendering). Raises a DarError with a one-line message.
+    gl: "auto", "egl" or "osmesa"; video: any field of VideoSettings (fps: frames per video
+    second; size: (width, height) px or "WxH"; speed: run seconds per video second, 0.5 = slow
+    motion; camera: a camera of the model; panel: the joint-error plot beside the scene;
+    shadows, multisamples: quality, defaults chosen for software rendering). Raises a DarError
+    with a one-line message.
     """
-    return render_compare(
-        [run_dir],
-        out,
-        fps=fps,
-        size=size,
-        speed=speed,
-        camera=camera,
-        gl=gl,
-        panel=panel,
-        shadows=shadows,
-        multisamples=multisamples,
-        stats=stats,
-        on_start=on_start,
-    )
+    return render_compare([run_dir], out, gl=gl, stats=stats, on_start=on_start, **video)
 
 
 def render_still(
@@ -943,16 +923,13 @@ def render_still(
     t: float,
     out: Path | str | None = None,
     *,
-    size: tuple[int, int] | str = DEFAULT_SIZE,
-    camera: str = DEFAULT_CAMERA,
     gl: str = "auto",
-    panel: bool = False,
-    shadows: bool = DEFAULT_SHADOWS,
-    multisamples: int = DEFAULT_MULTISAMPLES,
+    **video,
 ) -> np.ndarray:
     """The frame (H, W, 3) uint8 of one run at run time t (s), as a video would show it; a PNG too
-    when `out` is given. Needs mujoco importable with the chosen backend in this process."""
-    s = VideoSettings(size=size, camera=camera, panel=panel, shadows=shadows, multisamples=multisamples)
+    when `out` is given (video: fields of VideoSettings, as render_run). Needs mujoco importable
+    with the chosen backend in this process."""
+    s = video_settings(video)
     folder = Path(run_dir)
     _check_dir(folder)
     _gl.select_backend(gl)
@@ -968,11 +945,9 @@ def render_still(
         from PIL import Image
 
         out = Path(out)
-        tmp = out.with_name(f".{out.name}.tmp")
         try:
-            Image.fromarray(frame).save(tmp, format="PNG", optimize=True)
-            os.replace(tmp, out)
+            with atomic(out) as tmp:
+                Image.fromarray(frame).save(tmp, format="PNG", optimize=True)
         except OSError as exc:
-            tmp.unlink(missing_ok=True)
             raise RenderError(f"{out}: cannot write the image ({exc.strerror or exc})") from None
     return frame

@@ -23,7 +23,6 @@ import hashlib
 import io
 import json
 import math
-import os
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DarError
+from ..files import atomic, write_text
 from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
 
 SPEC_KINDS = ("uniform", "normal", "loguniform", "grid", "choice")
@@ -192,12 +192,6 @@ def _row(sample: Sample, controller: str, metrics: dict[str, Any]) -> dict[str, 
 # -- on disk -------------------------------------------------------------------------------
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _csv_text(rows: Sequence[dict[str, Any]]) -> str:
     buffer = io.StringIO()
     columns = list(dict.fromkeys(k for row in rows for k in row))
@@ -274,7 +268,7 @@ def sweep(
             _run_ray(ray, jobs, threads, address, bar)
         else:
             for path, chunk, controller in jobs:
-                _atomic_write(path, _csv_text(run_chunk(chunk, controller, threads)))
+                write_text(path, _csv_text(run_chunk(chunk, controller, threads)))
                 if bar is not None:
                     bar.update(len(chunk))
     finally:
@@ -284,9 +278,9 @@ def sweep(
     for controller in plan.controllers:
         for start in range(0, plan.samples, plan.chunk):
             rows += _read_csv(chunks_dir / f"{controller}.{start:07d}.csv")
-    _atomic_write(out / "results.csv", _csv_text(rows))
+    write_text(out / "results.csv", _csv_text(rows))
     _write_parquet(out, rows)
-    _atomic_write(out / "summary.md", summary_markdown(rows, plan))
+    write_text(out / "summary.md", summary_markdown(rows, plan))
     _figures(out, rows, plan)
     keep_logs(plan, rows, out, keep)
     return rows
@@ -344,9 +338,8 @@ def keep_logs(plan: SweepPlan, rows: list[dict[str, str]], out: Path, keep: str 
             folder = out / "logs" / controller / f"sample-{index}"
             if folder.exists() or sample.scenario is None:
                 continue
-            tmp = folder.with_name(f".{folder.name}.tmp")
-            write_run(simulate(sample.scenario, controller, "mujoco"), tmp)
-            os.replace(tmp, folder)
+            with atomic(folder) as tmp:
+                write_run(simulate(sample.scenario, controller, "mujoco"), tmp)
             written.append(folder)
     return written
 
@@ -375,7 +368,7 @@ def _prepare(out: Path, plan: SweepPlan, force: bool) -> Path:
     (out / "chunks").mkdir(parents=True, exist_ok=True)
     from .. import __version__
 
-    _atomic_write(
+    write_text(
         marker,
         json.dumps(
             {
@@ -391,7 +384,7 @@ def _prepare(out: Path, plan: SweepPlan, force: bool) -> Path:
         )
         + "\n",
     )
-    _atomic_write(out / "base_scenario.toml", to_toml(plan.base))
+    write_text(out / "base_scenario.toml", to_toml(plan.base))
     return out / "chunks"
 
 
@@ -423,7 +416,7 @@ def _run_ray(ray, jobs, threads: int, address: str | None, bar) -> None:
     while pending:
         done, _ = ray.wait(list(pending), num_returns=1)
         path, count = pending.pop(done[0])
-        _atomic_write(path, _csv_text(ray.get(done[0])))
+        write_text(path, _csv_text(ray.get(done[0])))
         if bar is not None:
             bar.update(count)
 
@@ -436,9 +429,8 @@ def _write_parquet(out: Path, rows: list[dict[str, Any]]) -> None:
     except ImportError:
         return
     table = pacsv.read_csv(str(out / "results.csv"))
-    tmp = out / ".results.parquet.tmp"
-    pq.write_table(pa.table(table), str(tmp))
-    os.replace(tmp, out / "results.parquet")
+    with atomic(out / "results.parquet") as tmp:
+        pq.write_table(pa.table(table), str(tmp))
 
 
 def _number(text: str) -> float:
