@@ -1,4 +1,7 @@
-"""Run the benchmarks, print one Markdown report, write results/REPORT.md and results/*.json."""
+"""Run the benchmarks, print one Markdown report, write results/REPORT.md and results/*.json.
+
+Each benchmark's section is kept in results/NAME.md, so that `--only NAME` refreshes its own
+section and REPORT.md still holds every benchmark (each section says its versions)."""
 
 from __future__ import annotations
 
@@ -29,18 +32,21 @@ def main() -> int:
     from .common import RESULTS, environment
 
     env = environment()
-    sections = [
-        f"# dar-mujoco benchmark report\n\n{env['cpu']}, {env['cores']} cores; dar-mujoco "
-        f"{env['dar_mujoco']}, mujoco {env['mujoco']}, numpy {env['numpy']}"
-    ]
+    machine = (
+        f"{env['cpu']}, {env['cores']} cores; dar-mujoco {env['dar_mujoco']}, mujoco {env['mujoco']}, "
+        f"numpy {env['numpy']}{', quick' if args.quick else ''}"
+    )
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    printed = []
     for name in names:
         module = importlib.import_module(f".{name}", __package__)
         start = time.perf_counter()
-        sections.append(module.run(quick=args.quick) + f"\n\n({time.perf_counter() - start:.1f} s)")
-    report = "\n\n".join(sections) + "\n"
-    print(report)
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    write_text(RESULTS / "REPORT.md", report)
+        section = f"{module.run(quick=args.quick)}\n\n({time.perf_counter() - start:.1f} s; {machine})\n"
+        write_text(RESULTS / f"{name}.md", section)
+        printed.append(section)
+    print("\n".join(printed))
+    kept = [(RESULTS / f"{name}.md").read_text() for name in BENCHMARKS if (RESULTS / f"{name}.md").is_file()]
+    write_text(RESULTS / "REPORT.md", "# dar-mujoco benchmark report\n\n" + "\n".join(kept))
     return 0
 
 

@@ -70,6 +70,12 @@ def bare(scenarios, threads: int) -> tuple[float, float]:
     return out[0], out[1]
 
 
+def _loop_time(scenarios, controller: str, threads: int) -> float:
+    """The closed loop's time (s) for the scenarios (each result holds its share of it)."""
+    results = simulate_batch(scenarios, controller, threads=threads, keep_logs=False)
+    return results[0].metrics["wall_time_s"] * len(scenarios)
+
+
 def run(quick: bool = False) -> str:
     sizes = (64, 256) if quick else (64, 256, 1024, 4096)
     repeats = 1 if quick else 3
@@ -85,21 +91,29 @@ def run(quick: bool = False) -> str:
         "(1 to 3 kg), each on its own MjModel.",
         "",
         "| N | steps | threads | Batch.step per control step | Batch.step, one call | closed loop | "
-        "fraction of per-step | fraction of one call |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "fraction of per-step | fraction of one call | zero-torque loop, fraction of one call |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     simulate_batch(_scenarios(2, 0.002), "dsc")  # compile before timing
+    simulate_batch(_scenarios(2, 0.002), "pd")
     for n in sizes:
         steps = min(1000, SIM_STEPS // n) // (2 if quick else 1)
         scenarios = _scenarios(n, steps * 1e-4)
+        # the loop's own cost: `pd` with zero gains commands zero torque, the yardstick's physics
+        resting = [with_overrides(sc, ["controller.kp=0", "controller.kd=0"]) for sc in scenarios]
         steps = scenarios[0].time.control_steps
         for threads in (1, 2):
-            samples: dict[str, list[float]] = {k: [] for k in ("per_step", "one_call", "loop")}
+            samples: dict[str, list[float]] = {k: [] for k in ("per_step", "one_call", "loop", "still")}
             for _ in range(repeats):
                 per_step, one_call = bare(scenarios, threads)
-                results = simulate_batch(scenarios, "dsc", threads=threads, keep_logs=False)
-                loop = results[0].metrics["wall_time_s"] * n  # the loop's time (each result has its share)
-                for key, seconds in (("per_step", per_step), ("one_call", one_call), ("loop", loop)):
+                loop = _loop_time(scenarios, "dsc", threads)
+                still = _loop_time(resting, "pd", threads)
+                for key, seconds in (
+                    ("per_step", per_step),
+                    ("one_call", one_call),
+                    ("loop", loop),
+                    ("still", still),
+                ):
                     samples[key].append(n * steps / seconds)
             rate = {key: statistics.median(values) for key, values in samples.items()}
             cell = {
@@ -108,15 +122,23 @@ def run(quick: bool = False) -> str:
                 "closed_loop_steps_per_s": rate["loop"],
                 "fraction": statistics.median(np.divide(samples["loop"], samples["per_step"])),
                 "fraction_of_one_call": statistics.median(np.divide(samples["loop"], samples["one_call"])),
+                "zero_torque_loop_steps_per_s": rate["still"],
+                "zero_torque_fraction_of_one_call": statistics.median(
+                    np.divide(samples["still"], samples["one_call"])
+                ),
             }
             cell["control_steps"] = steps
             figures["results"][f"{n}x{threads}"] = cell
             lines.append(
                 f"| {n} | {steps} | {threads} | {rate['per_step']:,.0f} | {rate['one_call']:,.0f} "
-                f"| {rate['loop']:,.0f} | {cell['fraction']:.2f} | {cell['fraction_of_one_call']:.2f} |"
+                f"| {rate['loop']:,.0f} | {cell['fraction']:.2f} | {cell['fraction_of_one_call']:.2f} "
+                f"| {cell['zero_torque_fraction_of_one_call']:.2f} |"
             )
     lines += [
         "",
+        "The zero-torque loop is `pd` with zero gains: the closed loop's machinery (law, log, checks, "
+        "tables) on the yardstick's own physics (motors off), which the `dsc` loop does not share: its "
+        "arms move, and the welds' solver works for it. "
         "Target: fraction >= 0.9 at N >= 1024 under `dsc`, against Batch.step with no controller. All "
         "time the stepping only (not building the N models, nor the metrics). The closed loop runs each "
         "simulation's law, log and physics together on the batch's threads (mjb_apply, 512 control steps "

@@ -21,10 +21,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from dar_mujoco import gl
 from dar_mujoco.loop.runner import simulate
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
 from dar_mujoco.robot.model import Indices, load_model
+from dar_mujoco.tools import gl
 from dar_mujoco.tools.experiments import write_run
 from dar_mujoco.tools.render import DEFAULT_MULTISAMPLES, DEFAULT_SHADOWS, DEFAULT_SIZE, render_run
 

@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from dar_mujoco import analytic
 from dar_mujoco.controllers.base import reference_grasp_force
 from dar_mujoco.loop.reference import Reference
 from dar_mujoco.loop.runner import simulate
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
+from dar_mujoco.robot import analytic
 
 from .common import write_result
 

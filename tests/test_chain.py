@@ -6,10 +6,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dar_mujoco import analytic, chain
 from dar_mujoco.loop.plants import BAUMGARTE_RATE, create_plant
 from dar_mujoco.loop.reference import Reference
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
+from dar_mujoco.robot import analytic, chain
 from dar_mujoco.robot.check import sample_grasped_states
 
 # 1e-4 s physics steps, three of them a control period: the stage indexing is exercised.
@@ -258,7 +258,7 @@ def _paper_derivative(u, joint, plant, reference):
 
 @pytest.mark.parametrize("grasped", [False, True], ids=["free", "grasped"])
 def test_paper_plant_steps_as_rk4_of_eq12(asym_scenario, reference, rng, monkeypatch, grasped):
-    from dar_mujoco import plants
+    from dar_mujoco.loop import plants
 
     monkeypatch.setattr(plants, "PAPER_TABLE_PERIODS", 3)  # cross the grasp-force table's blocks
     n = 3

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dar_mujoco import analytic, printed
+from dar_mujoco.robot import analytic, printed
 from dar_mujoco.robot.check import MujocoProbe, sample_free_states
 from dar_mujoco.robot.model import load_model
 

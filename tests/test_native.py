@@ -64,3 +64,69 @@ def test_a_layout_that_does_not_match_this_build_is_refused(monkeypatch):
     monkeypatch.setattr(native, "_struct", shifted)
     offsets, why = native._data_offsets()
     assert offsets is None and "does not match this build" in why
+
+
+def _header_prototypes() -> dict[str, tuple[str, list[str]]]:
+    """mjb_* in the installed wheel's mjbatch.h: name -> (return type, parameter types)."""
+    import re
+    from pathlib import Path
+
+    header = Path(mujoco.__file__).parent / "include" / "mujoco" / "mjbatch.h"
+    text = " ".join(re.sub(r"//[^\n]*", "", header.read_text()).split())
+    out = {}
+    for ret, name, params in re.findall(r"MJAPI ([\w\s\*]+?)\s*\b(mjb_\w+)\(([^)]*)\);", text):
+        types = []
+        for param in filter(None, (p.strip() for p in params.split(","))):
+            words = param.replace("*", " * ").split()
+            types.append(" ".join(w for w in words[:-1] if w != "const"))  # drop the name and consts
+        out[name] = (" ".join(w for w in ret.replace("*", " * ").split() if w != "const"), types)
+    return out
+
+
+def _kind(c_type: str) -> str:
+    """What a C type is passed as: 'void', 'int', 'char*' or 'pointer'."""
+    if c_type.endswith("*"):
+        return "char*" if c_type.replace(" ", "") == "char*" else "pointer"
+    if c_type in ("int", "void"):
+        return c_type
+    return "pointer" if c_type == "mjfBatchFunc" else c_type
+
+
+def _ctypes_kind(t) -> str:
+    import ctypes
+
+    if t is None:
+        return "void"
+    if t is ctypes.c_int:
+        return "int"
+    if t is ctypes.c_char_p:
+        return "char*"
+    if t is ctypes.c_void_p or issubclass(t, ctypes._Pointer):
+        return "pointer"
+    return repr(t)
+
+
+def test_the_mjbatch_signatures_match_the_header_the_wheel_ships():
+    header = _header_prototypes()
+    for name, (restype, argtypes) in native._SIGNATURES.items():
+        assert name in header, f"{name} is not in mjbatch.h"
+        ret, params = header[name]
+        assert _ctypes_kind(restype) == _kind(ret), (name, "return", ret)
+        assert [_ctypes_kind(a) for a in argtypes] == [_kind(p) for p in params], (name, params)
+    # the config struct mjb_makeBatch reads
+    assert [f for f, _ in native._Config._fields_] == ["nthread", "persistent"]
+
+
+def test_the_signature_check_sees_a_wrong_declaration():
+    import ctypes
+
+    header = _header_prototypes()
+    _, params = header["mjb_step"]
+    wrong = [
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+        ctypes.c_int,
+        ctypes.c_void_p,
+        ctypes.c_int,
+    ]  # nstep as a pointer
+    assert [_ctypes_kind(a) for a in wrong] != [_kind(p) for p in params]

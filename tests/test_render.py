@@ -17,10 +17,10 @@ import imageio_ffmpeg
 import numpy as np
 import pytest
 
-from dar_mujoco import gl
 from dar_mujoco.errors import DarError
 from dar_mujoco.loop.runner import simulate
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
+from dar_mujoco.tools import gl
 from dar_mujoco.tools.experiments import write_run
 from dar_mujoco.tools.render import RenderError, VideoSettings, frame_times, nearest_samples, parse_size
 
@@ -49,7 +49,7 @@ def run_dir(tmp_path_factory):
 PROBE = r"""
 import json, math, sys
 from pathlib import Path
-from dar_mujoco import gl
+from dar_mujoco.tools import gl
 
 backend = gl.select_backend(sys.argv[1])
 import mujoco

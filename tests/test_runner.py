@@ -164,9 +164,9 @@ def test_grasp_aware_holds_the_friction_cone_from_the_first_step_after_activatio
     ],
 )
 def test_the_compiled_loop_gives_the_run_step_by_step_does(monkeypatch, name, controller, extra):
-    from dar_mujoco import plants
     from dar_mujoco.core import native
     from dar_mujoco.core.layouts import CONTEXT
+    from dar_mujoco.loop import plants
 
     scenario = fast(name, "time.duration=2.3", *extra)
     calls, original = [], plants.run_segment
@@ -183,3 +183,17 @@ def test_the_compiled_loop_gives_the_run_step_by_step_does(monkeypatch, name, co
     for key, value in compiled.log.items():
         np.testing.assert_array_equal(value, stepwise.log[key], err_msg=key)
     assert compiled.metrics["chattering_index"] == stepwise.metrics["chattering_index"]
+
+
+def test_a_mujoco_build_whose_layout_does_not_match_steps_from_python(monkeypatch, dsc_run):
+    """native.problem() set (the mjData layout check failed): the same run, stepped from Python."""
+    from dar_mujoco.core import native
+    from dar_mujoco.loop import plants
+
+    calls = []
+    monkeypatch.setattr(native, "problem", lambda: "mjData's layout does not match (test)")
+    monkeypatch.setattr(plants, "run_segment", lambda *a: calls.append(a))
+    stepwise = simulate(fast(), "dsc", "mujoco")
+    assert calls == [] and stepwise.status == "ok"
+    for key, value in dsc_run.log.items():
+        np.testing.assert_array_equal(value, stepwise.log[key], err_msg=key)

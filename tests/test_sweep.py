@@ -5,8 +5,8 @@ import sys
 
 import pytest
 
-from dar_mujoco import sweep as sw
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
+from dar_mujoco.tools import sweep as sw
 
 COARSE = ["time.timestep=5e-4", "time.control_period=5e-4", "time.duration=2.3", "time.log_every=4"]
 
