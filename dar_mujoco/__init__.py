@@ -2,7 +2,8 @@
 
 The package's layers, each importing only those below it (tests/test_layers.py):
 
-- errors, params, formulas, controller_settings: the data and the formulas written once;
+- errors, params, formulas, controller_settings, files: the data, the formulas and the file
+  writing done once;
 - core: the compiled core (layouts, laws, the compiled segment, MuJoCo's C library);
 - robot: the robot's model (analytic, chain, printed, model = the MJCF, check);
 - controllers: the control laws' classes;
