@@ -1,4 +1,4 @@
-"""Issue 7: never a traceback, never a lost result (docs/reliability.md lists every case).
+"""Reliability: never a traceback, never a lost result (docs/reliability.md lists every case).
 
 Bad input through the real `dar` (a subprocess per case: exit 2, one line on stderr, nothing
 written or changed), models and run directories through the library, diverging and

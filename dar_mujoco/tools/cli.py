@@ -66,7 +66,7 @@ def _exit_code(results) -> int:
     return 130 if "interrupted" in statuses else 3 if "diverged" in statuses else 0
 
 
-# --- video (issue 4): MUJOCO_GL is read once, at mujoco's first import, so the backend is chosen
+# --- video: MUJOCO_GL is read once, at mujoco's first import, so the backend is chosen
 # before anything that imports mujoco (experiments, model, plants) is imported.
 def _select_gl(gl: str) -> str:
     from .gl import select_backend
