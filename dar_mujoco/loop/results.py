@@ -1,8 +1,11 @@
-"""A run's result: what was asked, what happened (log, metrics) and how it ended."""
+"""A run's result: what was asked, what happened (log, metrics) and how it ended; its files on
+disk, written (write_files) and read back (load_run)."""
 
 from __future__ import annotations
 
 import json
+import math
+import platform
 import tomllib
 import zipfile
 from dataclasses import dataclass, field
@@ -11,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from .. import __version__
 from ..errors import DarError, short_error
-from .scenario import SECTIONS, TOP_LEVEL, Scenario, ScenarioError, from_dict
+from .scenario import SECTIONS, TOP_LEVEL, Scenario, ScenarioError, from_dict, to_toml
 
 RUN_FILES = ("scenario.toml", "log.npz", "metrics.json")
 
@@ -108,3 +112,79 @@ def load_run(folder: Path) -> RunResult:
         metrics.get("status", "?"),
         metrics.get("reason", ""),
     )
+
+
+TABLE_KEYS = (
+    "status",
+    "e_max",
+    "e_rms",
+    "payload_path_error_max",
+    "grasp_hold_fraction",
+    "squeeze_min",
+    "squeeze_max",
+    "chattering_index",
+    "torque_peak",
+    "wall_time_s",
+)
+
+
+def versions() -> dict[str, str]:
+    """The versions a run directory records (mujoco imported here: reading a run needs no GL)."""
+    import mujoco
+
+    return {
+        "dar_mujoco": __version__,
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def _json_ready(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return None if not math.isfinite(float(value)) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def write_files(result: RunResult, folder: Path) -> None:
+    """The run's files into `folder` (made if missing; empty): scenario.toml (every default
+    written out, after the versions), log.npz, metrics.json (with the versions), summary.md."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    header = "".join(f"# {k} {v}\n" for k, v in versions().items())
+    (folder / "scenario.toml").write_text(header + to_toml(result.scenario))
+    np.savez_compressed(folder / "log.npz", **result.log)
+    metrics = {**result.metrics, "versions": versions()}
+    (folder / "metrics.json").write_text(json.dumps(_json_ready(metrics), indent=2) + "\n")
+    (folder / "summary.md").write_text(summary_markdown([result]))
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return "" if value is None else str(value)
+
+
+def summary_markdown(results: list[RunResult]) -> str:
+    """A Markdown metrics table, one row per run."""
+    head = "| controller | plant | " + " | ".join(TABLE_KEYS) + " |"
+    lines = [
+        f"# {results[0].scenario.name}: {results[0].scenario.description}".rstrip(": "),
+        "",
+        head,
+        "|" + "---|" * (len(TABLE_KEYS) + 2),
+    ]
+    for r in results:
+        lines.append(
+            f"| {r.controller} | {r.plant} | " + " | ".join(_fmt(r.metrics.get(k)) for k in TABLE_KEYS) + " |"
+        )
+    notes = [f"- {r.controller}: {r.status}: {r.reason}" for r in results if r.status != "ok"]
+    return "\n".join(lines + ([""] + notes if notes else [])) + "\n"

@@ -93,7 +93,8 @@ def _video(args: argparse.Namespace, results, out: Path, backend: str | None) ->
 
 def _cmd_run(args: argparse.Namespace) -> int:
     backend = _select_gl(args.gl) if args.video else None
-    from .experiments import check_inputs, run, summary_markdown
+    from ..loop.results import summary_markdown
+    from .experiments import check_inputs, run
 
     scenario = _scenario_from(args)
     check_inputs([args.controller], args.plant, Path(args.out), args.force)
@@ -121,7 +122,8 @@ def _compare_backend(args: argparse.Namespace) -> str | None:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     backend = _compare_backend(args)
-    from .experiments import check_inputs, compare, summary_markdown
+    from ..loop.results import summary_markdown
+    from .experiments import check_inputs, compare
 
     scenario = _scenario_from(args)
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]

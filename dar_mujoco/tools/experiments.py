@@ -10,57 +10,16 @@ from __future__ import annotations
 
 import csv
 import io
-import json
-import math
 import os
-import platform
 import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
 
-import mujoco
-import numpy as np
-
-from .. import __version__
 from ..errors import DarError
-from ..loop.results import RunDirError, RunResult
+from ..loop.results import RunDirError, RunResult, summary_markdown, write_files
 from ..loop.runner import simulate
-from ..loop.scenario import Scenario, to_toml
-
-TABLE_KEYS = (
-    "status",
-    "e_max",
-    "e_rms",
-    "payload_path_error_max",
-    "grasp_hold_fraction",
-    "squeeze_min",
-    "squeeze_max",
-    "chattering_index",
-    "torque_peak",
-    "wall_time_s",
-)
-
-
-def versions() -> dict[str, str]:
-    return {
-        "dar_mujoco": __version__,
-        "mujoco": mujoco.__version__,
-        "numpy": np.__version__,
-        "python": platform.python_version(),
-    }
-
-
-def _json_ready(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, (np.floating, float)):
-        return None if not math.isfinite(float(value)) else float(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
+from ..loop.scenario import Scenario
 
 
 def check_output(out: Path, force: bool) -> None:
@@ -136,14 +95,8 @@ def _commit(tmp: Path, out: Path) -> None:
 
 
 def write_run(result: RunResult, folder: Path, *, figures: bool = True) -> None:
-    """The run's files into `folder` (which exists and is empty)."""
-    folder.mkdir(parents=True, exist_ok=True)
-    header = "".join(f"# {k} {v}\n" for k, v in versions().items())
-    (folder / "scenario.toml").write_text(header + to_toml(result.scenario))
-    np.savez_compressed(folder / "log.npz", **result.log)
-    metrics = {**result.metrics, "versions": versions()}
-    (folder / "metrics.json").write_text(json.dumps(_json_ready(metrics), indent=2) + "\n")
-    (folder / "summary.md").write_text(summary_markdown([result]))
+    """The run's files (results.write_files) and, with figures, its figures into `folder`."""
+    write_files(result, folder)
     if figures and result.log:
         from .figures import run_figures
 
@@ -207,31 +160,6 @@ def compare(
 
 def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
-
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_fmt(v) for v in value) + "]"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return "" if value is None else str(value)
-
-
-def summary_markdown(results: list[RunResult]) -> str:
-    """A Markdown metrics table, one row per run."""
-    head = "| controller | plant | " + " | ".join(TABLE_KEYS) + " |"
-    lines = [
-        f"# {results[0].scenario.name}: {results[0].scenario.description}".rstrip(": "),
-        "",
-        head,
-        "|" + "---|" * (len(TABLE_KEYS) + 2),
-    ]
-    for r in results:
-        lines.append(
-            f"| {r.controller} | {r.plant} | " + " | ".join(_fmt(r.metrics.get(k)) for k in TABLE_KEYS) + " |"
-        )
-    notes = [f"- {r.controller}: {r.status}: {r.reason}" for r in results if r.status != "ok"]
-    return "\n".join(lines + ([""] + notes if notes else [])) + "\n"
 
 
 def metrics_csv(results: list[RunResult]) -> str:
