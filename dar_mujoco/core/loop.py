@@ -109,10 +109,15 @@ def actuate(u, io, ctrl):
 
 
 @jit
-def log_row(row, i, t, q, dq, u, ctrl, dist, pose, force, violation, s, w_norm, output):
-    """Write simulation i's log row (LOG.size,): its q, dq, u (command), ctrl (applied), pose
-    rows of (n, ...) arrays; dist its (4,) joint disturbance, or empty (none); force (4,) and
-    violation (m) its grasp's; s, w_norm, output the law's extras (zeros for a law without)."""
+def log_row(row, i, t, state, command, dist, grasp, extras):
+    """Write simulation i's log row (LOG.size,) at time t (s). Rows i of (n, ...) arrays:
+    state = (q, dq, pose), command = (u, ctrl) (as commanded, as applied), extras = (s, w_norm,
+    network output) of the law (zeros for a law without); dist: its (4,) joint disturbance, or
+    empty (none); grasp = (force (4,), violation m) of its grasp."""
+    q, dq, pose = state
+    u, ctrl = command
+    force, violation = grasp
+    s, w_norm, output = extras
     row[L.t] = t
     for k in range(4):
         row[L.q + k], row[L.dq + k], row[L.u_cmd + k], row[L.u_applied + k] = (

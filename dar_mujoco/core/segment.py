@@ -135,7 +135,7 @@ def run_segment(ctx, model, data, i):
     mj_step, substeps, grasped = ctx[C.mj_step], ctx[C.substeps], ctx[C.grasped] != 0
     j0, count, k0, log_every = ctx[C.j0], ctx[C.count], ctx[C.k0], ctx[C.log_every]
 
-    qm, dqm = np.empty((1, 4)), np.empty((1, 4))
+    qm, dqm, extras = np.empty((1, 4)), np.empty((1, 4)), (s, w_norm, output)
     force, no_dist = np.zeros(4), np.zeros(0)
     noisy, disturbed, pushed = noise_q.shape[0] > 0, joint.shape[0] > 0, payload.shape[0] > 0
     done, stop, residual = count, OK, 0.0
@@ -175,22 +175,8 @@ def run_segment(ctx, model, data, i):
                 grasp_force_from_constraint(q[0], arm_constraint, pose[0, 2], true_geo, force)
                 violation = weld_residual(q, pose, true_geo, anchors)
             dist = joint[j * substeps, 0] if disturbed else no_dist
-            log_row(
-                log[step // log_every],
-                0,
-                times[j],
-                q,
-                dq,
-                u,
-                ctrl,
-                dist,
-                pose,
-                force,
-                violation,
-                s,
-                w_norm,
-                output,
-            )
+            line = log[step // log_every]
+            log_row(line, 0, times[j], (q, dq, pose), (u, ctrl), dist, (force, violation), extras)
         for sub in range(substeps):
             row = j * substeps + sub
             if disturbed:

@@ -172,23 +172,8 @@ class Loop:
 
     def log_row(self, step: int, t: float, q, dq, ctrl, dist, pose, force, violation: float) -> None:
         """Simulation 0's log row of control step `step` (a multiple of log_every), from Python."""
-        s, w_norm, output = self.outputs
-        log_row(
-            self.log.buf[0, step // self.log.every],
-            0,
-            t,
-            q,
-            dq,
-            self.u,
-            ctrl,
-            dist,
-            pose,
-            force,
-            violation,
-            s,
-            w_norm,
-            output,
-        )
+        row = self.log.buf[0, step // self.log.every]
+        log_row(row, 0, t, (q, dq, pose), (self.u, ctrl), dist, (force, violation), self.outputs)
         if self.law is None:
             for name, value in self.controller.extras().items():
                 self.log.plugin.setdefault(name, []).append(np.asarray(value)[0].copy())
