@@ -153,13 +153,16 @@ class BatchPlant(CompiledSegments, Plant):
         self.constraint[:] = self._arm_constraint
         self.grasped = True
 
-    def run_segment(self, loop, block, j0: int, count: int, alive: np.ndarray) -> None:
+    def run_segment(
+        self, loop, block, j0: int, count: int, alive: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """core.segment.run_segment on the simulations alive, on the batch's threads."""
         self.pack_segment(self._ctx, block, j0, count)
         errors = self.batch.apply(None if alive.size == self.n else alive, APPLY_SEGMENT, self._ctx.address)
         for i, text in errors.items():
             self._errors[i] = text
             loop.results[i] = 0, Stop.MUJOCO_ERROR, 0.0
+        return loop.answers(alive)
 
     def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self._q, self._dq, self._pose, self._ctrl

@@ -4,8 +4,9 @@ simulations that share the controller's side (one for a single run, N for a batc
 `drive` cuts a run into blocks (BLOCK_STEPS control steps whose references, sensor noise and
 disturbance tables are computed in one go) and the blocks into segments (at the grasp, and at
 the plant's `segment_steps`), switches the grasp on between two segments, and asks the plant
-to advance each segment: `plant.run_segment(loop, block, j0, count, alive)` answers, for each
-simulation alive, (steps done, Stop code, grasp residual) in `loop.results`. Three plants
+to advance each segment: `plant.run_segment(loop, block, j0, count, alive) -> (steps done, stop
+code)`, one of each per simulation alive (the grasp residual beside them in `loop.results`,
+layout RESULT). Three plants
 implement it: stepping from Python (any plant, any controller: `Plant.run_segment`), the
 compiled single MuJoCo run and the compiled batch (both dar_mujoco.core.segment). Stop codes
 become reasons in one place, `stop_reason`; `outcomes` turns what happened into RunResults.
@@ -178,14 +179,19 @@ class Loop:
             for name, value in self.controller.extras().items():
                 self.log.plugin.setdefault(name, []).append(np.asarray(value)[0].copy())
 
-    def settle(self, s0: int, alive: np.ndarray, plant) -> None:
-        """Read the segment from s0 that the simulations alive ran: a stop ends a simulation."""
-        for i in alive:
-            done, code = int(self.results[i, DONE]), Stop(int(self.results[i, STOP]))
-            if code == Stop.OK:
+    def answers(self, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(steps done, Stop code) of the simulations alive in the last segment, from results."""
+        return self.results[alive, DONE].astype(int), self.results[alive, STOP].astype(int)
+
+    def settle(self, s0: int, alive: np.ndarray, done: np.ndarray, stops: np.ndarray, plant) -> None:
+        """The segment from s0 that the simulations alive ran, as the plant answered (steps done,
+        Stop code, each): a stop ends a simulation."""
+        for i, count, stop in zip(alive, done, stops, strict=True):
+            if stop == Stop.OK:
                 continue
+            code, done_i = Stop(int(stop)), int(count)
             ran = code in AFTER_PHYSICS  # that step ran; its physics went wrong
-            k = s0 + done - int(ran)
+            k = s0 + done_i - int(ran)
             why = stop_reason(
                 code, self.times, k, s0, self.results[i, RESIDUAL], self.limits[i], plant, i, self.failure
             )
@@ -313,8 +319,8 @@ def drive(loop: Loop, plant, *, bar=None) -> None:
                     plant.grasp()
                 alive = np.flatnonzero(loop.active)
                 loop.results[alive], loop.reached = 0.0, s0
-                plant.run_segment(loop, block, s0 - b0, s1 - s0, alive)
-                loop.settle(s0, alive, plant)
+                done, stops = plant.run_segment(loop, block, s0 - b0, s1 - s0, alive)
+                loop.settle(s0, alive, done, stops, plant)
                 loop.reached = s1
                 if bar is not None:
                     bar.update(s1 - bar.n)

@@ -105,11 +105,13 @@ class Plant(ABC):
     def prepare(self, loop) -> None:  # noqa: B027 (most plants need nothing)
         """Get ready to run the loop's segments (after reset)."""
 
-    def run_segment(self, loop, block, j0: int, count: int, alive: np.ndarray) -> None:
+    def run_segment(
+        self, loop, block, j0: int, count: int, alive: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Control steps j0 .. j0 + count - 1 of the block, stepped from Python (any plant, any
         controller; one simulation): sensor noise, the controller's command, the log row, one
-        control period of physics, the checks. Answers (steps done, Stop code, grasp residual)
-        in loop.results[0] (dar_mujoco.loop.driver)."""
+        control period of physics, the checks. Returns (steps done, Stop code) of the simulations
+        alive (loop.answers), as every plant does; the grasp residual is in loop.results."""
         q, dq, pose, ctrl = self.state_views()
         sub, every, limit, result = self.substeps, loop.log.every, loop.limits[0], loop.results[0]
         noisy, disturbed, pushed = (len(a) > 0 for a in (block.noise_q, block.joint, block.payload))
@@ -121,7 +123,7 @@ class Plant(ABC):
             code = loop.command(j, block, qm, dqm, ctrl)
             if code != Stop.OK:
                 result[:] = c, code, 0.0
-                return
+                return loop.answers(alive)
             joint = block.joint[j * sub : (j + 1) * sub] if disturbed else None
             if k % every == 0:
                 dist = _NO_DIST if joint is None else joint[0, 0]
@@ -129,11 +131,12 @@ class Plant(ABC):
             self.advance(t, joint, block.payload[j * sub : (j + 1) * sub] if pushed else None)
             if (code := self.stop_code()) != Stop.OK:
                 result[:] = c + 1, code, 0.0
-                return
+                return loop.answers(alive)
             if self.grasped and (violation := self.violation()) > limit:
                 result[:] = c + 1, Stop.GRASP_TORN, violation
-                return
+                return loop.answers(alive)
         result[:] = count, Stop.OK, 0.0
+        return loop.answers(alive)
 
     def violation(self) -> float:
         """The largest grasp constraint residual over the simulations, m (0 before the grasp)."""
@@ -281,11 +284,14 @@ class MujocoPlant(CompiledSegments, Plant):
         if self._ctx is not None:  # no steps: only loads the compiled segment
             run_segment(self._ctx.vector, native.pointer_of(self.model), native.pointer_of(self.data), 0)
 
-    def run_segment(self, loop, block, j0: int, count: int, alive: np.ndarray) -> None:
+    def run_segment(
+        self, loop, block, j0: int, count: int, alive: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         if self._ctx is None:
             return super().run_segment(loop, block, j0, count, alive)
         self.pack_segment(self._ctx, block, j0, count)
         run_segment(self._ctx.vector, native.pointer_of(self.model), native.pointer_of(self.data), 0)
+        return loop.answers(alive)
 
     def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self._views
