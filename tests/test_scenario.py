@@ -195,3 +195,9 @@ def test_fuzzed_set_strings_give_a_scenario_or_a_scenario_error(text):
         with_overrides(Scenario(), [text])
     except ScenarioError:
         pass
+
+
+def test_a_control_period_too_large_for_a_ratio_is_refused_in_one_line():
+    """control_period / timestep overflows to inf: refused as not a whole multiple, no OverflowError."""
+    with pytest.raises(ScenarioError, match="must be a whole multiple of time.timestep"):
+        with_overrides(load_scenario("paper"), ["time.control_period=1.797693134862316e+304"])

@@ -67,7 +67,7 @@ class TimeSettings:
         ratio = self.control_period / self.timestep
         _require(
             "control_period",
-            abs(ratio - round(ratio)) < 1e-6,
+            math.isfinite(ratio) and abs(ratio - round(ratio)) < 1e-6,  # huge periods overflow the ratio
             f"must be a whole multiple of time.timestep = {self.timestep}",
             self.control_period,
         )
