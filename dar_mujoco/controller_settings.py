@@ -8,6 +8,7 @@ layout, the boundary layer) has a default chosen and documented here; see ERRATA
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from dataclasses import dataclass
 from enum import IntEnum
@@ -28,10 +29,17 @@ class Switching(IntEnum):
 
 
 class RbfnVariant(IntEnum):
-    """Eq. 35's two readings (ERRATA, "Control law")."""
+    """RBFN-DSC's readings of eq. 34/35 (docs/errata.md, "Eq. 34/35"): PRINTED both as printed
+    (no stability argument covers it), MINV reading A (the update carries M^-1), DELTA reading B
+    (the network estimates M^-1 K)."""
 
-    PAPER = 0
+    PRINTED = 0
     DELTA = 1
+    MINV = 2
+
+
+# Old names of RBFN variants, still accepted (with a deprecation note): old -> new.
+RBFN_VARIANT_ALIASES = {"paper": "printed"}
 
 
 PER_JOINT_FIELDS = ("lam", "c1", "c2", "c3", "kp", "kd")
@@ -45,6 +53,19 @@ _POSITIVE = ("lam", "c1", "c3", "filter_tau", "boundary_layer", "rbf_width", "gr
 _NON_NEGATIVE = ("c2", "kp", "kd", "rbf_sigma", "rbf_gamma")
 
 Gains = tuple[float, float, float, float]
+_LOG = logging.getLogger("dar_mujoco")
+
+
+_noted: set[str] = set()
+
+
+def _deprecated_variant(old: str) -> str:
+    """The variant an old name stands for; says so once per process."""
+    new = RBFN_VARIANT_ALIASES[old]
+    if old not in _noted:
+        _noted.add(old)
+        _LOG.warning("note: rbfn_variant %r is deprecated; it is %r (eq. 34 and 35 as printed)", old, new)
+    return new
 
 
 @dataclass(frozen=True)
@@ -52,8 +73,11 @@ class ControllerSettings:
     """Gains and design choices of the built-in controllers (SI units; Table 1 defaults).
 
     DSC and RBFN-DSC (eq. 16-35): lam, c1, c2, c3, filter_tau, switching, boundary_layer.
-    RBFN-DSC only: rbf_* and rbfn_variant ("paper": the network estimates K, eq. 35 as printed;
-    "delta": it estimates delta = M^-1 K, reading B of ERRATA). pd / computed-torque: kp, kd.
+    RBFN-DSC only: rbf_* and rbfn_variant: "printed" (eq. 34 and 35 as printed, the default: what
+    the paper states and its figures claim; no Lyapunov argument covers it), "minv" (reading A
+    of ERRATA: the printed law, the update W_dot = Gamma (h s^T M^-1 - varsigma |s| W)), "delta"
+    (reading B: the network estimates delta = M^-1 K); "paper" is a deprecated alias of
+    "printed". pd / computed-torque: kp, kd.
     Grasp: grasp_margin multiplies eq. 8/10's squeeze (1 = exactly on the friction cone);
     squeeze_projection removes the feedback's component along the squeeze direction while
     grasped; rbfn_grasp_feedforward adds the nominal grasp feed-forward to RBFN-DSC.
@@ -73,7 +97,7 @@ class ControllerSettings:
     rbf_width: float = 1.0  # b_i of eq. 33, the same for every neuron
     rbf_sigma: float = 0.01  # varsigma of eq. 34
     rbf_gamma: float = 30.0  # Gamma = gamma I of eq. 34 (Table 1's diag(30, ...))
-    rbfn_variant: str = "paper"
+    rbfn_variant: str = "printed"
     grasp_margin: float = 1.0  # kappa
     squeeze_projection: bool = False
     rbfn_grasp_feedforward: bool = False
@@ -84,6 +108,8 @@ class ControllerSettings:
             if name in PER_JOINT_FIELDS:
                 value = _per_link(name, value)
             elif name in _CHOICES:
+                if name == "rbfn_variant" and value in RBFN_VARIANT_ALIASES:
+                    value = _deprecated_variant(value)
                 if not isinstance(value, str) or value not in _CHOICES[name]:
                     raise ParamsError(f"{name}: must be one of {', '.join(_CHOICES[name])}, got {value!r}")
             elif name in _FLAGS:

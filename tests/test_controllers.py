@@ -87,8 +87,28 @@ def test_settings_defaults_are_table_1_and_the_documented_choices():
         0.01,
         30.0,
     )
-    assert s.rbfn_variant == "paper" and s.grasp_margin == 1.0
+    assert s.rbfn_variant == "printed" and s.grasp_margin == 1.0
     assert s.squeeze_projection is False and s.rbfn_grasp_feedforward is False
+
+
+def test_the_old_variant_name_paper_is_printed_with_a_note(caplog):
+    with caplog.at_level("WARNING", logger="dar_mujoco"):
+        assert ControllerSettings(rbfn_variant="paper").rbfn_variant == "printed"
+    assert not caplog.records or "deprecated" in caplog.records[0].getMessage()
+
+
+def test_minv_and_printed_command_alike_until_the_weights_differ(params, rng):
+    """minv keeps eq. 35's command; only the update differs, so the first command (W = 0) and
+    the first network output agree, and the weights part after the first update."""
+    reference = make_reference()
+    printed = started("rbfn-dsc", params, n=2, reference=reference)
+    minv = started(
+        "rbfn-dsc", params, n=2, settings=ControllerSettings(rbfn_variant="minv"), reference=reference
+    )
+    ref = reference(0.0)
+    q, dq = off_reference_states(rng, 2, ref)
+    assert np.array_equal(printed.compute(0.0, q, dq, ref), minv.compute(0.0, q, dq, ref))
+    assert not np.allclose(printed.weights, minv.weights)
 
 
 def test_settings_broadcast_scalars_and_keep_four_numbers():
@@ -123,7 +143,7 @@ def test_settings_broadcast_scalars_and_keep_four_numbers():
         ({"rbf_neurons": True}, "rbf_neurons: must be an integer >= 1"),
         ({"switching": "foo"}, "switching: must be one of sign, sat, tanh, got 'foo'"),
         ({"rbf_centers": "grid"}, "rbf_centers: must be one of reference, random"),
-        ({"rbfn_variant": "A"}, "rbfn_variant: must be one of paper, delta"),
+        ({"rbfn_variant": "A"}, "rbfn_variant: must be one of printed, delta, minv"),
         ({"squeeze_projection": "yes"}, "squeeze_projection: must be true or false"),
         ({"rbfn_grasp_feedforward": 1}, "rbfn_grasp_feedforward: must be true or false"),
     ],
@@ -518,9 +538,14 @@ def test_rbfn_weights_start_at_zero_and_grow_under_persistent_s(params):
     assert np.sum(last["network_output"] * last["s"]) > 0
 
 
-def test_rbfn_adaptation_is_one_euler_step_of_eq_34(params, rng):
+@pytest.mark.parametrize("variant", ["printed", "minv", "delta"])
+def test_rbfn_adaptation_is_one_euler_step_of_its_update(params, rng, variant):
+    """printed and delta: eq. 34, W_dot = Gamma (h s^T - varsigma |s| W); minv (reading A):
+    W_dot = Gamma (h s^T M^-1 - varsigma |s| W), M the nominal mass matrix at the measured q."""
     gamma, sigma, b = 30.0, 0.5, 1.0
-    settings = ControllerSettings(rbf_gamma=gamma, rbf_sigma=sigma, rbf_width=b, rbf_neurons=6)
+    settings = ControllerSettings(
+        rbf_gamma=gamma, rbf_sigma=sigma, rbf_width=b, rbf_neurons=6, rbfn_variant=variant
+    )
     reference = make_reference()
     controller = started("rbfn-dsc", params, n=2, settings=settings, reference=reference)
     w = np.zeros((2, 6, 4))
@@ -533,9 +558,13 @@ def test_rbfn_adaptation_is_one_euler_step_of_eq_34(params, rng):
         assert np.allclose(extras["network_output"], np.einsum("nij,ni->nj", w, h), atol=1e-14)
         assert np.allclose(extras["w_norm"], np.linalg.norm(w, axis=(1, 2)))
         s = extras["s"]
-        w = w + DT * gamma * (
-            h[:, :, None] * s[:, None, :] - sigma * np.linalg.norm(s, axis=-1)[:, None, None] * w
+        driven = (
+            np.linalg.solve(analytic.mass_matrix(q, params), s[..., None])[..., 0] if variant == "minv" else s
         )
+        w = w + DT * gamma * (
+            h[:, :, None] * driven[:, None, :] - sigma * np.linalg.norm(s, axis=-1)[:, None, None] * w
+        )
+    assert np.abs(w).max() > 1e-6  # the weights did move
 
 
 def test_rbfn_without_adaptation_is_dsc_without_k(params, rng):
@@ -552,9 +581,9 @@ def test_rbfn_without_adaptation_is_dsc_without_k(params, rng):
         assert np.allclose(u_rbfn, u_dsc + k_nominal, rtol=1e-12, atol=1e-9)
 
 
-def test_rbfn_paper_and_delta_variants_differ_by_m_on_the_network_output(params, rng):
+def test_rbfn_printed_and_delta_variants_differ_by_m_on_the_network_output(params, rng):
     reference = make_reference()
-    paper = started("rbfn-dsc", params, n=2, reference=reference)
+    paper = started("rbfn-dsc", params, n=2, reference=reference)  # the default: printed
     delta = started(
         "rbfn-dsc", params, n=2, settings=ControllerSettings(rbfn_variant="delta"), reference=reference
     )

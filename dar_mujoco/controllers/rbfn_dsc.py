@@ -2,9 +2,10 @@
 
 The network sees r = (q, dq) (8 inputs) and has 4 outputs. Its normalised Gaussian layer is eq.
 33 with the numerator's minus sign restored (ERRATA); the weights adapt by eq. 34, Euler-
-integrated over each control period. Two readings of eq. 35 (ERRATA, "Control law"):
-"paper" (the network estimates K: u = ... - W^T h) and "delta" (it estimates M^-1 K:
-u = -M (... + W^T h ...)); eq. 34 is the same for both.
+integrated over each control period. Three readings of eq. 34/35 (docs/errata.md, "Eq.
+34/35"): "printed" (both as printed: the network estimates K, u = ... - W^T h, no stability
+argument), "minv" (reading A: the same u, the update driven by M^-1 s) and "delta" (reading
+B: it estimates M^-1 K, u = -M (... + W^T h ...), eq. 34 unchanged).
 """
 
 from __future__ import annotations
@@ -42,10 +43,11 @@ def rbf_activations(x: np.ndarray, centers: np.ndarray, width: float) -> np.ndar
 class RbfnDscController(ControllerBase):
     """Eq. 35 with eq. 34's adaptation; the nominal M, no model of K (unless asked for).
 
-    variant "paper": u = -M (c2 sw(s) + c3 s + lam z1_dot - alpha_2f_dot) - W^T h
+    variants "printed", "minv": u = -M (c2 sw(s) + c3 s + lam z1_dot - alpha_2f_dot) - W^T h
     variant "delta": u = -M (c2 sw(s) + c3 s + lam z1_dot + W^T h - alpha_2f_dot)
     rbfn_grasp_feedforward adds -tau_F(F_ref). W (n, N, 4) starts at 0 and follows
-    W_dot = Gamma (h s^T - varsigma |s| W), Gamma = rbf_gamma I.
+    W_dot = Gamma (h s^T - varsigma |s| W) (printed, delta) or Gamma (h s^T M^-1 - varsigma |s| W)
+    (minv), Gamma = rbf_gamma I.
     extras: {"s": (n, 4), "w_norm": (n,) Frobenius norm of W, "network_output": W^T h (n, 4)},
     all at the instant of the command (W before that period's update).
     """

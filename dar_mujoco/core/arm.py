@@ -38,15 +38,32 @@ def geometry(params: RobotParams) -> np.ndarray:
     )
 
 
+@inline
+def _arm_block(q, geo, arm):
+    """One arm's joint indices a, b and its inertia block (m11, m12, m22) at q."""
+    a, b = 2 * arm, 2 * arm + 1
+    c = 3 * arm + G.coef
+    m11, m12, m22 = mass_entries(math.cos(q[b]), geo[c], geo[c + 1], geo[c + 2])
+    return a, b, m11, m12, m22
+
+
 @jit
 def mass_times(q, acc, geo, out):
     """out = M(q) acc for one simulation, geometry geo."""
     for arm in range(2):
-        a, b = 2 * arm, 2 * arm + 1
-        c = 3 * arm + G.coef
-        m11, m12, m22 = mass_entries(math.cos(q[b]), geo[c], geo[c + 1], geo[c + 2])
+        a, b, m11, m12, m22 = _arm_block(q, geo, arm)
         out[a] = m11 * acc[a] + m12 * acc[b]
         out[b] = m12 * acc[a] + m22 * acc[b]
+
+
+@jit
+def mass_solve(q, rhs, geo, out):
+    """out = M(q)^-1 rhs for one simulation, geometry geo (each arm's 2x2 block solved)."""
+    for arm in range(2):
+        a, b, m11, m12, m22 = _arm_block(q, geo, arm)
+        det = m11 * m22 - m12 * m12
+        out[a] = (m22 * rhs[a] - m12 * rhs[b]) / det
+        out[b] = (m11 * rhs[b] - m12 * rhs[a]) / det
 
 
 @jit

@@ -23,14 +23,14 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ..controller_settings import RbfnVariant, Switching
-from .arm import coriolis_entries, inline, jacobian_rows, jit, mass_times, tips
+from .arm import coriolis_entries, inline, jacobian_rows, jit, mass_solve, mass_times, tips
 from .layouts import GAINS, GEO, IO, REF, LawId
 from .loop import BAD_COMMAND, all_finite, all_finite_rows, failed, finish, skip
 
 R, K, G = REF.at, GAINS.at, GEO.at
 I_STATUS = IO.at.status
 SIGN, SAT = int(Switching.SIGN), int(Switching.SAT)
-DELTA = int(RbfnVariant.DELTA)
+DELTA, MINV = int(RbfnVariant.DELTA), int(RbfnVariant.MINV)
 PD, COMPUTED_TORQUE, DSC = int(LawId.PD), int(LawId.COMPUTED_TORQUE), int(LawId.DSC)
 
 
@@ -263,8 +263,10 @@ def rbfn_dsc_law(
     """Eq. 35 with eq. 34's adaptation (Euler over one period); shapes: weights (n, N, 4),
     output (n, 4) = W^T h, w_norm (n,) = |W| (both before the update), s (n, 4).
 
-    variant PAPER: u = -M acc - W^T h; DELTA: u = -M (acc + W^T h); feed-forward flag:
-    u -= tau_F(F_ref). alpha_f and started as in dsc_law.
+    variant PRINTED: u = -M acc - W^T h, W_dot = Gamma (h s^T - varsigma |s| W) (eq. 34);
+    MINV: the same u, W_dot = Gamma (h (M^-1 s)^T - varsigma |s| W) (reading A; M symmetric);
+    DELTA: u = -M (acc + W^T h), eq. 34. M: the nominal mass matrix at the measured q.
+    Feed-forward flag: u -= tau_F(F_ref). alpha_f and started as in dsc_law.
     """
     before = failed(io)
     ref = rows[j_ref]
@@ -302,9 +304,13 @@ def rbfn_dsc_law(
             for j in range(4):
                 u[i, j] -= extra[j]
         s_norm = math.sqrt(s[i, 0] ** 2 + s[i, 1] ** 2 + s[i, 2] ** 2 + s[i, 3] ** 2)
+        if gains[K.variant] == MINV:
+            mass_solve(q[i], s[i], geo, extra)  # M^-1 s: the update's s^T M^-1, transposed
+        else:
+            extra[:] = s[i]
         for c in range(h.shape[0]):
             for j in range(4):
-                w[c, j] += rate * (h[c] * s[i, j] - sigma * s_norm * w[c, j])
+                w[c, j] += rate * (h[c] * extra[j] - sigma * s_norm * w[c, j])
         if not (all_finite(s[i]) and all_finite(alpha_f[i]) and all_finite_rows(w)):
             io[i, I_STATUS] = BAD_COMMAND
     return finish(u, io, ctrl, before)
