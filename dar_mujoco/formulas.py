@@ -60,6 +60,24 @@ def grasp_from_tip_force_entries(t1x, t1y, t2x, t2y, cos_yaw, sin_yaw):
     )
 
 
+# The friction cone of eq. 6 is strict (|tangential| < mu normal). A grasp computed exactly on the
+# cone (eq. 8/10 at margin 1) lands within rounding of it, on either side; holding is therefore
+# judged with one relative tolerance: the margin below must exceed 1 + CONE_RTOL.
+CONE_RTOL = 1e-9
+
+
+def friction_margin(normal, tangential, mu, weight_share):
+    """How far inside the friction cone a grasp is, mu / mu_required = mu max(F, 0) /
+    sqrt(Fsy^2 + (m g / 2)^2) (dimensionless): above 1 holds (see cone_holds), 0 when it pulls
+    (F <= 0). normal F and tangential Fsy in N, weight_share m g / 2 in N."""
+    return mu * np.maximum(normal, 0.0) / np.sqrt(tangential * tangential + weight_share * weight_share)
+
+
+def cone_holds(margin):
+    """Whether a grasp of this friction_margin holds: strictly inside the cone, by CONE_RTOL."""
+    return margin > 1.0 + CONE_RTOL
+
+
 def actuator_output(u, deadzone, saturation):
     """The torque a motor gives for command u (N m): dead zone, then saturation (0 = off)."""
     out = u

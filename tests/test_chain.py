@@ -201,8 +201,8 @@ def test_analytic_plant_steps_as_rk4_of_the_closed_chain(asym_scenario, referenc
     np.testing.assert_allclose(plant.x - start, x - start, rtol=1e-11, atol=1e-12 * scale.max())
     if grasped:
         np.testing.assert_allclose(
-            plant.grasp_force, forces[-4], rtol=1e-10, atol=1e-9
-        )  # k1 of the last step
+            plant.grasp_force, forces[0], rtol=1e-10, atol=1e-9
+        )  # k1 of the first step: the period's own state and command
         residual = analytic.tip_positions(plant.q, plant.params) - analytic.payload_ends(
             plant.payload_pose, plant.params
         )
@@ -279,7 +279,7 @@ def test_paper_plant_steps_as_rk4_of_eq12(asym_scenario, reference, rng, monkeyp
         plant.advance(t, joint, None)
         np.testing.assert_allclose(plant.x - before, x - before, rtol=1e-11, atol=1e-13)
         x = plant.x.copy()  # the next period from the same state
-    grasp = analytic.grasp_forces(reference(t + (sub - 1) * plant.dt).ddpayload[:2], plant.params)
+    grasp = analytic.grasp_forces(reference(t).ddpayload[:2], plant.params)  # the period's first step
     np.testing.assert_allclose(plant.grasp_force, np.broadcast_to(grasp * grasped, (n, 4)), rtol=1e-12)
     view = plant.state_views()[2]
     if grasped:

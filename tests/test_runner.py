@@ -101,6 +101,23 @@ def test_actuator_saturation_and_deadzone_sit_between_command_and_motor():
     assert np.all(r.log["u_applied"][small] == 0)
 
 
+@pytest.mark.parametrize("plant", ["mujoco", "analytic"])
+def test_the_actuator_bandwidth_is_a_first_order_lag_of_the_command(plant):
+    f, period = 200.0, 5e-4
+    r = simulate(
+        fast("paper", "time.duration=0.1", "time.log_every=1", f"actuator.bandwidth_hz={f}"), "dsc", plant
+    )
+    u, tau = r.log["u_cmd"], r.log["u_applied"]
+    a = 1.0 - np.exp(-2 * np.pi * f * period)
+    expected = np.zeros_like(u)
+    for k in range(len(u)):
+        expected[k] = (expected[k - 1] if k else 0.0) + a * (u[k] - (expected[k - 1] if k else 0.0))
+    np.testing.assert_allclose(tau, expected, rtol=1e-12, atol=1e-9)
+    assert np.abs(tau - u).max() > 1.0  # the lag is there
+    ideal = simulate(fast("paper", "time.duration=0.1", "time.log_every=1"), "dsc", plant)
+    assert np.array_equal(ideal.log["u_applied"], ideal.log["u_cmd"])  # 0 Hz: the torque is the command
+
+
 class _NanAfter:
     name = "nan-after"
 

@@ -99,7 +99,10 @@ def test_a_sweep_writes_paired_rows_summary_and_figures(finished):
         assert pair[0]["seed"] == pair[1]["seed"]
     assert all(r["status"] == "ok" for r in rows)
     summary = (out / "summary.md").read_text()
-    assert "| dsc | e_max |" in summary and "| pd | 4 | 0 | 0 | 0 |" in summary
+    assert (
+        "| dsc | e_max_carry: e_max, carry (rad), worst joint |" in summary
+        and "| pd | 4 | 0 | 0 | 0 |" in summary
+    )
     assert (out / "figures" / "e_max_vs_robot_payload_mass.png").stat().st_size > 1000
     assert sorted(p.name for p in (out / "chunks").iterdir()) == [
         "dsc.0000000.csv", "dsc.0000002.csv", "pd.0000000.csv", "pd.0000002.csv"

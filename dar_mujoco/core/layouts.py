@@ -111,21 +111,57 @@ GAINS = Layout(
 
 # The closed loop's own slots, one row per simulation: the previous command (N m), the
 # chattering sum and the count of commands, the actuator's dead zone and saturation (N m, 0 =
-# off), and the simulation's status (a Stop; OK until it fails).
-IO = Layout("io", {"prev": (4,), "chatter": (), "count": (), "deadzone": (), "saturation": (), "status": ()})
+# off), the simulation's status (a Stop; OK until it fails), the actuator's first-order lag
+# over one control period, 1 - exp(-2 pi f T) (1: ideal, no lag), and its torque state (N m).
+IO = Layout(
+    "io",
+    {
+        "prev": (4,), "chatter": (), "count": (), "deadzone": (), "saturation": (), "status": (),
+        "lag": (), "torque": (4,),
+    },
+)  # fmt: skip
 
-# One log row: t, q, dq, u_cmd, u_applied, the joint disturbance, the payload pose (x, y, yaw),
-# the grasp force [N1, T1, N2, T2], the grasp residual, and the built-in laws' extras s, |W|,
-# W^T h (zero for a law without them).
+# One log row of control step k: t, q, dq, u_cmd, u_applied, the joint disturbance, the
+# payload pose (x, y, yaw), the grasp force [N1, T1, N2, T2] of that step (the physics step its
+# command drove, at its state), the grasp residual, the envelope of the log interval the row
+# opens (steps k .. k + log_every - 1): per grasp, the [min, max] of the squeeze (N) and of the
+# friction coefficient required, and the built-in laws' extras s, |W|, W^T h (zero for a law
+# without them).
 LOG = Layout(
     "log",
     {
         "t": (), "q": (4,), "dq": (4,), "u_cmd": (4,), "u_applied": (4,), "disturbance": (4,),
-        "payload": (3,), "grasp_force": (2, 2), "grasp_violation": (), "s": (4,), "w_norm": (),
-        "network_output": (4,),
+        "payload": (3,), "grasp_force": (2, 2), "grasp_violation": (), "squeeze_envelope": (2, 2),
+        "mu_required_envelope": (2, 2), "s": (4,), "w_norm": (), "network_output": (4,),
     },
 )  # fmt: skip
 LOG_EXTRAS = ("s", "w_norm", "network_output")  # logged only for the laws that have them
+
+# -- the closed loop's per-step accounting (dar_mujoco.core.tally) ---------------------------------
+
+# The windows the tracking errors are accumulated over: the whole run, after the start-up
+# transient (tally.SETTLE_TIME), and each phase of the reference (reach, carry, hold).
+WINDOWS = ("all", "settled", "reach", "carry", "hold")
+PHASES = ("reach", "carry", "hold")  # the reference's phase codes 0, 1, 2
+SETTLE_THRESHOLDS = (0.1, 0.01, 0.001)  # rad: the reach's settle times are measured to these
+# Per simulation, accumulated at every control step whatever log_every is: per window the steps,
+# the sum of e^2 and the max |e| per joint (rad); per threshold and joint the last time in the
+# reach that |e| exceeded it (s; -1: never) and the reach's last step time; the applied
+# torque after tally.TORQUE_SETTLE (count of entries, sum of squares, peak |u|); per phase,
+# while grasped: the steps, the steps whose both grasps hold (formulas.cone_holds), the
+# smallest and largest squeeze (N), the largest friction coefficient required, the smallest
+# friction margin, the first time a grasp did not hold (s; -1: never); the largest grasp
+# residual after a physics step (m).
+TALLY = Layout(
+    "tally",
+    {
+        "count": (len(WINDOWS),), "e_sq": (len(WINDOWS), 4), "e_max": (len(WINDOWS), 4),
+        "settle": (len(SETTLE_THRESHOLDS), 4), "reach_end": (), "torque": (3,),
+        "grasp_steps": (len(PHASES),), "held": (len(PHASES),), "squeeze_min": (len(PHASES),),
+        "squeeze_max": (len(PHASES),), "mu_required_max": (len(PHASES),), "margin_min": (len(PHASES),),
+        "first_slip": (len(PHASES),), "violation_max": (),
+    },
+)  # fmt: skip
 
 # -- the compiled segment's context (int64) ------------------------------------------------------
 
@@ -135,7 +171,7 @@ LOG_EXTRAS = ("s", "w_norm", "network_output")  # logged only for the laws that 
 CONTEXT_ARRAYS = (
     "gains", "geo", "alpha_f", "started", "centers", "weights", "s", "output", "w_norm", "rows", "u",
     "io", "joint", "payload", "noise_q", "noise_dq", "anchors", "geos", "limits", "times", "log",
-    "constraint", "results",
+    "phases", "friction", "tally", "results",
 )  # fmt: skip
 # mjData fields the segment uses, in this order (their byte offsets sit in the context).
 DATA_FIELDS = ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied", "qfrc_constraint", "warning")

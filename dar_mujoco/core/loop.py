@@ -20,11 +20,24 @@ OK, BAD_STATE, BAD_COMMAND = int(Stop.OK), int(Stop.BAD_STATE), int(Stop.BAD_COM
 _actuator = inline(formulas.actuator_output)
 
 
-def loop_io(n: int, deadzone: float | np.ndarray = 0.0, saturation: float | np.ndarray = 0.0) -> np.ndarray:
-    """Fresh io rows (n, IO.size) with the actuator's dead zone and saturation (N m, 0 = off)."""
+def loop_io(
+    n: int,
+    deadzone: float | np.ndarray = 0.0,
+    saturation: float | np.ndarray = 0.0,
+    lag: float | np.ndarray = 1.0,
+) -> np.ndarray:
+    """Fresh io rows (n, IO.size) with the actuator's dead zone and saturation (N m, 0 = off)
+    and lag per control period (lag_factor; 1 = ideal); the motors start at zero torque."""
     io = IO.zeros(n)
-    io[:, IO_AT.deadzone], io[:, IO_AT.saturation] = deadzone, saturation
+    io[:, IO_AT.deadzone], io[:, IO_AT.saturation], io[:, IO_AT.lag] = deadzone, saturation, lag
     return io
+
+
+def lag_factor(bandwidth_hz: float, period: float) -> float:
+    """The share of the step between command and torque that a first-order lag of bandwidth
+    f (Hz; its time constant 1 / (2 pi f)) closes in one control period T (s), held command:
+    1 - exp(-2 pi f T); 1.0 for f = 0, the ideal actuator."""
+    return 1.0 if bandwidth_hz == 0 else -math.expm1(-2.0 * math.pi * bandwidth_hz * period)
 
 
 def chattering_index(io_row: np.ndarray) -> float:
@@ -76,9 +89,11 @@ def skip(i, q, dq, u, io):
 def finish(u, io, ctrl, before):
     """The loop's part of a step, simulation by simulation: a non-finite command fails it
     (BAD_COMMAND); for the others, the motors' output for u into ctrl (n, 4) (the plant's
-    actuator input, e.g. MjData.ctrl), the chattering sum (mean |u - u_prev| over the
-    joints, from the second step on), u_prev = u. A failed simulation gets ctrl 0. Returns OK,
-    or a failed simulation's code when more than `before` (those failed earlier) have failed."""
+    actuator input, e.g. MjData.ctrl): the first-order lag's torque, tau += lag (u - tau)
+    (tau = u when ideal), through the dead zone and saturation; the chattering sum (mean
+    |u - u_prev| of the command over the joints, from the second step on), u_prev = u. A failed
+    simulation gets ctrl 0. Returns OK, or a failed simulation's code when more than `before`
+    (those failed earlier) have failed."""
     code = OK
     for i in range(u.shape[0]):
         if io[i, IO_AT.status] == OK and not all_finite(u[i]):
@@ -86,10 +101,14 @@ def finish(u, io, ctrl, before):
         if io[i, IO_AT.status] != OK:
             ctrl[i, :] = 0.0
             continue
-        total = 0.0
+        total, lag = 0.0, io[i, IO_AT.lag]
         for j in range(4):
             total += abs(u[i, j] - io[i, IO_AT.prev + j])
-            ctrl[i, j] = _actuator(u[i, j], io[i, IO_AT.deadzone], io[i, IO_AT.saturation])
+            torque = u[i, j]
+            if lag < 1.0:
+                torque = io[i, IO_AT.torque + j] + lag * (u[i, j] - io[i, IO_AT.torque + j])
+                io[i, IO_AT.torque + j] = torque
+            ctrl[i, j] = _actuator(torque, io[i, IO_AT.deadzone], io[i, IO_AT.saturation])
             io[i, IO_AT.prev + j] = u[i, j]
         if io[i, IO_AT.count] > 0:
             io[i, IO_AT.chatter] += total / 4.0

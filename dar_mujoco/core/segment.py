@@ -22,13 +22,15 @@ from . import native
 from .arm import jit
 from .checks import grasp_force_from_constraint, weld_residual
 from .laws import law_step
-from .layouts import CONTEXT, CONTEXT_ARRAYS, DATA_FIELDS, RESULT, WATCHED_SLOTS, Stop
+from .layouts import CONTEXT, CONTEXT_ARRAYS, DATA_FIELDS, REF, RESULT, WATCHED_SLOTS, Stop
 from .loop import log_row
+from .tally import tally_grasp, tally_state, tally_violation
 
 C, F = CONTEXT.at, {name: k for k, name in enumerate(DATA_FIELDS)}
 QPOS, QVEL, CTRL, QFRC, XFRC, CONSTRAINT, WARNING = (F[name] for name in DATA_FIELDS)
 OK, TORN, WARNED = int(Stop.OK), int(Stop.GRASP_TORN), int(Stop.MUJOCO_WARNING)
 DONE, STOP, RESIDUAL = RESULT.at
+REF_Q = REF.at.q
 
 
 class Context:
@@ -110,9 +112,11 @@ def run_segment(ctx, model, data, i):
 
     A law's failure (BAD_STATE, BAD_COMMAND) leaves its step undone; GRASP_TORN and
     MUJOCO_WARNING come after that step's physics. Steps whose global index k0 + j is a multiple
-    of log_every write log row (k0 + j) // log_every after the law and before the physics; the
-    grasp force there is the last physics step's (qfrc_constraint at the arms, which is saved in
-    the context's constraint[i] between calls, as a batch's MjData serves many simulations)."""
+    of log_every write log row (k0 + j) // log_every after the law and before the physics. Every
+    step is accounted (dar_mujoco.core.tally): its state and torque before the physics, its
+    grasp force after the period's first physics step (qfrc_constraint at the arms, which
+    mj_step leaves as computed at the step's state under its command; the Jacobian is taken
+    at that state too), which also fills the log row's grasp columns."""
     q = _data(ctx, data, QPOS, ctx[C.arm_qpos], 4).reshape((1, 4))
     pose = _data(ctx, data, QPOS, ctx[C.payload_qpos], 3).reshape((1, 3))
     dq = _data(ctx, data, QVEL, ctx[C.arm_dof], 4).reshape((1, 4))
@@ -122,8 +126,6 @@ def run_segment(ctx, model, data, i):
     arm_constraint = _data(ctx, data, CONSTRAINT, ctx[C.arm_dof], 4)
     warnings = carray(native.i32_at(data + ctx[C.data_offsets + WARNING]), (native.NWARNING, 2))[:, 1]
     watched = ctx[C.warnings : C.warnings + WATCHED_SLOTS]
-    saved = _a2(ctx, C.constraint)[i]
-    arm_constraint[:] = saved
     law, gains, geo, centers = ctx[C.law], _a1(ctx, C.gains), _a1(ctx, C.geo), _a2(ctx, C.centers)
     alpha_f, started, weights = _row2(ctx, C.alpha_f, i), _row1(ctx, C.started, i), _row3(ctx, C.weights, i)
     s, output, w_norm = _row2(ctx, C.s, i), _row2(ctx, C.output, i), _row1(ctx, C.w_norm, i)
@@ -132,11 +134,13 @@ def run_segment(ctx, model, data, i):
     noise_q, noise_dq = _a3(ctx, C.noise_q)[:, i : i + 1], _a3(ctx, C.noise_dq)[:, i : i + 1]
     anchors, true_geo, limit = _row3(ctx, C.anchors, i), _a2(ctx, C.geos)[i], _a1(ctx, C.limits)[i]
     log, result = _row3(ctx, C.log, i)[0], _a2(ctx, C.results)[i]
+    phases, tally, friction = _a1(ctx, C.phases), _a2(ctx, C.tally)[i], _a2(ctx, C.friction)[i]
+    mu, weight = friction[0], friction[1]
     mj_step, substeps, grasped = ctx[C.mj_step], ctx[C.substeps], ctx[C.grasped] != 0
     j0, count, k0, log_every = ctx[C.j0], ctx[C.count], ctx[C.k0], ctx[C.log_every]
 
     qm, dqm, extras = np.empty((1, 4)), np.empty((1, 4)), (s, w_norm, output)
-    force, no_dist = np.zeros(4), np.zeros(0)
+    force, no_dist, q_k = np.zeros(4), np.zeros(0), np.empty(4)
     noisy, disturbed, pushed = noise_q.shape[0] > 0, joint.shape[0] > 0, payload.shape[0] > 0
     done, stop, residual = count, OK, 0.0
     for c in range(count):
@@ -168,15 +172,14 @@ def run_segment(ctx, model, data, i):
         if code != OK:
             done, stop = c, code
             break
-        step = k0 + j
-        if step % log_every == 0:
-            violation = 0.0
-            if grasped:
-                grasp_force_from_constraint(q[0], arm_constraint, pose[0, 2], true_geo, force)
-                violation = weld_residual(q, pose, true_geo, anchors)
+        step, t, phase = k0 + j, times[j], phases[j]
+        tally_state(tally, t, phase, q[0], rows[j, REF_Q : REF_Q + 4], ctrl[0])
+        line, opens = log[step // log_every], step % log_every == 0
+        if opens:
+            violation = weld_residual(q, pose, true_geo, anchors) if grasped else 0.0
             dist = joint[j * substeps, 0] if disturbed else no_dist
-            line = log[step // log_every]
-            log_row(line, 0, times[j], (q, dq, pose), (u, ctrl), dist, (force, violation), extras)
+            log_row(line, 0, t, (q, dq, pose), (u, ctrl), dist, (force, violation), extras)
+        q_k[:], yaw_k = q[0], pose[0, 2]
         for sub in range(substeps):
             row = j * substeps + sub
             if disturbed:
@@ -185,6 +188,10 @@ def run_segment(ctx, model, data, i):
             if pushed:
                 xfrc[0], xfrc[1], xfrc[5] = payload[row, 0, 0], payload[row, 0, 1], payload[row, 0, 2]
             native.call2(mj_step, model, data)
+            if sub == 0:
+                if grasped:
+                    grasp_force_from_constraint(q_k, arm_constraint, yaw_k, true_geo, force)
+                tally_grasp(tally, line, opens, t, phase, grasped, force, mu, weight)
         warned = False
         for w in watched:
             if warnings[w] > 0:
@@ -194,9 +201,9 @@ def run_segment(ctx, model, data, i):
             break
         if grasped:
             residual = weld_residual(q, pose, true_geo, anchors)
+            tally_violation(tally, residual)
             if residual > limit:
                 done, stop = c + 1, TORN
                 break
             residual = 0.0
-    saved[:] = arm_constraint
     result[DONE], result[STOP], result[RESIDUAL] = done, stop, residual

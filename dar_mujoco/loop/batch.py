@@ -110,9 +110,6 @@ class BatchPlant(CompiledSegments, Plant):
         self._q, self._dq, self._pose = qpos[:, arm], qvel[:, dof], qpos[:, pay]
         self._ctrl = b.component(mujoco.mjtState.mjSTATE_CTRL)[:, consecutive(ix.actuators)]
         self.eq_active = b.component(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
-        self._arm_constraint = b.output("qfrc_constraint")[:, dof]
-        # each simulation's arm constraint force of its last physics step (core.segment)
-        self.constraint = np.zeros((self.n, 4))
         self.geos = np.stack([geometry(sc.robot) for sc in self.scenarios])
         self.anchors = np.zeros((self.n, 2, 2))
         self.payload_body = self.models[0].body("payload").id
@@ -130,7 +127,6 @@ class BatchPlant(CompiledSegments, Plant):
         self._q[:], self._dq[:] = q0, dq0
         self.eq_active[:, self.ix.welds] = 0.0
         self.batch.forward()
-        self.constraint[:] = self._arm_constraint
         self.grasped = False
         self._errors.clear()
 
@@ -150,7 +146,6 @@ class BatchPlant(CompiledSegments, Plant):
         self.batch.set_models(self.models)
         self.eq_active[:, self.ix.welds] = 1.0
         self.batch.forward()  # as a single run's mj_forward after activation: the weld rows exist
-        self.constraint[:] = self._arm_constraint
         self.grasped = True
 
     def run_segment(

@@ -26,7 +26,8 @@ from ..controllers import create as create_controller
 from ..controllers.base import Controller, ControllerBase
 from ..controllers.registry import ControllerError
 from ..core.layouts import AFTER_PHYSICS, LOG, LOG_EXTRAS, RESULT, Stop
-from ..core.loop import chattering_index, log_row, loop_io
+from ..core.loop import chattering_index, lag_factor, log_row, loop_io
+from ..core.tally import fresh_tally, tally_grasp, tally_state, tally_violation
 from ..errors import DarError, short_error
 from ..robot import analytic
 from .reference import Reference, RefSample
@@ -64,13 +65,14 @@ def segments(b0: int, b1: int, grasp_k: int, size: int) -> list[tuple[int, int]]
 @dataclass
 class Block:
     """The tables of control steps k0 .. k0 + len(times) - 1, simulations on axis 1: the
-    reference (RefSample and the law's rows (m, REF.size)), sensor noise (m, n, 4) each, the
-    disturbance of every physics step (m * substeps, n, 4) N m and (m * substeps, n, 3); an
-    empty first axis where there is none."""
+    reference (RefSample, its phase codes as floats (m,), and the law's rows (m, REF.size)),
+    sensor noise (m, n, 4) each, the disturbance of every physics step (m * substeps, n, 4) N m
+    and (m * substeps, n, 3); an empty first axis where there is none."""
 
     k0: int
     times: np.ndarray
     refs: RefSample
+    phases: np.ndarray
     rows: np.ndarray | None
     noise_q: np.ndarray
     noise_dq: np.ndarray
@@ -136,8 +138,14 @@ class Loop:
             n,
             np.array([sc.actuator.deadzone for sc in scenarios]),
             [sc.actuator.saturation for sc in scenarios],
+            [lag_factor(sc.actuator.bandwidth_hz, tm.control_period) for sc in scenarios],
         )
         self.limits = np.array([sc.grasp.violation_limit for sc in scenarios])
+        # the true robots' friction coefficient and m g / 2 (N), for the per-step grasp tally
+        self.friction = np.array(
+            [[sc.robot.friction_coefficient, sc.robot.payload_weight_share] for sc in scenarios]
+        )
+        self.tally = fresh_tally(n)  # every step accounted (dar_mujoco.core.tally)
         self.log = Log(n, self.steps, tm.log_every, list(ctl.extras()) if self.law is not None else [])
         self.outputs = _law_outputs(self.law, n)
         self.results = RESULT.zeros(n)
@@ -162,7 +170,8 @@ class Loop:
         t = (times[:, None] + np.arange(sub) * self.time.timestep).ravel()
         tables = [d.tables(t) for d in self.disturbances]
         joint, payload = (_stack(tables, which, width, t.size, n) for which, width in ((0, 4), (1, 3)))
-        return Block(b0, np.ascontiguousarray(times), refs, rows, noise_q, noise_dq, joint, payload)
+        phases = np.ascontiguousarray(refs.phase, dtype=float)
+        return Block(b0, np.ascontiguousarray(times), refs, phases, rows, noise_q, noise_dq, joint, payload)
 
     def command(self, j: int, block: Block, qm: np.ndarray, dqm: np.ndarray, ctrl: np.ndarray) -> int:
         """The controller's command at step j of the block from the measured qm, dqm (n, 4) into
@@ -171,13 +180,29 @@ class Loop:
             return self.law.step(qm, dqm, block.rows, j, self.u, self.io, ctrl)
         return _plugin_step(self, float(block.times[j]), qm, dqm, block.sample(j), ctrl)
 
-    def log_row(self, step: int, t: float, q, dq, ctrl, dist, pose, force, violation: float) -> None:
-        """Simulation 0's log row of control step `step` (a multiple of log_every), from Python."""
+    def log_row(self, step: int, t: float, q, dq, ctrl, dist, pose, violation: float) -> None:
+        """Simulation 0's log row of control step `step` (a multiple of log_every), from Python;
+        its grasp columns come after the step's physics (account_grasp)."""
         row = self.log.buf[0, step // self.log.every]
-        log_row(row, 0, t, (q, dq, pose), (self.u, ctrl), dist, (force, violation), self.outputs)
+        log_row(row, 0, t, (q, dq, pose), (self.u, ctrl), dist, (_NO_FORCE, violation), self.outputs)
         if self.law is None:
             for name, value in self.controller.extras().items():
                 self.log.plugin.setdefault(name, []).append(np.asarray(value)[0].copy())
+
+    def account_state(self, j: int, block: Block, q: np.ndarray, ctrl: np.ndarray) -> None:
+        """Simulation 0's step j of the block in the tally, before its physics (core.tally)."""
+        tally_state(self.tally[0], block.times[j], block.phases[j], q[0], block.refs.q[j], ctrl[0])
+
+    def account_grasp(self, j: int, block: Block, grasped: bool, force: np.ndarray) -> None:
+        """Simulation 0's grasp force (4,) of step j of the block, after its first physics step:
+        the tally, and its log row's grasp columns (core.tally)."""
+        step = block.k0 + j
+        row, opens = self.log.buf[0, step // self.log.every], step % self.log.every == 0
+        t, phase, (mu, weight) = block.times[j], block.phases[j], self.friction[0]
+        tally_grasp(self.tally[0], row, opens, t, phase, grasped, force, mu, weight)
+
+    def account_violation(self, residual: float) -> None:
+        tally_violation(self.tally[0], residual)
 
     def answers(self, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(steps done, Stop code) of the simulations alive in the last segment, from results."""
@@ -205,6 +230,9 @@ class Loop:
             self.status[i], self.reason[i] = "interrupted", f"interrupted at t = {t:.6g} s"
             self.stop[i] = self.logged[i] = reached
         self.active[:] = False
+
+
+_NO_FORCE = np.zeros(4)
 
 
 def _stack(tables, which: int, width: int, size: int, n: int) -> np.ndarray:
@@ -357,9 +385,11 @@ def outcomes(loop: Loop, plant_name: str, *, keep_logs: bool = True) -> list[Run
         )
         result.metrics = compute_metrics(
             result,
+            loop.tally[i],
             chattering_index=chattering_index(loop.io[i]),
             wall_time=loop.wall / loop.n,
             simulated_time=simulated,
+            w_norm=float(loop.outputs[1][i]) if "w_norm" in loop.log.extras else None,
         )
         result.metrics["load_time_s"] = loop.load_time / loop.n
         if not keep_logs:

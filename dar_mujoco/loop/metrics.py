@@ -1,6 +1,14 @@
-"""Metrics of a run, from its log. Keys others read (keep them): e_max, e_rms,
-payload_path_error_max, grasp_hold_fraction, squeeze_min, squeeze_max, chattering_index,
-torque_peak, wall_time_s (the loop alone; load_time_s: loading its compiled code), status.
+"""Metrics of a run: those that judge the controller from its per-step tally
+(dar_mujoco.core.tally: every control step counts, whatever log_every is), the geometric ones
+from its logged rows. Keys others read (keep them): e_max, e_rms, payload_path_error_max,
+grasp_hold_fraction, squeeze_min, squeeze_max, chattering_index, torque_peak, wall_time_s
+(the loop alone; load_time_s: loading its compiled code), status, phases, settle_time,
+grasp_margin_min.
+
+Windows: e_max and e_rms are after SETTLE_TIME (0.5 s), *_all over the whole run, *_carry and
+phases.<phase> over one phase of the reference; the grasp's keys without a phase are the
+carry's, from the step the grasp switched on. Units: rad, s, N, N m; margins and fractions are
+dimensionless.
 """
 
 from __future__ import annotations
@@ -9,14 +17,43 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..core.layouts import PHASES, SETTLE_THRESHOLDS, TALLY, WINDOWS
 from ..robot import analytic
 
 if TYPE_CHECKING:
     from .results import RunResult
 
-SETTLE_TIME = 0.5  # s: errors "after 0.5 s" leave out the initial transient
-TORQUE_SETTLE = 0.05  # s: the torque peak leaves out the first instants
-CARRY = 1  # phase code of the carry
+CARRY = PHASES.index("carry")  # phase code of the carry
+# The carry's grasp keys at the top level (the phases hold each phase's own).
+GRASP_KEYS = (
+    "grasp_hold_fraction", "squeeze_min", "squeeze_max", "mu_required_max", "friction_margin_min",
+    "first_slip_time",
+)  # fmt: skip
+
+# The metrics the summaries show, carry first, each with its window and unit: key -> label.
+# A key "settle_time:0.01" reads metrics["settle_time"]["0.01"].
+LABELS = {
+    "e_max_carry": "e_max, carry (rad)",
+    "e_rms_carry": "e_rms, carry (rad)",
+    "grasp_hold_fraction": "grasp held, carry (fraction of steps)",
+    "friction_margin_min": "friction margin min, carry (mu/mu_req)",
+    "squeeze_min": "squeeze min, carry (N; < 0 pulls)",
+    "squeeze_max": "squeeze max, carry (N)",
+    "e_max": "e_max, after 0.5 s (rad)",
+    "settle_time:0.01": "settle to 0.01 rad, reach (s)",
+    "payload_path_error_max": "payload path error max, carry, logged rows (m)",
+    "chattering_index": "chattering, mean abs(u_k - u_k-1) (N m)",
+    "torque_peak": "torque peak, after 0.05 s (N m)",
+    "wall_time_s": "wall time, loop (s)",
+}
+LOW_IS_BAD = ("grasp_hold_fraction", "friction_margin_min")  # the others: high is bad
+
+
+def metric(metrics: dict[str, Any], key: str) -> Any:
+    """metrics[key], or a nested entry for a key "outer:inner" (see LABELS); None if missing."""
+    outer, _, inner = key.partition(":")
+    value = metrics.get(outer)
+    return value.get(inner) if inner and isinstance(value, dict) else value
 
 
 def _seg_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -46,14 +83,52 @@ def obstacle_clearance(q: np.ndarray, payload: np.ndarray, scenario) -> dict[str
     return {k: v - radius for k, v in out.items()}
 
 
-def _per_joint(values: np.ndarray, fn) -> list[float]:
-    return [float(v) for v in fn(values)] if values.size else [float("nan")] * 4
+def _errors(tally: np.ndarray, window: str, empty: float | None = float("nan")) -> tuple[list, list]:
+    """(e_max, e_rms) per joint (rad) over a window of the tally; `empty` when it is empty."""
+    w = WINDOWS.index(window)
+    count = TALLY.view(tally, "count")[w]
+    if count == 0:
+        return [empty] * 4, [empty] * 4
+    e_max, e_sq = TALLY.view(tally, "e_max")[w], TALLY.view(tally, "e_sq")[w]
+    return [float(v) for v in e_max], [float(v) for v in np.sqrt(e_sq / count)]
+
+
+def _grasp(tally: np.ndarray, phase: int) -> dict[str, Any]:
+    """The grasp statistics of one phase (NaN and None when the grasp was never on in it)."""
+    v = {key: TALLY.view(tally, key)[phase] for key in ("grasp_steps", "held", "first_slip")}
+    if v["grasp_steps"] == 0:
+        return {key: float("nan") for key in GRASP_KEYS[:-1]} | {"first_slip_time": None}
+    return {
+        "grasp_hold_fraction": float(v["held"] / v["grasp_steps"]),
+        "squeeze_min": float(TALLY.view(tally, "squeeze_min")[phase]),
+        "squeeze_max": float(TALLY.view(tally, "squeeze_max")[phase]),
+        "mu_required_max": float(TALLY.view(tally, "mu_required_max")[phase]),
+        "friction_margin_min": float(TALLY.view(tally, "margin_min")[phase]),
+        "first_slip_time": float(v["first_slip"]) if v["first_slip"] >= 0 else None,
+    }
+
+
+def _settle_times(tally: np.ndarray) -> dict[str, list]:
+    """Per threshold (rad, as a string key) and joint, the last time in the reach that |e|
+    exceeded it (s): 0.0 if it never did, None if it still did at the reach's last step."""
+    last, end = TALLY.view(tally, "settle"), float(TALLY.view(tally, "reach_end"))
+    out = {}
+    for m, threshold in enumerate(SETTLE_THRESHOLDS):
+        out[str(threshold)] = [None if end < 0 or t >= end else max(float(t), 0.0) for t in last[m]]
+    return out
 
 
 def compute_metrics(
-    result: RunResult, *, chattering_index: float, wall_time: float, simulated_time: float
+    result: RunResult,
+    tally: np.ndarray,
+    *,
+    chattering_index: float,
+    wall_time: float,
+    simulated_time: float,
+    w_norm: float | None = None,
 ) -> dict[str, Any]:
-    """The metrics table of one run (JSON-ready)."""
+    """The metrics table of one run (JSON-ready), from its tally (TALLY.size,) and its log;
+    w_norm: a built-in network's |W| at its last command."""
     log, scenario = result.log, result.scenario
     metrics: dict[str, Any] = {
         "status": result.status,
@@ -66,63 +141,47 @@ def compute_metrics(
     metrics["simulated_time_s"] = simulated_time
     metrics["real_time_factor"] = simulated_time / wall_time if wall_time > 0 else float("inf")
     metrics["chattering_index"] = chattering_index
+    if TALLY.view(tally, "count")[0] == 0:
+        return metrics
+    metrics["e_max"], metrics["e_rms"] = _errors(tally, "settled")
+    metrics["e_max_all"], metrics["e_rms_all"] = _errors(tally, "all")
+    metrics["e_max_carry"], metrics["e_rms_carry"] = _errors(tally, "carry")
+    count, sq, peak = TALLY.view(tally, "torque")
+    metrics["torque_peak"] = float(peak) if count else float("nan")
+    metrics["torque_rms"] = float(np.sqrt(sq / count)) if count else float("nan")
+    metrics.update(_grasp(tally, CARRY))
+    metrics["grasp_weight_share_n"] = scenario.robot.payload_weight_share
+    margins = TALLY.view(tally, "margin_min")[TALLY.view(tally, "grasp_steps") > 0]
+    metrics["grasp_margin_min"] = float(margins.min()) if margins.size else float("nan")
+    phases = {}
+    for p, name in enumerate(PHASES):
+        e_max, e_rms = _errors(tally, name, None)  # None: the run never reached the phase
+        steps = int(TALLY.view(tally, "count")[WINDOWS.index(name)])
+        phases[name] = {"e_max": e_max, "e_rms": e_rms, "steps": steps}
+        if TALLY.view(tally, "grasp_steps")[p] > 0:
+            grasp = _grasp(tally, p)
+            phases[name].update(grasp, grasp_margin_min=grasp["friction_margin_min"])
+    metrics["phases"] = phases
+    metrics["settle_time"] = _settle_times(tally)
+    metrics["grasp_violation_max"] = float(TALLY.view(tally, "violation_max"))
+    if w_norm is not None:
+        metrics["w_norm_final"] = w_norm
     if not log:
         return metrics
-    t, e = log["t"], log["e"]
-    settled, carry = t >= SETTLE_TIME, log["phase"] == CARRY
-    rms = lambda x: np.sqrt(np.mean(x**2, axis=0))  # noqa: E731
-    amax = lambda x: np.max(np.abs(x), axis=0)  # noqa: E731
-    metrics["e_max"] = _per_joint(e[settled], amax)
-    metrics["e_rms"] = _per_joint(e[settled], rms)
-    metrics["e_max_all"] = _per_joint(e, amax)
-    metrics["e_rms_all"] = _per_joint(e, rms)
-    metrics["e_max_carry"] = _per_joint(e[carry], amax)
-    metrics["e_rms_carry"] = _per_joint(e[carry], rms)
-
-    u = log["u_applied"][t >= TORQUE_SETTLE]
-    metrics["torque_peak"] = float(np.abs(u).max()) if u.size else float("nan")
-    metrics["torque_rms"] = float(np.sqrt(np.mean(u**2))) if u.size else float("nan")
-
+    # geometric metrics, from the logged rows
     centre = np.asarray(scenario.reference.obstacle_center)
     radius = scenario.reference.carry_radius
-    payload = log["payload"]
+    payload, carry = log["payload"], log["phase"] == CARRY
     if carry.any():
         radial = np.abs(np.linalg.norm(payload[carry, :2] - centre, axis=-1) - radius)
         metrics["payload_path_error_max"] = float(radial.max())
         metrics["payload_path_error_rms"] = float(np.sqrt(np.mean(radial**2)))
         tracking = np.linalg.norm(payload[carry, :2] - log["payload_ref"][carry, :2], axis=-1)
         metrics["payload_tracking_error_max"] = float(tracking.max())
-        # The grasp is judged from the first control step after activation: at the activation
-        # instant the motors still apply the last pre-grasp command, which squeezes nothing.
-        held = carry & scenario.grasped_at(t, after=True)
-        held = held if held.any() else carry
-        normal = log["grasp_force"][held, :, 0]
-        mu_req = log["mu_required"][held]
-        mu = scenario.robot.friction_coefficient
-        holds = np.all((normal > 0) & (mu_req <= mu), axis=1)
-        metrics["grasp_hold_fraction"] = float(holds.mean())
-        metrics["squeeze_min"] = float(normal.min())
-        metrics["squeeze_max"] = float(normal.max())
-        metrics["grasp_weight_share_n"] = scenario.robot.payload_weight_share
-        with np.errstate(divide="ignore"):
-            margin = np.where(mu_req > 0, mu / mu_req, np.inf)
-        metrics["friction_margin_min"] = float(margin.min())
-        slips = np.flatnonzero(~holds)
-        metrics["first_slip_time"] = float(t[held][slips[0]]) if slips.size else None
     else:
-        for key in (
-            "payload_path_error_max",
-            "payload_path_error_rms",
-            "payload_tracking_error_max",
-            "grasp_hold_fraction",
-            "squeeze_min",
-            "squeeze_max",
-            "friction_margin_min",
-        ):
+        for key in ("payload_path_error_max", "payload_path_error_rms", "payload_tracking_error_max"):
             metrics[key] = float("nan")
-        metrics["first_slip_time"] = None
-    metrics["grasp_violation_max"] = float(log["grasp_violation"].max())
     metrics["obstacle_clearance"] = obstacle_clearance(log["q"], payload, scenario)
-    if "w_norm" in log:
+    if "w_norm" in log and "w_norm_final" not in metrics:  # a plugin's: its last logged row
         metrics["w_norm_final"] = float(log["w_norm"][-1])
     return metrics

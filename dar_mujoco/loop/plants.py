@@ -89,7 +89,9 @@ class Plant(ABC):
     @property
     @abstractmethod
     def grasp_force(self) -> np.ndarray:
-        """(n, 4): [F1, Fs1y, F2, Fs2y], the grasps' squeeze and tangential force on the payload, N."""
+        """(n, 4): [F1, Fs1y, F2, Fs2y], the grasps' squeeze and tangential force on the payload
+        (N) in the last advanced period's first physics step: at the state of its control step,
+        under its command (zero before the grasp)."""
 
     @property
     @abstractmethod
@@ -125,16 +127,21 @@ class Plant(ABC):
                 result[:] = c, code, 0.0
                 return loop.answers(alive)
             joint = block.joint[j * sub : (j + 1) * sub] if disturbed else None
+            loop.account_state(j, block, q, ctrl)
             if k % every == 0:
                 dist = _NO_DIST if joint is None else joint[0, 0]
-                loop.log_row(k, t, q, dq, ctrl, dist, pose, self.grasp_force[0], self.violation())
+                loop.log_row(k, t, q, dq, ctrl, dist, pose, self.violation())
             self.advance(t, joint, block.payload[j * sub : (j + 1) * sub] if pushed else None)
+            loop.account_grasp(j, block, self.grasped, self.grasp_force[0])
             if (code := self.stop_code()) != Stop.OK:
                 result[:] = c + 1, code, 0.0
                 return loop.answers(alive)
-            if self.grasped and (violation := self.violation()) > limit:
-                result[:] = c + 1, Stop.GRASP_TORN, violation
-                return loop.answers(alive)
+            if self.grasped:
+                violation = self.violation()
+                loop.account_violation(violation)
+                if violation > limit:
+                    result[:] = c + 1, Stop.GRASP_TORN, violation
+                    return loop.answers(alive)
         result[:] = count, Stop.OK, 0.0
         return loop.answers(alive)
 
@@ -199,7 +206,7 @@ def consecutive(idx: np.ndarray) -> slice:
 class CompiledSegments:
     """What the MuJoCo plants share to run segments compiled (dar_mujoco.core.segment): the
     context of a loop, filled from the loop's arrays, the block's tables and the plant's own
-    (ix, payload_body, substeps, and the (n, ...) arrays anchors, geos, constraint)."""
+    (ix, payload_body, substeps, and the (n, ...) arrays anchors, geos)."""
 
     def compiled_context(self, loop) -> Context | None:
         """The segment context for the loop, or None where it cannot run compiled (a plugin
@@ -209,7 +216,8 @@ class CompiledSegments:
         ix, ctx = self.ix, Context()
         ctx.arrays(
             **loop.law.arrays(), u=loop.u, io=loop.io, limits=loop.limits, log=loop.log.buf,
-            results=loop.results, anchors=self.anchors, geos=self.geos, constraint=self.constraint,
+            results=loop.results, anchors=self.anchors, geos=self.geos, friction=loop.friction,
+            tally=loop.tally,
         )  # fmt: skip
         ctx.scalars(
             mj_step=native.MJ_STEP, law=int(loop.law.law), substeps=self.substeps, log_every=loop.log.every,
@@ -226,7 +234,7 @@ class CompiledSegments:
             self._block = block
             ctx.arrays(
                 rows=block.rows, times=block.times, noise_q=block.noise_q, noise_dq=block.noise_dq,
-                joint=block.joint, payload=block.payload,
+                joint=block.joint, payload=block.payload, phases=block.phases,
             )  # fmt: skip
             ctx.scalars(k0=block.k0)
         ctx.scalars(j0=j0, count=count, grasped=int(self.grasped))
@@ -250,7 +258,7 @@ class MujocoPlant(CompiledSegments, Plant):
         self._default_eq_data = self.model.eq_data.copy()
         self.geos = geometry(scenario.robot)[None]  # the true robot, for the weld residual
         self.anchors = np.zeros((1, 2, 2))  # the welds' grasp points in the payload frame, m
-        self.constraint = np.zeros((1, 4))  # the arms' constraint force of the last physics step
+        self._force = np.zeros((1, 4))  # the grasp force of the last period's first physics step
         self._ctx: Context | None = None
         quiet_mujoco_warnings()
         # A bad acceleration leaves the state non-finite (caught at the next step) instead of
@@ -275,7 +283,7 @@ class MujocoPlant(CompiledSegments, Plant):
         self._qfrc = _block(d.qfrc_applied, ix.arm_dof)
         self._warnings = d.warning.number  # a live view of MuJoCo's warning counters
         self._arm_constraint = _block(d.qfrc_constraint, ix.arm_dof)
-        self.constraint[0] = self._arm_constraint
+        self._force[:] = 0.0
         self._ctx = None
 
     def prepare(self, loop) -> None:
@@ -306,9 +314,8 @@ class MujocoPlant(CompiledSegments, Plant):
 
     def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
         m, d = self.model, self.data
-        if joint is None and payload is None:
-            mujoco.mj_step(m, d, self.substeps)
-            return
+        q, _, pose, _ = self._views
+        q_k, yaw_k = q[0].copy(), float(pose[0, 2])  # the state the first physics step starts from
         for j in range(self.substeps):
             if joint is not None:
                 self._qfrc[:] = joint[j, 0]
@@ -316,6 +323,8 @@ class MujocoPlant(CompiledSegments, Plant):
                 d.xfrc_applied[self.payload_body, 0:2] = payload[j, 0, 0:2]
                 d.xfrc_applied[self.payload_body, 5] = payload[j, 0, 2]
             mujoco.mj_step(m, d)
+            if j == 0 and self.grasped:  # mj_step leaves the constraint force of its start state
+                grasp_force_from_constraint(q_k, self._arm_constraint, yaw_k, self.geos[0], self._force[0])
 
     def grasp(self) -> None:
         mujoco.mj_forward(self.model, self.data)
@@ -325,7 +334,6 @@ class MujocoPlant(CompiledSegments, Plant):
             self.data.eq_active[self.ix.welds] = 1
         mujoco.mj_forward(self.model, self.data)  # the welds' constraint rows exist from now on
         self.anchors[0] = self.model.eq_data[self.ix.welds, 0:2]
-        self.constraint[0] = self._arm_constraint
         self.grasped = True
 
     @property
@@ -334,13 +342,10 @@ class MujocoPlant(CompiledSegments, Plant):
 
     @property
     def grasp_force(self) -> np.ndarray:
-        """F from the welds' force on the arms (qfrc_constraint at the arm joints, J^T f_tip) at
-        the last forward pass, in the payload frame; zero before the grasp."""
-        out = np.zeros((1, 4))
-        if self.grasped:
-            q, _, pose, _ = self._views
-            grasp_force_from_constraint(q[0], self._arm_constraint, pose[0, 2], self.geos[0], out[0])
-        return out
+        """F from the welds' force on the arms (qfrc_constraint at the arm joints, J^T f_tip) of
+        the last period's first physics step, at that step's state, in the payload frame; zero
+        before the grasp."""
+        return self._force.copy()
 
     @property
     def grasp_violation(self) -> np.ndarray:

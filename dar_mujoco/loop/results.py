@@ -114,20 +114,6 @@ def load_run(folder: Path) -> RunResult:
     )
 
 
-TABLE_KEYS = (
-    "status",
-    "e_max",
-    "e_rms",
-    "payload_path_error_max",
-    "grasp_hold_fraction",
-    "squeeze_min",
-    "squeeze_max",
-    "chattering_index",
-    "torque_peak",
-    "wall_time_s",
-)
-
-
 def versions() -> dict[str, str]:
     """The versions a run directory records (mujoco imported here: reading a run needs no GL)."""
     import mujoco
@@ -174,17 +160,24 @@ def _fmt(value: Any) -> str:
 
 
 def summary_markdown(results: list[RunResult]) -> str:
-    """A Markdown metrics table, one row per run."""
-    head = "| controller | plant | " + " | ".join(TABLE_KEYS) + " |"
+    """A Markdown metrics table, one row per run, its columns labelled with their window and
+    unit (metrics.LABELS), the carry's first."""
+    from .metrics import LABELS, metric
+
+    head = "| controller | plant | status | " + " | ".join(LABELS.values()) + " |"
     lines = [
         f"# {results[0].scenario.name}: {results[0].scenario.description}".rstrip(": "),
         "",
         head,
-        "|" + "---|" * (len(TABLE_KEYS) + 2),
+        "|" + "---|" * (len(LABELS) + 3),
     ]
     for r in results:
+        cells = [_fmt(metric(r.metrics, key)) for key in LABELS]
         lines.append(
-            f"| {r.controller} | {r.plant} | " + " | ".join(_fmt(r.metrics.get(k)) for k in TABLE_KEYS) + " |"
+            f"| {r.controller} | {r.plant} | {r.metrics.get('status', r.status)} | "
+            + " | ".join(cells)
+            + " |"
         )
     notes = [f"- {r.controller}: {r.status}: {r.reason}" for r in results if r.status != "ok"]
+    lines += ["", "Per-joint values are [joint 1, 2, 3, 4]; phases, settle times and more in metrics.json."]
     return "\n".join(lines + ([""] + notes if notes else [])) + "\n"

@@ -155,15 +155,25 @@ class DisturbanceSettings:
 class ActuatorSettings:
     """[actuator]: between the controller's command and the motor. 0 turns each off.
 
-    deadzone: |u| below it gives 0, above it |u| - deadzone (N m); saturation: |u| clipped (N m).
+    bandwidth_hz: a first-order lag between command and torque, as a motor's current loop has
+    (Hz; 0 = ideal, the torque is the command), closed exactly over each control period with
+    the command held; deadzone then acts on the lagged torque: |tau| below it gives 0, above it
+    |tau| - deadzone (N m); saturation: |tau| clipped (N m).
     """
 
     deadzone: float = 0.0
     saturation: float = 0.0
+    bandwidth_hz: float = 0.0
 
     def __post_init__(self) -> None:
         _require("deadzone", self.deadzone >= 0, "must be >= 0", self.deadzone)
         _require("saturation", self.saturation >= 0, "must be >= 0 (0 = no saturation)", self.saturation)
+        _require(
+            "bandwidth_hz",
+            math.isfinite(self.bandwidth_hz) and self.bandwidth_hz >= 0,
+            "must be a finite number >= 0 (0 = ideal)",
+            self.bandwidth_hz,
+        )
 
 
 @dataclass(frozen=True)

@@ -230,15 +230,19 @@ def grasp_forces(payload_acc: np.ndarray, params: RobotParams, *, margin: float 
 
 
 def friction_required(grasp_force: np.ndarray, params: RobotParams) -> np.ndarray:
-    """Friction coefficient each grasp needs, sqrt(Fsy^2 + (m g/2)^2) / F, (..., 2).
+    """Friction coefficient each grasp needs, sqrt(Fsy^2 + (m g/2)^2) / F, (..., 2): mu divided
+    by formulas.friction_margin. Infinite where the squeeze is not positive (the grasp is in
+    tension or slack)."""
+    with np.errstate(divide="ignore"):
+        return params.friction_coefficient / friction_margin(grasp_force, params)
 
-    Infinite where the squeeze is not positive (the grasp is in tension or slack).
-    """
+
+def friction_margin(grasp_force: np.ndarray, params: RobotParams) -> np.ndarray:
+    """formulas.friction_margin of each grasp of F = [F1, Fs1y, F2, Fs2y] (..., 4), (..., 2)."""
     f = np.asarray(grasp_force, dtype=float)
-    normal = f[..., [0, 2]]
-    needed = np.hypot(f[..., [1, 3]], params.payload_weight_share)
+    mu, weight = params.friction_coefficient, params.payload_weight_share
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(normal > 0, needed / np.where(normal > 0, normal, 1.0), np.inf)
+        return formulas.friction_margin(f[..., [0, 2]], f[..., [1, 3]], mu, weight)
 
 
 def inverse_kinematics(

@@ -266,8 +266,8 @@ def analytic_advance(x, u, joint, wrench, h, grasped, w, cg, forces, violation):
     torques u (n, 4) held, joint (steps, n, 4) N m and wrench (steps, n, 3) the disturbance
     of each step (held over it); grasped: the chain by Lagrange multipliers with Baumgarte
     rate w (1/s), else free arms and a free payload. forces (n, 4) <- F at the first stage of
-    the last step (left alone when not grasped); violation (n,) <- max |tip_i - end_i| after
-    the steps (0 when not grasped). Returns the largest violation."""
+    the first step, the state the period starts from (left alone when not grasped); violation
+    (n,) <- max |tip_i - end_i| after the steps (0 when not grasped). Returns the largest violation."""
     stages = np.empty((5, X_SIZE))
     k1, k2, k3, k4, xs = stages[0], stages[1], stages[2], stages[3], stages[4]
     force = np.empty(4)
@@ -277,7 +277,7 @@ def analytic_advance(x, u, joint, wrench, h, grasped, w, cg, forces, violation):
         for s in range(joint.shape[0]):
             jt, wr = joint[s, i], wrench[s, i]
             _analytic_derivative(xi, ui, jt, wr, grasped, w, cg, k1, force, work)
-            if grasped:
+            if grasped and s == 0:
                 forces[i, :] = force
             _rk4_stage(xi, k1, h / 2, xs)
             _analytic_derivative(xs, ui, jt, wr, grasped, w, cg, k2, force, work)
@@ -322,7 +322,7 @@ def paper_advance(x, u, joint, h, table, grasped, geo, centre, forces, pose, vio
     """The paper plant over len(joint) RK4 steps of h (s): x (n, 8) in place, u (n, 4) held,
     joint (steps, n, 4) N m held over each step. table (2 steps + 1, 4): the grasp forces F of
     eq. 8/10 at t + m h / 2 (used when grasped, else F = 0), tau_F = J^T f_tips(F) at yaw 0.
-    forces (n, 4) <- F at the start of the last step; pose (n, 3) and violation (n,) <- see
+    forces (n, 4) <- F at the start of the first step; pose (n, 3) and violation (n,) <- see
     paper_pose, whose value it returns."""
     stages = np.empty((5, P_SIZE))
     k1, k2, k3, k4, xs = stages[0], stages[1], stages[2], stages[3], stages[4]
@@ -342,7 +342,7 @@ def paper_advance(x, u, joint, h, table, grasped, geo, centre, forces, pose, vio
             _paper_derivative(xs, ui, jt, f1, grasped, geo, k4, work)
             _rk4_finish(xi, k1, k2, k3, k4, h)
         for j in range(4):
-            forces[i, j] = table[2 * steps - 2, j] if grasped else 0.0
+            forces[i, j] = table[0, j] if grasped else 0.0
     return paper_pose(x, grasped, geo, centre, pose, violation)
 
 

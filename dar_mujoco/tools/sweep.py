@@ -36,12 +36,19 @@ from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
 
 SPEC_KINDS = ("uniform", "normal", "loguniform", "grid", "choice")
 # The metrics of a row, with per-joint lists spread into one column per joint.
+# Windows and units: dar_mujoco.loop.metrics (e_max, e_rms after 0.5 s; *_carry, the grasp's keys
+# over the carry; grasp_margin_min over the whole grasp).
 ROW_METRICS = (
-    "status", "reason", "e_max", "e_rms", "e_max_carry", "payload_path_error_max", "payload_path_error_rms",
-    "grasp_hold_fraction", "squeeze_min", "squeeze_max", "friction_margin_min", "first_slip_time",
-    "grasp_violation_max", "torque_peak", "torque_rms", "chattering_index", "simulated_time_s",
+    "status", "reason", "e_max", "e_rms", "e_max_carry", "e_rms_carry", "payload_path_error_max",
+    "payload_path_error_rms", "grasp_hold_fraction", "squeeze_min", "squeeze_max", "friction_margin_min",
+    "grasp_margin_min", "mu_required_max", "first_slip_time", "grasp_violation_max", "torque_peak",
+    "torque_rms", "chattering_index", "simulated_time_s",
 )  # fmt: skip
-SUMMARY_METRICS = ("e_max", "e_rms", "payload_path_error_max", "grasp_hold_fraction", "torque_peak")
+# The summary's metrics, carry first (their labels: metrics.LABELS).
+SUMMARY_METRICS = (
+    "e_max_carry", "e_rms_carry", "grasp_hold_fraction", "friction_margin_min", "e_max",
+    "payload_path_error_max", "torque_peak",
+)  # fmt: skip
 
 
 class SweepError(DarError):
@@ -450,6 +457,8 @@ def _metric(row: dict[str, str], key: str) -> float:
 
 def summary_markdown(rows: list[dict[str, str]], plan: SweepPlan) -> str:
     """Per-controller quantiles (median, 90th, 99th, worst) and failure / slip counts."""
+    from ..loop.metrics import LABELS, LOW_IS_BAD
+
     lines = [
         f"# Sweep: {plan.samples} samples x {len(plan.controllers)} controllers, seed {plan.seed}",
         "",
@@ -465,10 +474,12 @@ def summary_markdown(rows: list[dict[str, str]], plan: SweepPlan) -> str:
             values = values[np.isfinite(values)]
             if not values.size:
                 continue
-            worst = values.min() if key == "grasp_hold_fraction" else values.max()
-            q = (10, 1) if key == "grasp_hold_fraction" else (90, 99)
+            low = key in LOW_IS_BAD
+            worst = values.min() if low else values.max()
+            q = (10, 1) if low else (90, 99)
+            label = f"{key}: {LABELS[key]}" + (", worst joint" if key.startswith("e_") else "")
             lines.append(
-                f"| {controller} | {key} | {np.median(values):.4g} | {np.percentile(values, q[0]):.4g} | "
+                f"| {controller} | {label} | {np.median(values):.4g} | {np.percentile(values, q[0]):.4g} | "
                 f"{np.percentile(values, q[1]):.4g} | {worst:.4g} |"
             )
     lines += [
@@ -487,7 +498,8 @@ def summary_markdown(rows: list[dict[str, str]], plan: SweepPlan) -> str:
         )
     lines += [
         "",
-        "For grasp_hold_fraction the 90th and 99th columns are the 10th and 1st percentiles (low is bad).",
+        "For grasp_hold_fraction and friction_margin_min the 90th and 99th columns are the 10th and 1st "
+        "percentiles (low is bad).",
     ]
     return "\n".join(lines) + "\n"
 
@@ -498,6 +510,8 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from ..loop.metrics import LABELS
 
     folder = out / "figures"
     folder.mkdir(exist_ok=True)
@@ -510,7 +524,7 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
             values = values[np.isfinite(values)]
             if values.size:
                 ax.hist(values, bins=min(40, max(5, values.size // 4)), alpha=0.5, label=controller)
-        ax.set_xlabel(key)
+        ax.set_xlabel(LABELS[key] + (", worst joint" if key.startswith("e_") else ""))
         ax.set_ylabel("runs")
         ax.legend()
         fig.tight_layout()
@@ -523,7 +537,7 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
                 x = [_number(r[spec.field]) for r in mine]
                 ax.plot(x, [_metric(r, key) for r in mine], ".", alpha=0.6, label=controller)
             ax.set_xlabel(spec.field)
-            ax.set_ylabel(key)
+            ax.set_ylabel(LABELS[key] + (", worst joint" if key.startswith("e_") else ""))
             ax.legend()
             fig.tight_layout()
             fig.savefig(folder / f"{key}_vs_{spec.field.replace('.', '_')}.png", dpi=100)

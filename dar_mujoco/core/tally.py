@@ -1,0 +1,116 @@
+"""The closed loop's per-step accounting, compiled: every metric that judges a controller is
+accumulated at every control step, whatever the log's decimation (log_every) is.
+
+At control step k the loop calls `tally_state` with the state q_k the law saw (the true one,
+not the measured), the reference q_ref,k and the torque applied, before the physics; and, after
+the first physics step of the period (the one the command u_k drove, from state k),
+`tally_grasp` with that step's grasp force, which also writes the force into row k's log
+columns when k opens a log interval and widens the interval's envelope. Layout:
+dar_mujoco.core.layouts.TALLY; dar_mujoco.loop.metrics reads it.
+
+The compiled segment (dar_mujoco.core.segment) and stepping from Python call the same code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .. import formulas
+from .arm import jit
+from .layouts import LOG, SETTLE_THRESHOLDS, TALLY, WINDOWS
+
+SETTLE_TIME = 0.5  # s: the "settled" window, errors after the start-up transient
+TORQUE_SETTLE = 0.05  # s: the torque peak and rms leave out the first instants
+T, L = TALLY.at, LOG.at
+SETTLED, FIRST_PHASE = WINDOWS.index("settled"), WINDOWS.index("reach")
+THRESHOLDS = np.array(SETTLE_THRESHOLDS)
+# a grasp with nothing to hold divides by zero: inf or nan, not an exception
+_margin = njit(cache=True, error_model="numpy")(formulas.friction_margin)
+_holds = jit(formulas.cone_holds)
+
+
+def fresh_tally(n: int) -> np.ndarray:
+    """Tally rows (n, TALLY.size) before the first step: empty windows, no slip, no settle."""
+    tally = TALLY.zeros(n)
+    TALLY.fill(tally, settle=-1.0, reach_end=-1.0, first_slip=-1.0)
+    TALLY.fill(tally, squeeze_min=np.inf, squeeze_max=-np.inf, mu_required_max=-np.inf, margin_min=np.inf)
+    return tally
+
+
+@jit
+def _window(tally, w, q, qref):
+    tally[T.count + w] += 1.0
+    for j in range(4):
+        e = abs(q[j] - qref[j])
+        tally[T.e_sq + 4 * w + j] += e * e
+        if e > tally[T.e_max + 4 * w + j]:
+            tally[T.e_max + 4 * w + j] = e
+
+
+@jit
+def tally_state(tally, t, phase, q, qref, ctrl):
+    """Account control step k at time t (s) in reference phase `phase` (0 reach, 1 carry,
+    2 hold): the tracking error q - qref (4,) in its windows and, in the reach, the settle
+    times; the applied torque ctrl (4,) after TORQUE_SETTLE. tally: one simulation's row."""
+    _window(tally, 0, q, qref)
+    if t >= SETTLE_TIME:
+        _window(tally, SETTLED, q, qref)
+    p = int(phase)
+    _window(tally, FIRST_PHASE + p, q, qref)
+    if p == 0:
+        tally[T.reach_end] = t
+        for m in range(THRESHOLDS.shape[0]):
+            for j in range(4):
+                if abs(q[j] - qref[j]) > THRESHOLDS[m]:
+                    tally[T.settle + 4 * m + j] = t
+    if t >= TORQUE_SETTLE:
+        for j in range(4):
+            u = abs(ctrl[j])
+            tally[T.torque] += 1.0
+            tally[T.torque + 1] += u * u
+            if u > tally[T.torque + 2]:
+                tally[T.torque + 2] = u
+
+
+@jit
+def tally_grasp(tally, row, opens, t, phase, grasped, force, mu, weight):
+    """Account the grasp force F = [F1, Fs1y, F2, Fs2y] (4,) (N) of control step k at time t,
+    in reference phase `phase`: while grasped, in the phase's grasp statistics (the cone test:
+    formulas.cone_holds of each grasp's friction margin, mu and weight = m g / 2 those of the
+    true robot). Into the log row (LOG.size,) of k's interval: the force itself when k opens
+    it (opens), and the interval's squeeze and required-friction envelope."""
+    both = True
+    p = int(phase)
+    for g in range(2):
+        normal, tangential = force[2 * g], force[2 * g + 1]
+        margin = _margin(normal, tangential, mu, weight)
+        if not margin >= 0.0:  # nan: nothing to hold (no weight, no tangential load) and no squeeze
+            margin = 0.0
+        required = mu / margin if margin > 0.0 else np.inf
+        both = both and _holds(margin)
+        lo, hi = L.squeeze_envelope + 2 * g, L.mu_required_envelope + 2 * g
+        if opens:
+            row[L.grasp_force + 2 * g], row[L.grasp_force + 2 * g + 1] = normal, tangential
+            row[lo], row[lo + 1], row[hi], row[hi + 1] = normal, normal, required, required
+        else:
+            row[lo], row[lo + 1] = min(row[lo], normal), max(row[lo + 1], normal)
+            row[hi], row[hi + 1] = min(row[hi], required), max(row[hi + 1], required)
+        if grasped:
+            tally[T.squeeze_min + p] = min(tally[T.squeeze_min + p], normal)
+            tally[T.squeeze_max + p] = max(tally[T.squeeze_max + p], normal)
+            tally[T.mu_required_max + p] = max(tally[T.mu_required_max + p], required)
+            tally[T.margin_min + p] = min(tally[T.margin_min + p], margin)
+    if grasped:
+        tally[T.grasp_steps + p] += 1.0
+        if both:
+            tally[T.held + p] += 1.0
+        elif tally[T.first_slip + p] < 0.0:
+            tally[T.first_slip + p] = t
+
+
+@jit
+def tally_violation(tally, residual):
+    """Account a grasp residual (m) after a physics step."""
+    if residual > tally[T.violation_max]:
+        tally[T.violation_max] = residual
