@@ -47,7 +47,7 @@ SWITCHING = tuple(kind.name.lower() for kind in Switching)
 RBF_CENTERS = ("reference", "random")
 RBFN_VARIANTS = tuple(variant.name.lower() for variant in RbfnVariant)
 _CHOICES = {"switching": SWITCHING, "rbf_centers": RBF_CENTERS, "rbfn_variant": RBFN_VARIANTS}
-_FLAGS = ("squeeze_projection", "rbfn_grasp_feedforward")
+_FLAGS = ("squeeze_projection", "rbfn_grasp_feedforward", "rbf_normalized")
 _INTEGERS = ("rbf_neurons",)
 _POSITIVE = ("lam", "c1", "c3", "filter_tau", "boundary_layer", "rbf_width", "grasp_margin")
 _NON_NEGATIVE = ("c2", "kp", "kd", "rbf_sigma", "rbf_gamma")
@@ -95,6 +95,7 @@ class ControllerSettings:
     rbf_neurons: int = 25
     rbf_centers: str = "reference"  # along (q_ref, dq_ref) in time, or uniform in its bounding box
     rbf_width: float = 1.0  # b_i of eq. 33, the same for every neuron
+    rbf_normalized: bool = True  # eq. 33's normalised Gaussians (sum h = 1), or plain exp(-D/b^2)
     rbf_sigma: float = 0.01  # varsigma of eq. 34
     rbf_gamma: float = 30.0  # Gamma = gamma I of eq. 34 (Table 1's diag(30, ...))
     rbfn_variant: str = "printed"

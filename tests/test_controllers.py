@@ -484,6 +484,26 @@ def test_rbf_activations_sum_to_one_and_peak_at_the_nearest_centre(rng):
     assert np.allclose(h, np.exp(-d / 0.25) / np.exp(-d / 0.25).sum(-1, keepdims=True))
 
 
+def test_plain_rbf_activations_are_the_gaussians_themselves(params, rng):
+    centers = rng.normal(0, 1, (7, 8))
+    x = centers[3] + rng.normal(0, 0.3, (5, 8))
+    d = np.sum((x[:, None] - centers) ** 2, -1)
+    np.testing.assert_allclose(
+        rbf_activations(x, centers, 0.5, normalized=False), np.exp(-d / 0.25), rtol=1e-12
+    )
+    # the law uses them: after one update from W = 0, W^T h2 = Gamma T s1 (h1 . h2)
+    reference, gamma = make_reference(), 3000.0
+    settings = ControllerSettings(rbf_normalized=False, rbf_gamma=gamma, rbf_sigma=0.0)
+    plain = started("rbfn-dsc", params, n=1, settings=settings, reference=reference)
+    states = [off_reference_states(rng, 1, reference(k * DT)) for k in range(2)]
+    plain.compute(0.0, *states[0], reference(0.0))
+    s1 = plain.extras()["s"].copy()
+    plain.compute(DT, *states[1], reference(DT))
+    h1, h2 = (rbf_activations(np.concatenate(x, -1), plain.centers, 1.0, normalized=False) for x in states)
+    expected = gamma * DT * s1 * np.sum(h1 * h2)
+    np.testing.assert_allclose(plain.extras()["network_output"], expected, rtol=1e-10)
+
+
 def test_rbf_activations_stay_finite_far_from_every_centre(rng):
     centers = rng.normal(0, 1, (7, 8))
     with warnings.catch_warnings():

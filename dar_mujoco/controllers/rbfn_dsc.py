@@ -23,20 +23,23 @@ from .registry import ControllerError
 RANDOM_CENTER_SAMPLES = 2001
 
 
-def rbf_activations(x: np.ndarray, centers: np.ndarray, width: float) -> np.ndarray:
+def rbf_activations(
+    x: np.ndarray, centers: np.ndarray, width: float, *, normalized: bool = True
+) -> np.ndarray:
     """Normalised Gaussian activations h_i = exp(-D_i/b^2) / sum_j exp(-D_j/b^2), (..., N).
 
     x: (..., 8) network input (q, dq); centers: (N, 8); width b > 0, the same for every neuron.
     D_i = |x - rho_i|^2. Computed as a softmax with the largest logit subtracted, so h sums to
     1 however far x is from every centre (the nearest one wins); a row whose distances all
-    overflow to inf gets the uniform h. A NaN input gives NaN, never a warning.
+    overflow to inf gets the uniform h. A NaN input gives NaN, never a warning. With
+    normalized=False (rbf_normalized = false), the plain Gaussians exp(-D_i/b^2).
     (dar_mujoco.core.laws.rbf_layer, the layer the law itself uses.)
     """
     x = np.asarray(x, dtype=float)
     flat = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))
     centers = np.ascontiguousarray(centers, dtype=float)
     h = np.empty((flat.shape[0], centers.shape[0]))
-    rbf_layer(flat, centers, float(width), h)
+    rbf_layer(flat, centers, float(width), h, bool(normalized))
     return h.reshape(x.shape[:-1] + (centers.shape[0],))
 
 

@@ -47,6 +47,7 @@ def gains(settings, control_period: float) -> np.ndarray:
         variant=int(RbfnVariant[settings.rbfn_variant.upper()]),
         feedforward=float(settings.rbfn_grasp_feedforward),
         gamma=settings.rbf_gamma, sigma=settings.rbf_sigma, width=settings.rbf_width,
+        normalized=float(settings.rbf_normalized),
         period=control_period,
     )  # fmt: skip
 
@@ -227,8 +228,9 @@ def dsc_law(gains, geo, alpha_f, started, s, q, dq, rows, j_ref, u, io, ctrl):
 
 
 @jit
-def _rbf_row(x, centers, width, h):
-    """h = normalised Gaussian activations of one input x (8,), as a stable softmax."""
+def _rbf_row(x, centers, width, h, normalized):
+    """h = Gaussian activations exp(-|x - rho_c|^2 / b^2) of one input x (8,): normalised (eq.
+    33, computed as a stable softmax) or plain."""
     top = -math.inf
     for c in range(centers.shape[0]):
         d = 0.0
@@ -241,6 +243,10 @@ def _rbf_row(x, centers, width, h):
     if math.isnan(top):
         h[:] = math.nan
         return
+    if not normalized:
+        for c in range(centers.shape[0]):
+            h[c] = math.exp(h[c])
+        return
     total = 0.0
     for c in range(centers.shape[0]):
         h[c] = 1.0 if top == -math.inf else math.exp(h[c] - top)
@@ -250,10 +256,10 @@ def _rbf_row(x, centers, width, h):
 
 
 @jit
-def rbf_layer(x, centers, width, h):
-    """h (m, N) = normalised Gaussian activations of inputs x (m, 8) at centres (N, 8)."""
+def rbf_layer(x, centers, width, h, normalized=True):
+    """h (m, N) = Gaussian activations of inputs x (m, 8) at centres (N, 8), normalised or plain."""
     for i in range(x.shape[0]):
-        _rbf_row(x[i], centers, width, h[i])
+        _rbf_row(x[i], centers, width, h[i], normalized)
 
 
 @jit
@@ -280,7 +286,7 @@ def rbfn_dsc_law(
         _surface(q[i], dq[i], ref, gains, alpha_f[i], started[i] != 0.0, s[i], acc)
         started[i] = 1.0
         x[:4], x[4:] = q[i], dq[i]
-        _rbf_row(x, centers, gains[K.width], h)
+        _rbf_row(x, centers, gains[K.width], h, gains[K.normalized] != 0.0)
         norm = 0.0
         for j in range(4):
             out = 0.0

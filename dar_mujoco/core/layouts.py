@@ -99,13 +99,14 @@ REF = Layout("ref", {"q": (4,), "dq": (4,), "ddq": (4,), "force": (4,), "yaw": (
 # The controller settings at a control period: per-joint gains, the filter's tau (s) and its
 # one-period decay 1 - exp(-T/tau), sw(s)'s kind (Switching) and boundary layer, the squeeze
 # projection flag, the RBFN variant (RbfnVariant) and grasp feed-forward flag, the network's
-# gamma, sigma and width, and the control period T (s).
+# gamma, sigma and width, whether its Gaussians are normalised (1.0) or plain (0.0), and the
+# control period T (s).
 GAINS = Layout(
     "gains",
     {
         "lam": (4,), "c1": (4,), "c2": (4,), "c3": (4,), "kp": (4,), "kd": (4,),
         "tau": (), "decay": (), "switch": (), "phi": (), "project": (), "variant": (),
-        "feedforward": (), "gamma": (), "sigma": (), "width": (), "period": (),
+        "feedforward": (), "gamma": (), "sigma": (), "width": (), "normalized": (), "period": (),
     },
 )  # fmt: skip
 
