@@ -1,26 +1,18 @@
-"""Trajectory agreement between the plants, timestep convergence, RBFN-DSC's lag, and the ablation.
+"""Trajectory agreement between the plants and timestep convergence.
 
-1. The `paper` scenario under `dsc` and `rbfn-dsc` on the `mujoco`, `analytic` and `paper`
-   plants: max joint deviation between plants, payload path deviation, RMS torque difference;
-   the same at timesteps 1e-3, 5e-4, 2e-4, 1e-4 s (control period = timestep), each against
-   the same plant at 1e-4 s, to show convergence.
-2. How far RBFN-DSC lags DSC on the upper links (joints 1 and 3): the time shift that best
-   aligns RBFN-DSC's joint angles with DSC's during the carry.
-3. Ablation: does the network learn anything? RBFN-DSC with Gamma = 0, 30, 300, 3000 (25
-   neurons) and 100, 400 neurons (Gamma = 30) under `paper` and `uncertain`: errors, grasp
-   hold, and the network's output W^T h against the model term K it replaces (eq. 35 as
-   printed: W^T h stands where DSC has K = tau_F - c - B dq).
+The `paper` scenario under `dsc` and `rbfn-dsc` on the `mujoco`, `analytic` and `paper`
+plants: max joint deviation between plants, payload path deviation, RMS torque difference;
+the same at timesteps 1e-3, 5e-4, 2e-4, 1e-4 s (control period = timestep), each against the
+same plant at 1e-4 s, to show convergence. RBFN-DSC's lag, the grasp's remedies and the
+network's ablation are the reproduction benchmark's (benchmarks/reproduction.py).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from dar_mujoco.controllers.base import reference_grasp_force
-from dar_mujoco.loop.reference import Reference
 from dar_mujoco.loop.runner import simulate
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
-from dar_mujoco.robot import analytic
 
 from .common import write_result
 
@@ -28,7 +20,6 @@ PLANTS = ("mujoco", "analytic", "paper")
 CONTROLLERS = ("dsc", "rbfn-dsc")
 TIMESTEPS = (1e-3, 5e-4, 2e-4, 1e-4)
 COMMON_GRID = 0.01  # s: every log of every timestep has a row at these times
-UPPER_LINKS = (0, 2)
 
 
 def _scenario(base: str, dt: float, duration: float | None, *extra: str):
@@ -59,41 +50,6 @@ def deviation(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, f
         "payload_max": float(payload[carry].max()) if carry.any() else float("nan"),
         "torque_rms": float(np.sqrt(np.mean((ga["u_cmd"][ia] - gb["u_cmd"][ib]) ** 2))),
     }
-
-
-def lag(follower: dict[str, np.ndarray], leader: dict[str, np.ndarray], joints=UPPER_LINKS) -> float:
-    """The shift tau (s) minimising RMS(q_follower(t) - q_leader(t - tau)) over the carry; > 0: the
-    follower is late. Searched on the log's own time step, refined by a parabola through the best."""
-    t = leader["t"]
-    carry = follower["phase"] == 1
-    step = float(t[1] - t[0])
-    shifts = np.arange(-50, 51) * step
-    cost = []
-    for tau in shifts:
-        shifted = np.stack([np.interp(t[carry] - tau, t, leader["q"][:, j]) for j in joints], axis=-1)
-        cost.append(np.sqrt(np.mean((follower["q"][carry][:, joints] - shifted) ** 2)))
-    cost = np.array(cost)
-    k = int(np.argmin(cost))
-    if 0 < k < cost.size - 1:
-        c0, c1, c2 = cost[k - 1 : k + 2]
-        denom = c0 - 2 * c1 + c2
-        return float(shifts[k] + (0.5 * (c0 - c2) / denom * step if denom > 0 else 0.0))
-    return float(shifts[k])
-
-
-def network_against_model(result) -> dict[str, float]:
-    """RMS of W^T h, of the nominal K it replaces, and RMS(W^T h - K) / RMS(K) over the run."""
-    log, sc = result.log, result.scenario
-    ref = Reference(sc.reference, sc.nominal)(log["t"])
-    force = reference_grasp_force(ref, sc.nominal, margin=sc.controller.grasp_margin)
-    k = (
-        analytic.grasp_torque(log["q"], force, sc.nominal, payload_yaw=ref.payload[..., 2])
-        - analytic.coriolis(log["q"], log["dq"], sc.nominal)
-        - analytic.damping_torque(log["dq"], sc.nominal)
-    )
-    out = log["network_output"]
-    rms = lambda x: float(np.sqrt(np.mean(x**2)))  # noqa: E731
-    return {"network_rms": rms(out), "k_rms": rms(k), "relative_error": rms(out - k) / max(rms(k), 1e-300)}
 
 
 def _summary(result) -> dict:
@@ -158,50 +114,20 @@ def run(quick: bool = False) -> str:
                 cells.append(f"{dev['joint_max']:.3g}" + ("" if r.status == "ok" else f" ({r.status})"))
             lines.append(f"| {ctl} | {plant} | " + " | ".join(cells) + " |")
 
-    lags = {p: lag(runs["rbfn-dsc", p, finest].log, runs["dsc", p, finest].log) for p in PLANTS}
     lines += [
         "",
-        "RBFN-DSC's lag behind DSC on the upper links (joints 1, 3) during the carry (the paper reports "
-        "about 0.05 s): " + ", ".join(f"{p} {v * 1e3:.3g} ms" for p, v in lags.items()),
-        "",
-        "| controller | plant | e_max after 0.5 s (rad) | payload path error max (m) | grasp hold "
-        "| wall (s) |",
-        "|---|---|---|---:|---:|---:|",
+        "| controller | plant | e_max after 0.5 s (rad) | e_max, carry (rad) | payload path error max, "
+        "carry (m) | grasp held, carry | wall, loop (s) |",
+        "|---|---|---|---|---:|---:|---:|",
     ]
     for ctl in CONTROLLERS:
         for plant in PLANTS:
             m = runs[ctl, plant, finest].metrics
             lines.append(
                 f"| {ctl} | {plant} | {', '.join(f'{v:.2g}' for v in m['e_max'])} | "
+                f"{', '.join(f'{v:.2g}' for v in m['e_max_carry'])} | "
                 f"{m.get('payload_path_error_max', float('nan')):.3g} | "
                 f"{m.get('grasp_hold_fraction', float('nan')):.4g} | {m['wall_time_s']:.2f} |"
-            )
-
-    ablation = {}
-    gammas = (0.0, 30.0, 300.0, 3000.0)
-    neurons = (25, 100, 400)
-    configs = [(g, 25) for g in gammas] + [(30.0, n) for n in neurons if n != 25]
-    lines += [
-        "",
-        f"### Ablation: RBFN-DSC's network (dt = 1e-4 s, {_length(duration)})",
-        "",
-        "| scenario | Gamma | neurons | max e_max (rad) | max e_rms (rad) | grasp hold | RMS W^T h (N m) "
-        "| RMS K (N m) | RMS(W^T h - K)/RMS(K) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    for base in ("paper", "uncertain"):
-        for gamma, count in configs:
-            sc = _scenario(
-                base, 1e-4, duration, f"controller.rbf_gamma={gamma}", f"controller.rbf_neurons={count}"
-            )
-            r = simulate(sc, "rbfn-dsc")
-            net = network_against_model(r) if r.log else {}
-            ablation[f"{base}:gamma={gamma:g}:neurons={count}"] = {**_summary(r), **net}
-            m, nan = r.metrics, float("nan")
-            lines.append(
-                f"| {base} | {gamma:g} | {count} | {max(m['e_max']):.3g} | {max(m['e_rms']):.3g} | "
-                f"{m.get('grasp_hold_fraction', nan):.4g} | {net.get('network_rms', nan):.3g} | "
-                f"{net.get('k_rms', nan):.3g} | {net.get('relative_error', nan):.3g} |"
             )
 
     write_result(
@@ -211,9 +137,7 @@ def run(quick: bool = False) -> str:
             "timesteps": list(timesteps),
             "between_plants": between,
             "convergence": convergence,
-            "lag_rbfn_behind_dsc_s": lags,
             "runs": {f"{c}:{p}:{dt:g}": _summary(r) for (c, p, dt), r in runs.items()},
-            "ablation": ablation,
         },
     )
     return "\n".join(lines)
