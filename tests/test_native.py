@@ -17,8 +17,14 @@ def test_the_layout_of_mjdata_is_known_and_matches_a_live_mjdata():
             native.pointer_of(data)
         )
     )
-    for name in native.DATA_FIELDS[:-1]:
+    for name in native.DATA_POINTERS:
+        if name in ("contact", "efc_force"):  # none here (no constraint active): see the next test
+            continue
         assert words[native.DATA_OFFSETS[name] // 8] == getattr(data, name).ctypes.data, name
+    ncon = np.ctypeslib.as_array(
+        (native.ctypes.c_int32 * 1).from_address(native.pointer_of(data) + native.DATA_OFFSETS["ncon"])
+    )
+    assert ncon[0] == data.ncon
     data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 3
     warn = np.ctypeslib.as_array(
         (native.ctypes.c_int32 * (2 * native.NWARNING)).from_address(
@@ -26,6 +32,35 @@ def test_the_layout_of_mjdata_is_known_and_matches_a_live_mjdata():
         )
     )
     assert warn[2 * int(mujoco.mjtWarning.mjWARN_BADQACC) + 1] == 3
+
+
+def test_the_layout_of_mjcontact_is_known_and_matches_live_contacts():
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><geom type='plane' size='1 1 1'/><body pos='0.1 0 0.099'><freejoint/>"
+        "<geom type='box' size='.1 .1 .1'/></body></worldbody></mujoco>"
+    )
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    assert data.ncon >= 2
+
+    def field(name):
+        return native.ctypes.c_uint64.from_address(native.pointer_of(data) + native.DATA_OFFSETS[name]).value  # noqa: E731
+
+    assert field("efc_force") == data.efc_force.ctypes.data
+    base = field("contact")
+    size = native.CONTACT_OFFSETS["size"]
+    for i in range(data.ncon):
+        at = base + i * size
+        frame = np.ctypeslib.as_array(
+            (native.ctypes.c_double * 9).from_address(at + native.CONTACT_OFFSETS["frame"])
+        )
+        geom = np.ctypeslib.as_array(
+            (native.ctypes.c_int32 * 2).from_address(at + native.CONTACT_OFFSETS["geom"])
+        )
+        adr = native.ctypes.c_int32.from_address(at + native.CONTACT_OFFSETS["efc_address"]).value
+        np.testing.assert_array_equal(frame, data.contact.frame[i])
+        np.testing.assert_array_equal(geom, data.contact.geom[i])
+        assert adr == data.contact.efc_address[i]
 
 
 def test_an_mjbatch_steps_as_mujoco_batch_does():
@@ -62,8 +97,8 @@ def test_a_layout_that_does_not_match_this_build_is_refused(monkeypatch):
         return type("Shifted", (ctypes.Structure,), {"_fields_": list(cls._fields_)[1:]})
 
     monkeypatch.setattr(native, "_struct", shifted)
-    offsets, why = native._data_offsets()
-    assert offsets is None and "does not match this build" in why
+    offsets, contact, why = native._data_offsets()
+    assert offsets is None and contact is None and "does not match this build" in why
 
 
 def _header_prototypes() -> dict[str, tuple[str, list[str]]]:

@@ -343,7 +343,10 @@ def test_render_a_corrupt_directory(run_dir, tmp_path):
         (["--fps", "0"], "--fps: must be > 0"),
         (["--speed", "fast"], "invalid float value"),
         (["--gl", "vulkan"], "--gl: expected one of auto, egl, osmesa"),
-        (["--camera", "top", "--gl", "osmesa"], "unknown camera 'top' (the model has: overview)"),
+        (
+            ["--camera", "top", "--gl", "osmesa"],
+            "unknown camera 'top' (the model has: overview, oblique, or auto)",
+        ),
         (["--out", "v.avi"], "expected a file ending in .mp4 or .gif"),
     ],
 )

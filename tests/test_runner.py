@@ -178,6 +178,7 @@ def test_grasp_aware_holds_the_friction_cone_from_the_first_step_after_activatio
             ("disturbance.start=2.1", "disturbance.end=2.4", "time.control_period=1e-3"),
         ),
         ("uncertain", "pd", ("disturbance.kind=payload-sine", "disturbance.start=2.1")),
+        ("paper-consistent", "rbfn-dsc", ("grasp.model=contact",)),
     ],
 )
 def test_the_compiled_loop_gives_the_run_step_by_step_does(monkeypatch, name, controller, extra):

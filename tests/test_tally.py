@@ -152,7 +152,7 @@ def test_tally_grasp_counts_the_cone_as_the_numpy_rule():
     forces = rng.normal(0, 40, (500, 4)) + np.array([40.0, 0.0, 40.0, 0.0])
     tally, row = fresh_tally(1)[0], np.zeros(LOG.size)
     for k, f in enumerate(forces):
-        tally_grasp(tally, row, k == 0, 0.1 * k, 1.0, True, f, mu, weight)
+        tally_grasp(tally, row, k == 0, 0.1 * k, 1.0, True, f, mu, np.full(2, weight))
     holds = np.all(formulas.cone_holds(analytic.friction_margin(forces, params)), axis=1)
     assert TALLY.view(tally, "held")[1] == holds.sum() and TALLY.view(tally, "grasp_steps")[1] == 500
     assert TALLY.view(tally, "first_slip")[1] == pytest.approx(0.1 * np.flatnonzero(~holds)[0])

@@ -134,9 +134,14 @@ LOG = Layout(
         "t": (), "q": (4,), "dq": (4,), "u_cmd": (4,), "u_applied": (4,), "disturbance": (4,),
         "payload": (3,), "grasp_force": (2, 2), "grasp_violation": (), "squeeze_envelope": (2, 2),
         "mu_required_envelope": (2, 2), "s": (4,), "w_norm": (), "network_output": (4,),
+        "payload_z": (), "pad_force": (2, 3),
     },
 )  # fmt: skip
 LOG_EXTRAS = ("s", "w_norm", "network_output")  # logged only for the laws that have them
+# logged only with the contact grasp: the payload's height (m, from the grasp height) and each
+# pad's force on the payload in its frame [normal (the squeeze), tangential across, vertical
+# (> 0 holds it up)], N, of the step (as grasp_force)
+LOG_CONTACT = ("payload_z", "pad_force")
 
 # -- the closed loop's per-step accounting (dar_mujoco.core.tally) ---------------------------------
 
@@ -147,7 +152,8 @@ PHASES = ("reach", "carry", "hold")  # the reference's phase codes 0, 1, 2
 SETTLE_THRESHOLDS = (0.1, 0.01, 0.001)  # rad: the reach's settle times are measured to these
 # Per simulation, accumulated at every control step whatever log_every is: per window the steps,
 # the sum of e^2 and the max |e| per joint (rad); per threshold and joint the last time in the
-# reach that |e| exceeded it (s; -1: never) and the reach's last step time; the applied
+# reach that |e| exceeded it (s; -1: never) and the reach's last step time; the last step's
+# time (s); the applied
 # torque after tally.TORQUE_SETTLE (count of entries, sum of squares, peak |u|); per phase,
 # while grasped: the steps, the steps whose both grasps hold (formulas.cone_holds), the
 # smallest and largest squeeze (N), the largest friction coefficient required, the smallest
@@ -157,10 +163,15 @@ TALLY = Layout(
     "tally",
     {
         "count": (len(WINDOWS),), "e_sq": (len(WINDOWS), 4), "e_max": (len(WINDOWS), 4),
-        "settle": (len(SETTLE_THRESHOLDS), 4), "reach_end": (), "torque": (3,),
+        "settle": (len(SETTLE_THRESHOLDS), 4), "reach_end": (), "last_t": (), "torque": (3,),
         "grasp_steps": (len(PHASES),), "held": (len(PHASES),), "squeeze_min": (len(PHASES),),
         "squeeze_max": (len(PHASES),), "mu_required_max": (len(PHASES),), "margin_min": (len(PHASES),),
         "first_slip": (len(PHASES),), "violation_max": (),
+        # the contact grasp, from the grasp on: the payload's lowest height (m, from the grasp
+        # height), when it first fell DROP_DEPTH below it (s; -1: never), each pad's contact
+        # point at its first touch in the payload frame and the last time it touched (s; -1:
+        # never), the largest displacement of a contact point across the payload's face (m)
+        "z_min": (), "drop_time": (), "contact_origin": (2, 3), "contact_last": (2,), "slip_max": (),
     },
 )  # fmt: skip
 
@@ -174,8 +185,22 @@ CONTEXT_ARRAYS = (
     "io", "joint", "payload", "noise_q", "noise_dq", "anchors", "geos", "limits", "times", "log",
     "phases", "friction", "tally", "results",
 )  # fmt: skip
-# mjData fields the segment uses, in this order (their byte offsets sit in the context).
-DATA_FIELDS = ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied", "qfrc_constraint", "warning")
+# mjData fields the segment uses, in this order (their byte offsets sit in the context): the
+# pointer fields, then those held in mjData itself (the warning counters, the contact count).
+DATA_POINTERS = (
+    "qpos",
+    "qvel",
+    "ctrl",
+    "qfrc_applied",
+    "xfrc_applied",
+    "qfrc_constraint",
+    "contact",
+    "efc_force",
+)
+DATA_INLINE = ("warning", "ncon")
+DATA_FIELDS = DATA_POINTERS + DATA_INLINE
+# mjContact fields the contact grasp reads (their byte offsets, then the struct's size).
+CONTACT_FIELDS = ("pos", "frame", "geom", "efc_address")
 WATCHED_SLOTS = 4  # MuJoCo warnings watched (plants.WATCHED_WARNINGS)
 CONTEXT = Layout(
     "context",
@@ -190,6 +215,10 @@ CONTEXT = Layout(
         # first index of the arm qpos, payload qpos, arm dofs, motors; the payload body's id
         "arm_qpos": (), "payload_qpos": (), "arm_dof": (), "motors": (), "payload_body": (),
         "warnings": (WATCHED_SLOTS,),
+        # the contact grasp: on (1) or off, its pad geoms, the payload's geom, the payload_z
+        # qpos index, mjContact's field offsets and size
+        "contact": (), "pads": (2,), "payload_geom": (), "payload_z": (),
+        "contact_layout": (len(CONTACT_FIELDS) + 1,),
     },
 )  # fmt: skip
 # A segment's answer, per simulation: steps done, stop code (Stop), grasp residual (m).

@@ -31,7 +31,7 @@ from numba import types
 from numba.extending import intrinsic
 
 from ..errors import DarError
-from .layouts import DATA_FIELDS
+from .layouts import CONTACT_FIELDS, DATA_FIELDS, DATA_POINTERS
 
 NWARNING = int(mujoco.mjtWarning.mjNWARNING)
 
@@ -97,31 +97,53 @@ def pointer_of(obj) -> int:
     return obj._address
 
 
-def _data_offsets() -> tuple[dict[str, int] | None, str | None]:
-    """(offsets of DATA_FIELDS in mjData, None), or (None, why not)."""
+def _data_offsets() -> tuple[dict[str, int] | None, dict[str, int] | None, str | None]:
+    """(offsets of DATA_FIELDS in mjData, offsets of CONTACT_FIELDS in mjContact and its
+    "size", None), or (None, None, why not)."""
     if LIB is None:
-        return None, "MuJoCo's shared library was not found beside the mujoco package"
+        return None, None, "MuJoCo's shared library was not found beside the mujoco package"
     try:
-        layout = _struct("mjData", {})
-        model = mujoco.MjModel.from_xml_string(
-            "<mujoco><worldbody><body><joint name='j'/><geom size='1'/></body></worldbody>"
+        made: dict = {}
+        layout, contact = _struct("mjData", made), _struct("mjContact", made)
+        model = mujoco.MjModel.from_xml_string(  # a motor, and a box resting on a plane: contacts
+            "<mujoco><worldbody><geom type='plane' size='1 1 1'/>"
+            "<body><joint name='j'/><geom size='0.01' contype='0' conaffinity='0'/></body>"
+            "<body pos='0 0 0.099'><freejoint/><geom type='box' size='.1 .1 .1'/></body></worldbody>"
             "<actuator><motor joint='j'/></actuator></mujoco>"
         )
         data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
         raw = ctypes.cast(pointer_of(data), ctypes.POINTER(layout)).contents
     except Exception as exc:  # noqa: BLE001 (any failure means: not this way)
         why = f"{type(exc).__name__}: {exc}"
-        return None, f"mjData's layout could not be read from mujoco.introspect ({why})"
-    for name in DATA_FIELDS[:-1]:
-        if getattr(raw, name) != getattr(data, name).ctypes.data:
-            return None, f"mjData's layout from mujoco.introspect does not match this build (field {name})"
+        return None, None, f"mjData's layout could not be read from mujoco.introspect ({why})"
+    for name in DATA_POINTERS:
+        binding = data.contact.frame if name == "contact" else getattr(data, name)
+        if getattr(raw, name) != (binding.ctypes.data - (contact.frame.offset if name == "contact" else 0)):
+            return (
+                None,
+                None,
+                f"mjData's layout from mujoco.introspect does not match this build (field {name})",
+            )
     data.warning[1].number = 12345
     if raw.warning[1].number != 12345 or ctypes.sizeof(ctypes.c_double) != data.qpos.itemsize:
-        return None, "mjData's layout from mujoco.introspect does not match this build (field warning)"
-    return {name: getattr(layout, name).offset for name in DATA_FIELDS}, None
+        return None, None, "mjData's layout from mujoco.introspect does not match this build (field warning)"
+    if raw.ncon != data.ncon or data.ncon < 2:
+        return None, None, "mjData's layout from mujoco.introspect does not match this build (field ncon)"
+    first = ctypes.cast(raw.contact, ctypes.POINTER(contact))
+    for i in range(data.ncon):
+        c = first[i]
+        if list(c.frame) != list(data.contact.frame[i]) or list(c.geom) != list(data.contact.geom[i]):
+            return None, None, "mjContact's layout from mujoco.introspect does not match this build"
+        if c.efc_address != data.contact.efc_address[i] or list(c.pos) != list(data.contact.pos[i]):
+            return None, None, "mjContact's layout from mujoco.introspect does not match this build"
+    offsets = {name: getattr(layout, name).offset for name in DATA_FIELDS}
+    contact_offsets = {name: getattr(contact, name).offset for name in CONTACT_FIELDS}
+    contact_offsets["size"] = ctypes.sizeof(contact)
+    return offsets, contact_offsets, None
 
 
-DATA_OFFSETS, _WHY = _data_offsets()
+DATA_OFFSETS, CONTACT_OFFSETS, _WHY = _data_offsets()
 
 
 def problem() -> str | None:

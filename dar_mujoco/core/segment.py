@@ -21,13 +21,17 @@ from numba import carray, njit
 from . import native
 from .arm import jit
 from .checks import grasp_force_from_constraint, weld_residual
+from .contacts import read_pads
 from .laws import law_step
-from .layouts import CONTEXT, CONTEXT_ARRAYS, DATA_FIELDS, REF, RESULT, WATCHED_SLOTS, Stop
+from .layouts import CONTACT_FIELDS, CONTEXT, CONTEXT_ARRAYS, DATA_FIELDS, REF, RESULT, WATCHED_SLOTS, Stop
 from .loop import log_row
-from .tally import tally_grasp, tally_state, tally_violation
+from .tally import tally_contact, tally_grasp, tally_state, tally_violation
 
 C, F = CONTEXT.at, {name: k for k, name in enumerate(DATA_FIELDS)}
-QPOS, QVEL, CTRL, QFRC, XFRC, CONSTRAINT, WARNING = (F[name] for name in DATA_FIELDS)
+QPOS, QVEL, CTRL, QFRC, XFRC, CONSTRAINT, WARNING = (
+    F[name] for name in ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied", "qfrc_constraint", "warning")
+)
+N_DATA, N_CONTACT = len(DATA_FIELDS), len(CONTACT_FIELDS) + 1
 OK, TORN, WARNED = int(Stop.OK), int(Stop.GRASP_TORN), int(Stop.MUJOCO_WARNING)
 DONE, STOP, RESIDUAL = RESULT.at
 REF_Q = REF.at.q
@@ -116,7 +120,10 @@ def run_segment(ctx, model, data, i):
     step is accounted (dar_mujoco.core.tally): its state and torque before the physics, its
     grasp force after the period's first physics step (qfrc_constraint at the arms, which
     mj_step leaves as computed at the step's state under its command; the Jacobian is taken
-    at that state too), which also fills the log row's grasp columns."""
+    at that state too), which also fills the log row's grasp columns. With the contact grasp
+    (ctx contact = 1) the force is read from the pads' contacts (dar_mujoco.core.contacts), the
+    vertical load is the measured one, and the weld residual is not checked: a payload that
+    falls does not stop the run."""
     q = _data(ctx, data, QPOS, ctx[C.arm_qpos], 4).reshape((1, 4))
     pose = _data(ctx, data, QPOS, ctx[C.payload_qpos], 3).reshape((1, 3))
     dq = _data(ctx, data, QVEL, ctx[C.arm_dof], 4).reshape((1, 4))
@@ -136,11 +143,16 @@ def run_segment(ctx, model, data, i):
     log, result = _row3(ctx, C.log, i)[0], _a2(ctx, C.results)[i]
     phases, tally, friction = _a1(ctx, C.phases), _a2(ctx, C.tally)[i], _a2(ctx, C.friction)[i]
     mu, weight = friction[0], friction[1]
+    contact, payload_geom = ctx[C.contact] != 0, ctx[C.payload_geom]
+    pads, layout = ctx[C.pads : C.pads + 2], ctx[C.contact_layout : C.contact_layout + N_CONTACT]
+    data_offsets = ctx[C.data_offsets : C.data_offsets + N_DATA]
+    height = _data(ctx, data, QPOS, ctx[C.payload_z] if contact else ctx[C.payload_qpos], 1)
     mj_step, substeps, grasped = ctx[C.mj_step], ctx[C.substeps], ctx[C.grasped] != 0
     j0, count, k0, log_every = ctx[C.j0], ctx[C.count], ctx[C.k0], ctx[C.log_every]
 
     qm, dqm, extras = np.empty((1, 4)), np.empty((1, 4)), (s, w_norm, output)
-    force, no_dist, q_k = np.zeros(4), np.zeros(0), np.empty(4)
+    force, no_dist, q_k, pose_k = np.zeros(4), np.zeros(0), np.empty(4), np.empty(3)
+    vertical, points, found = np.full(2, weight), np.zeros((2, 3)), np.zeros(2)
     noisy, disturbed, pushed = noise_q.shape[0] > 0, joint.shape[0] > 0, payload.shape[0] > 0
     done, stop, residual = count, OK, 0.0
     for c in range(count):
@@ -176,10 +188,10 @@ def run_segment(ctx, model, data, i):
         tally_state(tally, t, phase, q[0], rows[j, REF_Q : REF_Q + 4], ctrl[0])
         line, opens = log[step // log_every], step % log_every == 0
         if opens:
-            violation = weld_residual(q, pose, true_geo, anchors) if grasped else 0.0
+            violation = weld_residual(q, pose, true_geo, anchors) if grasped and not contact else 0.0
             dist = joint[j * substeps, 0] if disturbed else no_dist
             log_row(line, 0, t, (q, dq, pose), (u, ctrl), dist, (force, violation), extras)
-        q_k[:], yaw_k = q[0], pose[0, 2]
+        q_k[:], pose_k[:], z_k = q[0], pose[0], height[0]
         for sub in range(substeps):
             row = j * substeps + sub
             if disturbed:
@@ -189,9 +201,24 @@ def run_segment(ctx, model, data, i):
                 xfrc[0], xfrc[1], xfrc[5] = payload[row, 0, 0], payload[row, 0, 1], payload[row, 0, 2]
             native.call2(mj_step, model, data)
             if sub == 0:
-                if grasped:
-                    grasp_force_from_constraint(q_k, arm_constraint, yaw_k, true_geo, force)
-                tally_grasp(tally, line, opens, t, phase, grasped, force, mu, weight)
+                if contact:
+                    read_pads(
+                        data,
+                        data_offsets,
+                        layout,
+                        pads,
+                        payload_geom,
+                        pose_k,
+                        z_k,
+                        force,
+                        vertical,
+                        points,
+                        found,
+                    )
+                    tally_contact(tally, line, opens, t, grasped, z_k, force, vertical, points, found)
+                elif grasped:
+                    grasp_force_from_constraint(q_k, arm_constraint, pose_k[2], true_geo, force)
+                tally_grasp(tally, line, opens, t, phase, grasped, force, mu, vertical)
         warned = False
         for w in watched:
             if warnings[w] > 0:
@@ -199,7 +226,7 @@ def run_segment(ctx, model, data, i):
         if warned:
             done, stop = c + 1, WARNED
             break
-        if grasped:
+        if grasped and not contact:
             residual = weld_residual(q, pose, true_geo, anchors)
             tally_violation(tally, residual)
             if residual > limit:

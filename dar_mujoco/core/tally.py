@@ -13,6 +13,8 @@ The compiled segment (dar_mujoco.core.segment) and stepping from Python call the
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -21,6 +23,7 @@ from .arm import jit
 from .layouts import LOG, SETTLE_THRESHOLDS, TALLY, WINDOWS
 
 SETTLE_TIME = 0.5  # s: the "settled" window, errors after the start-up transient
+DROP_DEPTH = 0.01  # m: the contact grasp's payload has dropped when it is this far below the grasp
 TORQUE_SETTLE = 0.05  # s: the torque peak and rms leave out the first instants
 T, L = TALLY.at, LOG.at
 SETTLED, FIRST_PHASE = WINDOWS.index("settled"), WINDOWS.index("reach")
@@ -33,7 +36,8 @@ _holds = jit(formulas.cone_holds)
 def fresh_tally(n: int) -> np.ndarray:
     """Tally rows (n, TALLY.size) before the first step: empty windows, no slip, no settle."""
     tally = TALLY.zeros(n)
-    TALLY.fill(tally, settle=-1.0, reach_end=-1.0, first_slip=-1.0)
+    TALLY.fill(tally, settle=-1.0, reach_end=-1.0, first_slip=-1.0, drop_time=-1.0, contact_last=-1.0)
+    TALLY.fill(tally, z_min=np.inf, contact_origin=np.nan)
     TALLY.fill(tally, squeeze_min=np.inf, squeeze_max=-np.inf, mu_required_max=-np.inf, margin_min=np.inf)
     return tally
 
@@ -54,6 +58,7 @@ def tally_state(tally, t, phase, q, qref, ctrl):
     2 hold): the tracking error q - qref (4,) in its windows and, in the reach, the settle
     times; the applied torque ctrl (4,) after TORQUE_SETTLE. tally: one simulation's row."""
     _window(tally, 0, q, qref)
+    tally[T.last_t] = t
     if t >= SETTLE_TIME:
         _window(tally, SETTLED, q, qref)
     p = int(phase)
@@ -74,17 +79,18 @@ def tally_state(tally, t, phase, q, qref, ctrl):
 
 
 @jit
-def tally_grasp(tally, row, opens, t, phase, grasped, force, mu, weight):
+def tally_grasp(tally, row, opens, t, phase, grasped, force, mu, vertical):
     """Account the grasp force F = [F1, Fs1y, F2, Fs2y] (4,) (N) of control step k at time t,
     in reference phase `phase`: while grasped, in the phase's grasp statistics (the cone test:
-    formulas.cone_holds of each grasp's friction margin, mu and weight = m g / 2 those of the
-    true robot). Into the log row (LOG.size,) of k's interval: the force itself when k opens
-    it (opens), and the interval's squeeze and required-friction envelope."""
+    formulas.cone_holds of each grasp's friction margin, with mu that of the true robot and
+    vertical (2,) each grasp's vertical load, N: m g / 2 assumed for the weld grasp, measured
+    for the contact grasp). Into the log row (LOG.size,) of k's interval: the force itself
+    when k opens it (opens), and the interval's squeeze and required-friction envelope."""
     both = True
     p = int(phase)
     for g in range(2):
         normal, tangential = force[2 * g], force[2 * g + 1]
-        margin = _margin(normal, tangential, mu, weight)
+        margin = _margin(normal, tangential, mu, vertical[g])
         if not margin >= 0.0:  # nan: nothing to hold (no weight, no tangential load) and no squeeze
             margin = 0.0
         required = mu / margin if margin > 0.0 else np.inf
@@ -107,6 +113,36 @@ def tally_grasp(tally, row, opens, t, phase, grasped, force, mu, weight):
             tally[T.held + p] += 1.0
         elif tally[T.first_slip + p] < 0.0:
             tally[T.first_slip + p] = t
+
+
+@jit
+def tally_contact(tally, row, opens, t, grasped, z, force, vertical, points, found):
+    """Account the contact grasp at control step k (time t, the payload at height z before
+    the step, m): from the grasp on, its lowest height and drop time (DROP_DEPTH), each pad's
+    last touch and its contact point's largest displacement across the face since its first
+    touch (points (2, 3), found (2,) of contacts.read_pads); into k's log row when k opens an
+    interval, each pad's [normal, tangential, vertical] force (force (4,) as F, vertical (2,))."""
+    if opens:
+        row[L.payload_z] = z
+        for g in range(2):
+            row[L.pad_force + 3 * g] = force[2 * g]
+            row[L.pad_force + 3 * g + 1] = force[2 * g + 1]
+            row[L.pad_force + 3 * g + 2] = vertical[g]
+    if not grasped:
+        return
+    tally[T.z_min] = min(tally[T.z_min], z)
+    if z < -DROP_DEPTH and tally[T.drop_time] < 0.0:
+        tally[T.drop_time] = t
+    for g in range(2):
+        if found[g] == 0.0:
+            continue
+        tally[T.contact_last + g] = t
+        origin = T.contact_origin + 3 * g
+        if math.isnan(tally[origin]):
+            for a in range(3):
+                tally[origin + a] = points[g, a]
+        dy, dz = points[g, 1] - tally[origin + 1], points[g, 2] - tally[origin + 2]
+        tally[T.slip_max] = max(tally[T.slip_max], math.sqrt(dy * dy + dz * dz))
 
 
 @jit

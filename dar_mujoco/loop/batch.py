@@ -68,7 +68,7 @@ class BatchError(DarError):
 def shared_key(scenario: Scenario) -> tuple:
     """What the scenarios of one batch must have in common (see the module docstring)."""
     key = tuple(getattr(scenario, name) for name in SHARED)
-    key += (scenario.grasp_time, scenario.grasp.anchor)
+    key += (scenario.grasp_time, scenario.grasp.anchor, scenario.grasp.model)
     if scenario.controller.rbf_centers == "random":
         key += (scenario.seed,)
     return key
@@ -93,7 +93,7 @@ class BatchPlant(CompiledSegments, Plant):
         for sc in self.scenarios:
             key = (sc.robot, sc.task, sc.time.timestep)
             if key not in compiled:  # one compile per distinct robot; copies are 5x cheaper
-                model = load_model(sc.robot, sc.task)
+                model = load_model(sc.robot, sc.task, grasp=sc.grasp.model)
                 model.opt.timestep = sc.time.timestep
                 model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
                 compiled[key] = model
@@ -113,6 +113,9 @@ class BatchPlant(CompiledSegments, Plant):
         self.geos = np.stack([geometry(sc.robot) for sc in self.scenarios])
         self.anchors = np.zeros((self.n, 2, 2))
         self.payload_body = self.models[0].body("payload").id
+        self.contact = self.scenarios[0].grasp.model == "contact"
+        if self.contact:
+            self.set_contact_names(self.models[0])
         self.grasped = False
         self._errors: dict[int, str] = {}
         self._ctx = None
@@ -126,6 +129,8 @@ class BatchPlant(CompiledSegments, Plant):
         self.batch.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
         self._q[:], self._dq[:] = q0, dq0
         self.eq_active[:, self.ix.welds] = 0.0
+        if self.contact:
+            self.eq_active[:, self.fixture] = 1.0  # the payload in its fixture until the grasp
         self.batch.forward()
         self.grasped = False
         self._errors.clear()
@@ -136,7 +141,13 @@ class BatchPlant(CompiledSegments, Plant):
             raise BatchError("the batch runs the built-in compiled laws only, on a MuJoCo build it can drive")
 
     def grasp(self) -> None:
-        """The welds on where each simulation's tips are (model.activate_grasp, as a single run)."""
+        """The welds on where each simulation's tips are (model.activate_grasp, as a single run);
+        for the contact grasp, every fixture off."""
+        if self.contact:
+            self.eq_active[:, self.fixture] = 0.0
+            self.batch.forward()
+            self.grasped = True
+            return
         data = mujoco.MjData(self.models[0])
         for i, model in enumerate(self.models):
             self.batch.get_data(i, data)
@@ -209,7 +220,7 @@ def simulate_batch(
         if shared_key(sc) != key:
             raise BatchError(
                 f"scenario {i} differs from scenario 0 in what a batch shares ({', '.join(SHARED)}, the "
-                "grasp time and anchor, the seed with random RBF centres); run it in another batch"
+                "grasp time, anchor and model, the seed with random RBF centres); run it in another batch"
             )
     ctl = create_controller(controller)
     if not isinstance(ctl, ControllerBase):

@@ -25,9 +25,9 @@ import numpy as np
 from ..controllers import create as create_controller
 from ..controllers.base import Controller, ControllerBase
 from ..controllers.registry import ControllerError
-from ..core.layouts import AFTER_PHYSICS, LOG, LOG_EXTRAS, RESULT, Stop
+from ..core.layouts import AFTER_PHYSICS, LOG, LOG_CONTACT, LOG_EXTRAS, RESULT, Stop
 from ..core.loop import chattering_index, lag_factor, log_row, loop_io
-from ..core.tally import fresh_tally, tally_grasp, tally_state, tally_violation
+from ..core.tally import fresh_tally, tally_contact, tally_grasp, tally_state, tally_violation
 from ..errors import DarError, short_error
 from ..robot import analytic
 from .reference import Reference, RefSample
@@ -89,11 +89,12 @@ class Log:
     (n, rows, LOG.size), written by core.loop.log_row from Python or from the compiled segment;
     a plugin's own extras beside it (one simulation)."""
 
-    def __init__(self, n: int, steps: int, every: int, extras: list[str]) -> None:
+    def __init__(self, n: int, steps: int, every: int, extras: list[str], contact: bool = False) -> None:
         self.rows = -(-steps // every)
         self.buf = np.zeros((n, self.rows, LOG.size))
         self.every = every
         self.extras = extras  # the built-in extras kept
+        self.contact = contact  # the contact grasp's columns kept
         self.plugin: dict[str, list[np.ndarray]] = {}
 
     def arrays(self, i: int, steps: int) -> dict[str, np.ndarray]:
@@ -101,7 +102,7 @@ class Log:
         count = -(-steps // self.every)
         out = {}
         for key in LOG.shapes:
-            if key in LOG_EXTRAS and key not in self.extras:
+            if (key in LOG_EXTRAS and key not in self.extras) or (key in LOG_CONTACT and not self.contact):
                 continue
             out[key] = LOG.view(self.buf[i, :count], key).copy()
         if count and self.plugin:
@@ -146,7 +147,9 @@ class Loop:
             [[sc.robot.friction_coefficient, sc.robot.payload_weight_share] for sc in scenarios]
         )
         self.tally = fresh_tally(n)  # every step accounted (dar_mujoco.core.tally)
-        self.log = Log(n, self.steps, tm.log_every, list(ctl.extras()) if self.law is not None else [])
+        self.contact = first.grasp.model == "contact"  # a batch shares it (batch.shared_key)
+        extras = list(ctl.extras()) if self.law is not None else []
+        self.log = Log(n, self.steps, tm.log_every, extras, self.contact)
         self.outputs = _law_outputs(self.law, n)
         self.results = RESULT.zeros(n)
         self.failure: list[str] = []  # what a plugin raised, if it did
@@ -193,13 +196,22 @@ class Loop:
         """Simulation 0's step j of the block in the tally, before its physics (core.tally)."""
         tally_state(self.tally[0], block.times[j], block.phases[j], q[0], block.refs.q[j], ctrl[0])
 
-    def account_grasp(self, j: int, block: Block, grasped: bool, force: np.ndarray) -> None:
-        """Simulation 0's grasp force (4,) of step j of the block, after its first physics step:
-        the tally, and its log row's grasp columns (core.tally)."""
+    def account_grasp(self, j: int, block: Block, grasped: bool, force: np.ndarray, vertical=None) -> None:
+        """Simulation 0's grasp force (4,) of step j of the block, after its first physics step,
+        and each grasp's vertical load (2,) where the plant measures it (None: m g / 2): the
+        tally, and its log row's grasp columns (core.tally)."""
         step = block.k0 + j
         row, opens = self.log.buf[0, step // self.log.every], step % self.log.every == 0
         t, phase, (mu, weight) = block.times[j], block.phases[j], self.friction[0]
-        tally_grasp(self.tally[0], row, opens, t, phase, grasped, force, mu, weight)
+        vertical = np.full(2, weight) if vertical is None else vertical
+        tally_grasp(self.tally[0], row, opens, t, phase, grasped, force, mu, vertical)
+
+    def account_contact(self, j: int, block: Block, grasped: bool, reading: tuple) -> None:
+        """Simulation 0's contact grasp at step j of the block (plant.contact_reading)."""
+        step = block.k0 + j
+        row, opens = self.log.buf[0, step // self.log.every], step % self.log.every == 0
+        z, force, vertical, points, found = reading
+        tally_contact(self.tally[0], row, opens, block.times[j], grasped, z, force, vertical, points, found)
 
     def account_violation(self, residual: float) -> None:
         tally_violation(self.tally[0], residual)

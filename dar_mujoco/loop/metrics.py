@@ -108,6 +108,26 @@ def _grasp(tally: np.ndarray, phase: int) -> dict[str, Any]:
     }
 
 
+def _contact(tally: np.ndarray, period: float, grasp_time: float) -> dict[str, Any]:
+    """The contact grasp's fall: payload_dropped (it fell DROP_DEPTH below the grasp height,
+    or a pad lost contact for good: it did not touch at the last step), drop_time (the first
+    of those, s; None), payload_drop_max (m below the grasp height), slip_max (m, the largest
+    displacement of a contact point across the payload's face)."""
+    z_min, fell, last_t = (float(TALLY.view(tally, key)) for key in ("z_min", "drop_time", "last_t"))
+    if not np.isfinite(z_min):  # never grasped
+        return {"payload_dropped": False, "drop_time": None, "payload_drop_max": 0.0, "slip_max": 0.0}
+    touched = TALLY.view(tally, "contact_last")
+    # lost from the step after its last touch (from the grasp if it never touched)
+    lost = [float(t) + period if t >= 0 else grasp_time for t in touched if t < last_t]
+    times = ([fell] if fell >= 0 else []) + lost
+    return {
+        "payload_dropped": bool(times),
+        "drop_time": min(times) if times else None,
+        "payload_drop_max": max(0.0, -z_min),
+        "slip_max": float(TALLY.view(tally, "slip_max")),
+    }
+
+
 def _settle_times(tally: np.ndarray) -> dict[str, list]:
     """Per threshold (rad, as a string key) and joint, the last time in the reach that |e|
     exceeded it (s): 0.0 if it never did, None if it still did at the reach's last step."""
@@ -164,6 +184,8 @@ def compute_metrics(
     metrics["phases"] = phases
     metrics["settle_time"] = _settle_times(tally)
     metrics["grasp_violation_max"] = float(TALLY.view(tally, "violation_max"))
+    if scenario.grasp.model == "contact":
+        metrics.update(_contact(tally, scenario.time.control_period, scenario.grasp_time))
     if w_norm is not None:
         metrics["w_norm_final"] = w_norm
     if not log:

@@ -24,11 +24,12 @@ import numpy as np
 from ..core import native
 from ..core.arm import geometry
 from ..core.checks import grasp_force_from_constraint, weld_residual
+from ..core.contacts import contact_layout, read_pads
 from ..core.layouts import Stop
 from ..core.segment import Context, run_segment
 from ..errors import DarError
 from ..robot import analytic, chain
-from ..robot.model import Indices, activate_grasp, load_model
+from ..robot.model import CONTACT_NAMES, Indices, activate_grasp, load_model
 from .reference import Reference
 from .scenario import Scenario
 
@@ -100,6 +101,18 @@ class Plant(ABC):
 
     # control steps a segment may hold (the driver also cuts at block edges and the grasp)
     segment_steps: ClassVar[int] = 4096
+    contact = False  # the contact grasp (grasp.model = "contact"): the mujoco plants only
+
+    def grasp_vertical(self) -> np.ndarray | None:
+        """(2,): each grasp's measured vertical load of the last period's first physics step
+        (N), where the plant simulates the payload's weight; None: m g / 2 is assumed."""
+        return None
+
+    def contact_reading(self) -> tuple:
+        """The contact grasp's (height before the last period (m), F (4,), vertical (2,),
+        contact points (2, 3), found (2,)) of its first physics step (see core.contacts)."""
+        raise PlantError(f"the {self.name} plant has no contact grasp")
+
     # whether run_segment lets other Python threads run (the driver then computes the next
     # block's tables beside it); stepping from Python does not
     releases_gil = False
@@ -130,13 +143,15 @@ class Plant(ABC):
             loop.account_state(j, block, q, ctrl)
             if k % every == 0:
                 dist = _NO_DIST if joint is None else joint[0, 0]
-                loop.log_row(k, t, q, dq, ctrl, dist, pose, self.violation())
+                loop.log_row(k, t, q, dq, ctrl, dist, pose, 0.0 if self.contact else self.violation())
             self.advance(t, joint, block.payload[j * sub : (j + 1) * sub] if pushed else None)
-            loop.account_grasp(j, block, self.grasped, self.grasp_force[0])
+            if self.contact:
+                loop.account_contact(j, block, self.grasped, self.contact_reading())
+            loop.account_grasp(j, block, self.grasped, self.grasp_force[0], self.grasp_vertical())
             if (code := self.stop_code()) != Stop.OK:
                 result[:] = c + 1, code, 0.0
                 return loop.answers(alive)
-            if self.grasped:
+            if self.grasped and not self.contact:
                 violation = self.violation()
                 loop.account_violation(violation)
                 if violation > limit:
@@ -225,8 +240,20 @@ class CompiledSegments:
             arm_qpos=ix.arm_qpos[0], payload_qpos=ix.payload_qpos[0], arm_dof=ix.arm_dof[0],
             motors=ix.actuators[0], payload_body=self.payload_body, warnings=WATCHED_WARNING_IDS,
         )  # fmt: skip
+        if self.contact:
+            ctx.scalars(
+                contact=1, pads=self.pad_geoms, payload_geom=self.payload_geom, payload_z=self.payload_z,
+                contact_layout=contact_layout(),
+            )  # fmt: skip
         self._block = None
         return ctx
+
+    def set_contact_names(self, model: mujoco.MjModel) -> None:
+        """The contact grasp's ids in the model: pads, the payload's geom, payload_z, the fixture."""
+        self.pad_geoms = np.array([model.geom(name).id for name in CONTACT_NAMES["geom"]])
+        self.payload_geom = model.geom("payload").id
+        self.payload_z = model.joint("payload_z").qposadr[0]
+        self.fixture = model.equality("fixture").id
 
     def pack_segment(self, ctx: Context, block, j0: int, count: int) -> None:
         """The block's tables (when they changed) and the segment's steps into the context."""
@@ -250,11 +277,20 @@ class MujocoPlant(CompiledSegments, Plant):
         if n != 1:
             raise PlantError("the mujoco plant runs one simulation; use the batch plant for more")
         super().__init__(scenario, reference, n)
-        self.model = load_model(scenario.robot, scenario.task)
+        self.model = load_model(scenario.robot, scenario.task, grasp=scenario.grasp.model)
         self.model.opt.timestep = self.dt
         self.data = mujoco.MjData(self.model)
         self.ix = Indices(self.model)
         self.payload_body = self.model.body("payload").id
+        self.contact = scenario.grasp.model == "contact"
+        if self.contact:
+            self.set_contact_names(self.model)
+            self._reading = (np.zeros(4), np.zeros(2), np.zeros((2, 3)), np.zeros(2))
+            self._z_k = 0.0
+            if native.problem() is not None:
+                raise PlantError(f"the contact grasp reads mjData's contacts natively: {native.problem()}")
+            self._data_offsets = np.array([native.DATA_OFFSETS[f] for f in native.DATA_FIELDS])
+            self._layout = contact_layout()
         self._default_eq_data = self.model.eq_data.copy()
         self.geos = geometry(scenario.robot)[None]  # the true robot, for the weld residual
         self.anchors = np.zeros((1, 2, 2))  # the welds' grasp points in the payload frame, m
@@ -271,6 +307,8 @@ class MujocoPlant(CompiledSegments, Plant):
         mujoco.mj_resetData(m, d)
         d.qpos[ix.arm_qpos], d.qvel[ix.arm_dof] = q0[0], dq0[0]
         d.eq_active[ix.welds] = 0
+        if self.contact:
+            d.eq_active[self.fixture] = 1  # the payload in its fixture until the grasp
         self.grasped = False
         _last_warning.clear()
         mujoco.mj_forward(m, d)
@@ -316,6 +354,9 @@ class MujocoPlant(CompiledSegments, Plant):
         m, d = self.model, self.data
         q, _, pose, _ = self._views
         q_k, yaw_k = q[0].copy(), float(pose[0, 2])  # the state the first physics step starts from
+        start = pose[0].copy()
+        if self.contact:
+            self._z_k = float(d.qpos[self.payload_z])
         for j in range(self.substeps):
             if joint is not None:
                 self._qfrc[:] = joint[j, 0]
@@ -323,11 +364,24 @@ class MujocoPlant(CompiledSegments, Plant):
                 d.xfrc_applied[self.payload_body, 0:2] = payload[j, 0, 0:2]
                 d.xfrc_applied[self.payload_body, 5] = payload[j, 0, 2]
             mujoco.mj_step(m, d)
-            if j == 0 and self.grasped:  # mj_step leaves the constraint force of its start state
+            if j == 0 and self.contact:  # the contacts of the step's start state
+                force, vertical, points, found = self._reading
+                pose_k = np.array([*start[:2], yaw_k])
+                read_pads(
+                    native.pointer_of(d), self._data_offsets, self._layout, self.pad_geoms,
+                    self.payload_geom, pose_k, self._z_k, force, vertical, points, found,
+                )  # fmt: skip
+                self._force[0] = force
+            elif j == 0 and self.grasped:  # mj_step leaves the constraint force of its start state
                 grasp_force_from_constraint(q_k, self._arm_constraint, yaw_k, self.geos[0], self._force[0])
 
     def grasp(self) -> None:
         mujoco.mj_forward(self.model, self.data)
+        if self.contact:  # the fixture lets go; friction alone holds the payload from now on
+            self.data.eq_active[self.fixture] = 0
+            mujoco.mj_forward(self.model, self.data)
+            self.grasped = True
+            return
         if self.scenario.grasp.anchor == "current":
             activate_grasp(self.model, self.data)
         else:
@@ -351,9 +405,18 @@ class MujocoPlant(CompiledSegments, Plant):
     def grasp_violation(self) -> np.ndarray:
         return np.array([self.violation()])
 
+    def grasp_vertical(self) -> np.ndarray | None:
+        return self._reading[1].copy() if self.contact else None
+
+    def contact_reading(self) -> tuple:
+        if not self.contact:
+            return super().contact_reading()
+        return (self._z_k, *self._reading)
+
     def violation(self) -> float:
-        """|tip - grasp point| of the worse weld, m: the welds' translational residual."""
-        if not self.grasped:
+        """|tip - grasp point| of the worse weld, m: the welds' translational residual (0 for
+        the contact grasp, which has no welds on)."""
+        if not self.grasped or self.contact:
             return 0.0
         q, _, pose, _ = self._views
         return weld_residual(q, pose, self.geos[0], self.anchors)
@@ -376,6 +439,14 @@ class _IntegratedPlant(Plant):
     _violation (n,) and the largest in _worst."""
 
     state_name: ClassVar[str]  # what problem() calls x
+
+    def __init__(self, scenario: Scenario, reference: Reference, n: int = 1):
+        if scenario.grasp.model != "weld":
+            raise PlantError(
+                f"grasp.model = {scenario.grasp.model}: the {self.name} plant holds the payload rigidly "
+                "(the paper's no-slip grasp) and simulates no weight; use --plant mujoco"
+            )
+        super().__init__(scenario, reference, n)
 
     @property
     def grasp_force(self) -> np.ndarray:

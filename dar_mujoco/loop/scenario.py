@@ -101,10 +101,17 @@ class InitialState:
         object.__setattr__(self, "dtheta", _four("dtheta", self.dtheta))
 
 
+GRASP_MODELS = ("weld", "contact")
+
+
 @dataclass(frozen=True)
 class GraspSettings:
-    """[grasp]: when the welds switch on and where they hold.
+    """[grasp]: how the payload is held, when the grasp starts and where it holds.
 
+    model "weld": two rigid point welds switched on at the grasp time (the payload's weight is
+    not simulated; slipping is judged from the weld forces against an assumed m g / 2);
+    "contact": the payload hangs on friction contacts of fingertip pads, its weight simulated
+    (a vertical slide), held in a fixture until the grasp time (dar_mujoco.robot.model).
     anchor "current": the weld holds where the tips are at the grasp instant (no snap);
     "nominal": at the payload's ends (a tracking error at the grasp becomes a snap).
     time < 0 means the reference's grasp time.
@@ -113,10 +120,12 @@ class GraspSettings:
     time: float = -1.0
     anchor: str = "current"
     violation_limit: float = 0.01  # m: a weld stretched further ends the run as diverged
+    model: str = "weld"
 
     def __post_init__(self) -> None:
         _require("anchor", self.anchor in ("current", "nominal"), "must be current or nominal", self.anchor)
         _require("violation_limit", self.violation_limit > 0, "must be > 0", self.violation_limit)
+        _require("model", self.model in GRASP_MODELS, "must be weld or contact", self.model)
 
 
 DISTURBANCE_KINDS = ("none", "sine", "step", "payload-sine")

@@ -22,7 +22,7 @@ REQUIRED_NAMES: dict[str, tuple[str, ...]] = {
     "site": ("tip1", "tip2", "payload_end1", "payload_end2"),
     "body": ("payload",),
     "equality": ("grasp1", "grasp2"),
-    "camera": ("overview",),
+    "camera": ("overview", "oblique"),
     "geom": ("obstacle",),
 }
 ARM_JOINTS = REQUIRED_NAMES["joint"][:4]
@@ -33,6 +33,29 @@ BASE_BODIES = ("arm1_base", "arm2_base")
 # Out-of-plane inertia of a link as a share of its in-plane one: it never enters the planar
 # dynamics, it only has to make a valid (triangle-inequality) inertia.
 _OUT_OF_PLANE_SHARE = 0.01
+
+# -- the contact grasp (grasp.model = "contact"): what apply_contact adds to the one MJCF ------
+# Names it adds: the fingertip pads, the payload's vertical slide, the fixture before the grasp.
+CONTACT_NAMES: dict[str, tuple[str, ...]] = {
+    "geom": ("pad1", "pad2"),
+    "joint": ("payload_z",),
+    "equality": ("fixture",),
+}
+# A pad of radius r rolls on the face as its forearm turns: the contact point, r from the tip,
+# drags the face by r per radian of the forearm (measured: over grasp-aware's carry, r = 20 mm
+# yaws the payload 0.071 rad, 5 mm 0.018, 2 mm 0.009). The paper's point grasp is r -> 0.
+PAD_RADIUS = 0.002  # m
+# Contacts stiff against the arms' tracking loop (a soft contact would let the feedback, not
+# the contact, take the squeeze) and exact in friction: an elliptic cone with noslip
+# iterations makes the Coulomb boundary sharp (MUJOCO_NOTES: 0.9 F_min falls, 1.1 F_min holds
+# with no creep, where soft contacts creep 0.8 to 8 mm over 4 s).
+CONTACT_SOLREF = (0.001, 1.0)  # s, damping ratio
+CONTACT_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
+CONTACT_IMPRATIO = 10.0
+# The fixture as stiff as the grasp welds: the payload sags under its weight by under 1 um.
+FIXTURE_SOLREF = (0.001, 1.0)
+FIXTURE_SOLIMP = (0.9999, 0.9999, 0.001, 0.5, 2.0)
+NOSLIP_ITERATIONS = 10
 
 
 def default_model_path() -> Path:
@@ -125,18 +148,71 @@ def apply_params(spec: mujoco.MjSpec, params: RobotParams, task: TaskGeometry) -
     spec.option.gravity = [0.0, 0.0, -params.gravity]
 
 
+def apply_contact(spec: mujoco.MjSpec, params: RobotParams) -> None:
+    """Turn the spec's weld grasp into a friction grasp, in place (grasp.model = "contact").
+
+    - The payload gets a vertical slide (`payload_z`, 0 at the grasp height) after its planar
+      joints, so gravity pulls it down; the arms stay planar (hinges about z).
+    - Each forearm gets a sphere pad (`pad1`, `pad2`, radius PAD_RADIUS, small: see there)
+      centred on its tip.
+      The payload's collision box is shortened by the pad radius at each end, so that pads
+      centred on the grasp points (the payload's ends at +-d1/2, where the reference and the
+      controllers put the tips) touch its end faces: the reference needs no change.
+    - Contacts between the pads and the payload only (pads contype 1, the payload conaffinity 1,
+      everything else stays 0), friction mu = params.friction_coefficient, condim 3, an
+      elliptic cone, noslip iterations; solref / solimp stiff (see the constants above).
+    - `fixture`: a weld of the payload to the world at its initial pose, active from the start;
+      the plant switches it off at the grasp time. The grasp welds stay in the model, never on.
+    """
+    mu = params.friction_coefficient
+    contact = dict(
+        condim=3, friction=[mu, 0.0, 0.0], solref=list(CONTACT_SOLREF), solimp=list(CONTACT_SOLIMP),
+    )  # fmt: skip
+    for k, body in enumerate(("arm1_link2", "arm2_link2")):
+        spec.body(body).add_geom(
+            name=f"pad{k + 1}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PAD_RADIUS, 0.0, 0.0],
+            pos=[params.link_length[2 * k + 1], 0.0, 0.0], contype=1, conaffinity=0,
+            rgba=[0.1, 0.1, 0.1, 1.0], **contact,
+        )  # fmt: skip
+    geom = spec.geom("payload")
+    geom.size = [params.payload_length / 2 - PAD_RADIUS, geom.size[1], geom.size[2]]
+    geom.contype, geom.conaffinity = 0, 1
+    for key, value in contact.items():
+        setattr(geom, key, value)
+    spec.body("payload").add_joint(
+        name="payload_z", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0.0, 0.0, 1.0], damping=0.0
+    )
+    fixture = spec.add_equality(
+        name="fixture", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY, name1="payload",
+        active=True, solref=list(FIXTURE_SOLREF), solimp=list(FIXTURE_SOLIMP),
+    )  # fmt: skip
+    data = np.zeros(len(fixture.data))
+    data[10] = 1.0  # relpose 0: the payload's pose at qpos0 (the grasp pose); torques held too
+    fixture.data = data
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = CONTACT_IMPRATIO
+    spec.option.noslip_iterations = NOSLIP_ITERATIONS
+
+
 def load_spec(
     params: RobotParams | None = None,
     task: TaskGeometry | None = None,
     *,
     path: Path | str | None = None,
+    grasp: str = "weld",
 ) -> mujoco.MjSpec:
-    """The MJCF as an MjSpec with params and task applied; raises ModelError on a bad file."""
+    """The MJCF as an MjSpec with params and task applied, and for grasp "contact" the friction
+    grasp (apply_contact); raises ModelError on a bad file."""
     spec = _spec_from(path if path is not None else default_model_path())
     missing = missing_names(spec)
     if missing:
         raise ModelError(f"model {path or default_model_path()} lacks required names: {', '.join(missing)}")
-    apply_params(spec, params or RobotParams(), task or TaskGeometry())
+    params = params or RobotParams()
+    apply_params(spec, params, task or TaskGeometry())
+    if grasp == "contact":
+        apply_contact(spec, params)
+    elif grasp != "weld":
+        raise ModelError(f"grasp model {grasp!r}: must be weld or contact")
     return spec
 
 
@@ -145,9 +221,11 @@ def load_model(
     task: TaskGeometry | None = None,
     *,
     path: Path | str | None = None,
+    grasp: str = "weld",
 ) -> mujoco.MjModel:
-    """Compile the dual-arm MjModel with params (Table 1 by default) and task geometry applied."""
-    return _compile(load_spec(params, task, path=path))
+    """Compile the dual-arm MjModel with params (Table 1 by default) and task geometry applied,
+    with the grasp model "weld" (the MJCF's) or "contact" (apply_contact)."""
+    return _compile(load_spec(params, task, path=path, grasp=grasp))
 
 
 def compile_raw(path: Path | str | None = None) -> mujoco.MjModel:

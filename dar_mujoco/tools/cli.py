@@ -301,7 +301,11 @@ def build_parser() -> argparse.ArgumentParser:
     ren_p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     ren_p.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT of a run's scene (default 1280x720)")
     ren_p.add_argument("--speed", type=float, default=1.0, help="run seconds per video second (default 1)")
-    ren_p.add_argument("--camera", default="overview", help="a camera of the model (default overview)")
+    ren_p.add_argument(
+        "--camera",
+        default="auto",
+        help="a camera of the model: overview, oblique, or auto (default: oblique for a contact grasp)",
+    )
     ren_p.add_argument("--gl", default="auto", help="OpenGL backend: auto (EGL, else OSMesa), egl, osmesa")
     ren_p.add_argument("--panel", action="store_true", help="a plot of the joint errors beside the scene")
     ren_p.add_argument("--shadows", action="store_true", help="draw shadows (2 to 3x slower on llvmpipe)")

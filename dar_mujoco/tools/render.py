@@ -55,7 +55,8 @@ from . import gl as _gl
 
 DEFAULT_FPS = 30.0
 DEFAULT_SIZE = (1280, 720)
-DEFAULT_CAMERA = "overview"
+DEFAULT_CAMERA = "auto"  # overview, or oblique for a contact grasp's run (a fall is seen)
+AUTO_CAMERAS = {"weld": "overview", "contact": "oblique"}
 DEFAULT_SHADOWS = False
 DEFAULT_MULTISAMPLES = 0
 MULTISAMPLE_CHOICES = (0, 2, 4, 8)
@@ -106,7 +107,8 @@ def parse_size(text: str) -> tuple[int, int]:
 @dataclass(frozen=True)
 class VideoSettings:
     """How a video looks: fps (frames per video second), size (width, height) px of one run's
-    scene, speed (run seconds per video second), camera (a camera of the model), panel (the
+    scene, speed (run seconds per video second), camera (a camera of the model, or "auto":
+    overview, oblique for the contact grasp), panel (the
     error plot beside the scene), shadows, multisamples (off-screen MSAA samples)."""
 
     fps: float = DEFAULT_FPS
@@ -535,14 +537,18 @@ class _Replay:
 
         # The model rendered is the run's, with its table extended to the frame's edges and the
         # reference paths painted on it (a texture: nothing to draw per frame).
-        spec = load_spec(scenario.robot, scenario.task)
+        spec = load_spec(scenario.robot, scenario.task, grasp=scenario.grasp.model)
         model = spec.compile()
         cameras = [model.camera(i).name for i in range(model.ncam)]
-        if settings.camera not in cameras:
+        camera = AUTO_CAMERAS[scenario.grasp.model] if settings.camera == "auto" else settings.camera
+        if camera not in cameras:
             names = ", ".join(cameras) or "none"
-            raise RenderError(f"--camera: unknown camera {settings.camera!r} (the model has: {names})")
+            raise RenderError(f"--camera: unknown camera {camera!r} (the model has: {names}, or auto)")
         w, h = settings.size
-        self.camera = model.camera(settings.camera).id
+        self.camera = model.camera(camera).id
+        self.z = log.get("payload_z")  # the contact grasp's payload height, m
+        drop = result.metrics.get("drop_time") if result.metrics.get("payload_dropped") else None
+        self.drop_time = None if drop is None else float(drop)
         data = mujoco.MjData(model)
         mujoco.mj_kinematics(model, data)
         mujoco.mj_camlight(model, data)
@@ -563,7 +569,8 @@ class _Replay:
         label = f"{result.controller} on {result.plant}"
         self.label = label if len(label) <= 40 else label[:37] + "..."
         ended = f"phase: {result.status} at {self.t_last:.3f} s" if result.status != "ok" else ""
-        self.text = _TextBox(h, max(22, len(self.label), len(ended)))
+        dropped = "payload dropped at t = 0.000 s" if self.drop_time is not None else ""
+        self.text = _TextBox(h, max(22, len(self.label), len(ended), len(dropped)))
         self.frame = np.empty((h, w, 3), dtype=np.uint8)
         self.panel = _ErrorPanel(self.t, self.e, settings.panel_width, h, t_end) if settings.panel else None
         self._trail_alpha = np.linspace(0.05, 1.0, TRAIL_SEGMENTS)
@@ -606,6 +613,8 @@ class _Replay:
         k = int(nearest_samples(self.t, np.array([t]))[0])
         self.data.qpos[self.ix.arm_qpos] = self.q[k]
         self.data.qpos[self.ix.payload_qpos] = self.payload[k]
+        if self.z is not None:
+            self.data.qpos[self.model.joint("payload_z").qposadr[0]] = self.z[k]
         mj.mj_kinematics(self.model, self.data)
         mj.mj_camlight(self.model, self.data)
         self.view.update(self.data)
@@ -622,6 +631,8 @@ class _Replay:
             self.label,
             f"max|e| = {float(np.abs(self.e[k]).max()):.2e} rad",
         )
+        if self.drop_time is not None and t >= self.drop_time:
+            lines += (f"payload dropped at t = {self.drop_time:.3f} s",)
         w = self.settings.size[0]
         scene = out[:, :w]
         direct = scene.flags.c_contiguous

@@ -44,6 +44,8 @@ ROW_METRICS = (
     "grasp_margin_min", "mu_required_max", "first_slip_time", "grasp_violation_max", "torque_peak",
     "torque_rms", "chattering_index", "simulated_time_s",
 )  # fmt: skip
+# The contact grasp's, in its rows only (a weld sweep's table is unchanged).
+CONTACT_METRICS = ("payload_dropped", "drop_time", "payload_drop_max", "slip_max")
 # The summary's metrics, carry first (their labels: metrics.LABELS).
 SUMMARY_METRICS = (
     "e_max_carry", "e_rms_carry", "grasp_hold_fraction", "friction_margin_min", "e_max",
@@ -187,7 +189,7 @@ def _row(sample: Sample, controller: str, metrics: dict[str, Any]) -> dict[str, 
         "controller": controller,
         "seed": sample.seed,
     }
-    for key in ROW_METRICS:
+    for key in ROW_METRICS + tuple(k for k in CONTACT_METRICS if k in metrics):
         value = metrics.get(key, "")
         if isinstance(value, list):
             row.update({f"{key}_{j + 1}": v for j, v in enumerate(value)})
@@ -455,6 +457,43 @@ def _metric(row: dict[str, str], key: str) -> float:
     return max(joints) if joints and all(math.isfinite(v) for v in joints) else float("nan")
 
 
+def _dropped(row: dict[str, str]) -> bool:
+    """Whether a row's run dropped its payload (the contact grasp; its CSV text "True")."""
+    return str(row.get("payload_dropped", "")) == "True"
+
+
+def _drop_figures(folder: Path, rows: list[dict[str, str]], plan: SweepPlan, plt) -> None:
+    """figures/drop_probability_vs_FIELD.png: per controller, the share of runs (status ok or
+    diverged) that dropped the payload, in bins of each varied field (its values for choice)."""
+    for spec in plan.specs:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for controller in plan.controllers:
+            mine = [r for r in rows if r["controller"] == controller and r["status"] in ("ok", "diverged")]
+            if not mine:
+                continue
+            x = np.array([_number(r[spec.field]) for r in mine])
+            dropped = np.array([_dropped(r) for r in mine], dtype=float)
+            if spec.kind == "choice" or np.unique(x).size <= 10:
+                centres = np.unique(x)
+                share = np.array([dropped[x == c].mean() for c in centres])
+            else:
+                edges = np.linspace(x.min(), x.max(), 9)
+                which = np.clip(np.digitize(x, edges) - 1, 0, len(edges) - 2)
+                centres = (edges[:-1] + edges[1:]) / 2
+                share = np.array(
+                    [dropped[which == b].mean() if np.any(which == b) else np.nan for b in range(8)]
+                )
+            ax.plot(centres, share, "o-", label=controller)
+        ax.set_xlabel(spec.field)
+        ax.set_ylabel("share of runs that dropped the payload")
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(folder / f"drop_probability_vs_{spec.field.replace('.', '_')}.png", dpi=100)
+        plt.close(fig)
+
+
 def summary_markdown(rows: list[dict[str, str]], plan: SweepPlan) -> str:
     """Per-controller quantiles (median, 90th, 99th, worst) and failure / slip counts."""
     from ..loop.metrics import LABELS, LOW_IS_BAD
@@ -482,19 +521,22 @@ def summary_markdown(rows: list[dict[str, str]], plan: SweepPlan) -> str:
                 f"| {controller} | {label} | {np.median(values):.4g} | {np.percentile(values, q[0]):.4g} | "
                 f"{np.percentile(values, q[1]):.4g} | {worst:.4g} |"
             )
+    contact = any("payload_dropped" in r for r in rows)
     lines += [
         "",
-        "| controller | ok | diverged | interrupted | invalid | grasp slipped |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| controller | ok | diverged | interrupted | invalid | grasp slipped |"
+        + (" payload dropped |" if contact else ""),
+        "|---|---:|---:|---:|---:|---:|" + ("---:|" if contact else ""),
     ]
     for controller in plan.controllers:
         mine = [r for r in rows if r["controller"] == controller]
         statuses = [r["status"] for r in mine]
         count = statuses.count
         slipped = sum(r["status"] == "ok" and r.get("first_slip_time", "") not in ("", None) for r in mine)
+        dropped = f" {sum(_dropped(r) for r in mine)} |" if contact else ""
         lines.append(
             f"| {controller} | {count('ok')} | {count('diverged')} | {count('interrupted')} | "
-            f"{count('invalid')} | {slipped} |"
+            f"{count('invalid')} | {slipped} |{dropped}"
         )
     lines += [
         "",
@@ -542,3 +584,5 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
             fig.tight_layout()
             fig.savefig(folder / f"{key}_vs_{spec.field.replace('.', '_')}.png", dpi=100)
             plt.close(fig)
+    if any("payload_dropped" in r for r in rows):
+        _drop_figures(folder, rows, plan, plt)
