@@ -59,7 +59,7 @@
     <geom name="obstacle" type="cylinder" pos="0 1.4 0" size="0.025 0.04" material="obstacle"/>
     <camera name="overview" pos="0 0.85 3.6" xyaxes="1 0 0 0 1 0" fovy="45"/>
     <!-- from the front and above: a payload that falls (the contact grasp) is seen to fall -->
-    <camera name="oblique" pos="0 -1.9 2.4" xyaxes="1 0 0 0 0.72 0.69" fovy="45"/>
+    <camera name="oblique" pos="0 -0.9 2.0" xyaxes="1 0 0 0 0.725 0.689" fovy="45"/>
 
     <!-- arm 1: base at (+d2/2, 0) -->
     <body name="arm1_base" pos="0.6 0 0">

@@ -376,6 +376,34 @@ def test_run_with_video(tmp_path):
     assert meta["size"] == (1280, 720) and len(frames) == 9  # 0.3 s at 30 fps
 
 
+def test_a_contact_run_s_video_says_when_the_payload_dropped(tmp_path):
+    """The printed law drops the payload 47 ms after the grasp; its video (the oblique camera
+    by default) says so from the drop on: the text box grows by a line."""
+    fast = ["time.timestep=5e-4", "time.control_period=5e-4", "time.duration=2.2", "grasp.model=contact"]
+    sets = [a for f in fast for a in ("--set", f)]
+    run = dar("run", "paper-consistent", "--controller", "rbfn-dsc", *sets, "--out", str(tmp_path / "r"))
+    assert run.returncode == 0, run.stderr
+    assert json.loads((tmp_path / "r" / "metrics.json").read_text())["payload_dropped"]
+    out = dar(
+        "render",
+        str(tmp_path / "r"),
+        "--out",
+        str(tmp_path / "v.mp4"),
+        "--size",
+        "320x240",
+        "--fps",
+        "10",
+        "--gl",
+        "osmesa",
+    )
+    assert out.returncode == 0, out.stderr
+    meta, frames = decode(tmp_path / "v.mp4")
+    assert meta["size"] == (320, 240) and len(frames) == 22
+    # the text box (darkened, top left) is taller once the payload has dropped
+    dark = lambda frame: int((np.median(frame[:, :40].astype(int).sum(axis=2), axis=1) < 450).sum())  # noqa: E731
+    assert dark(frames[-1]) > dark(frames[5])
+
+
 def test_an_unknown_video_setting_is_refused_in_one_line(tmp_path):
     from dar_mujoco.tools.render import RenderError, render_run
 
