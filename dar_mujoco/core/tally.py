@@ -16,10 +16,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from .. import formulas
-from .arm import jit
+from .arm import inline, jit
 from .layouts import LOG, SETTLE_THRESHOLDS, TALLY, WINDOWS
 
 SETTLE_TIME = 0.5  # s: the "settled" window, errors after the start-up transient
@@ -28,9 +27,17 @@ TORQUE_SETTLE = 0.05  # s: the torque peak and rms leave out the first instants
 T, L = TALLY.at, LOG.at
 SETTLED, FIRST_PHASE = WINDOWS.index("settled"), WINDOWS.index("reach")
 THRESHOLDS = np.array(SETTLE_THRESHOLDS)
-# a grasp with nothing to hold divides by zero: inf or nan, not an exception
-_margin = njit(cache=True, error_model="numpy")(formulas.friction_margin)
-_holds = jit(formulas.cone_holds)
+_margin = inline(formulas.friction_margin)  # called where its divisor is not 0 (see _grasp_margin)
+_holds = inline(formulas.cone_holds)
+
+
+@inline
+def _grasp_margin(normal, tangential, mu, vertical):
+    """formulas.friction_margin of one grasp, 0 where it neither squeezes nor has anything to
+    hold (no load at all: the formula's 0/0)."""
+    if tangential == 0.0 and vertical == 0.0:
+        return np.inf if normal > 0.0 else 0.0
+    return _margin(normal, tangential, mu, vertical)
 
 
 def fresh_tally(n: int) -> np.ndarray:
@@ -42,7 +49,7 @@ def fresh_tally(n: int) -> np.ndarray:
     return tally
 
 
-@jit
+@inline
 def _window(tally, w, q, qref):
     tally[T.count + w] += 1.0
     for j in range(4):
@@ -90,9 +97,7 @@ def tally_grasp(tally, row, opens, t, phase, grasped, force, mu, vertical):
     p = int(phase)
     for g in range(2):
         normal, tangential = force[2 * g], force[2 * g + 1]
-        margin = _margin(normal, tangential, mu, vertical[g])
-        if not margin >= 0.0:  # nan: nothing to hold (no weight, no tangential load) and no squeeze
-            margin = 0.0
+        margin = _grasp_margin(normal, tangential, mu, vertical[g])
         required = mu / margin if margin > 0.0 else np.inf
         both = both and _holds(margin)
         lo, hi = L.squeeze_envelope + 2 * g, L.mu_required_envelope + 2 * g
