@@ -1,7 +1,9 @@
 """The `dar` command through a real subprocess: exit codes, one-line errors."""
 
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -70,3 +72,25 @@ def test_bench_outside_a_checkout_says_where_the_benchmarks_are(tmp_path):
     out = dar("bench", "--quick", cwd=tmp_path)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and "root of a checkout" in out.stderr
+
+
+def test_a_plugin_module_in_the_working_directory_is_found_by_the_dar_script(tmp_path):
+    """`dar run --controller mod:Class` with mod.py beside the user, no PYTHONPATH (as python -m)."""
+    (tmp_path / "mymod.py").write_text(
+        "import numpy as np\n\n\n"
+        "class MyPD:\n"
+        "    def reset(self, **kwargs):\n        pass\n\n"
+        "    def compute(self, t, q, dq, ref):\n"
+        "        return -900.0 * (q - ref.q) - 60.0 * (dq - ref.dq)\n\n"
+        "    def extras(self):\n        return {}\n"
+    )
+    script = Path(sys.executable).parent / "dar"
+    fast = ["time.duration=0.05", "time.timestep=1e-3", "time.control_period=1e-3"]
+    sets = [a for f in fast for a in ("--set", f)]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run(
+        [str(script), "run", "paper-consistent", "--controller", "mymod:MyPD", *sets, "--out", "r"],
+        capture_output=True, text=True, cwd=tmp_path, env=env,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "r" / "metrics.json").is_file()

@@ -640,6 +640,9 @@ def test_unknown_name_lists_the_available_ones():
     with pytest.raises(ControllerError) as info:
         create("nope")
     assert str(info.value) == "unknown controller 'nope'; available: computed-torque, dsc, pd, rbfn-dsc"
+    with pytest.raises(ControllerError) as info:
+        ctl.create("rbfn_dsc")
+    assert str(info.value).startswith("unknown controller 'rbfn_dsc'; did you mean 'rbfn-dsc'? available: ")
 
 
 def test_a_plugin_that_fails_to_import_gives_one_line():

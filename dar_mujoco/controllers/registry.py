@@ -1,7 +1,9 @@
 """Controllers by name: the built-ins, plugins of the entry-point group, or "module:Class".
 
 A plugin is any class whose instances have the Controller protocol's reset, compute and
-extras; it is instantiated with no arguments. Register one in a package's metadata:
+extras; it is instantiated with no arguments. "module:Class" imports module as `python -m`
+would: the working directory comes first on the import path. Register one in a package's
+metadata:
 
     [project.entry-points."dar_mujoco.controllers"]
     my-law = "my_package.my_module:MyController"
@@ -9,8 +11,11 @@ extras; it is instantiated with no arguments. Register one in a package's metada
 
 from __future__ import annotations
 
+import difflib
 import functools
 import importlib
+import os
+import sys
 from importlib.metadata import EntryPoint, entry_points
 from typing import TYPE_CHECKING, Any
 
@@ -50,6 +55,9 @@ def _load_path(spec: str) -> Any:
     module_name, _, attr = spec.partition(":")
     if not module_name or not attr:
         raise ControllerError(f"controller {spec!r}: expected a name or 'package.module:Class'")
+    cwd = os.getcwd()
+    if cwd not in sys.path and "" not in sys.path:  # a console script does not put it there
+        sys.path.insert(0, cwd)
     try:
         obj: Any = importlib.import_module(module_name)
     except (Exception, SystemExit) as exc:  # a plugin may fail in any way (even sys.exit); report it
@@ -76,7 +84,9 @@ def create(spec: str) -> Controller:
     else:
         plugins = _plugins()
         if spec not in plugins:
-            raise ControllerError(f"unknown controller {spec!r}; available: {', '.join(available())}")
+            close = difflib.get_close_matches(spec, available(), n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise ControllerError(f"unknown controller {spec!r}; {hint}available: {', '.join(available())}")
         try:
             factory = plugins[spec].load()
         except (Exception, SystemExit) as exc:  # a plugin may fail in any way (even sys.exit)

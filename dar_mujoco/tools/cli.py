@@ -273,7 +273,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     run_p = sub.add_parser("run", help="run one controller on a scenario and write a run directory")
     scenario_args(run_p)
-    run_p.add_argument("--controller", default="dsc", help="a registered name or package.module:Class")
+    run_p.add_argument(
+        "--controller",
+        default="dsc",
+        help="a registered name or module:Class (module found from the working directory first)",
+    )
     run_p.add_argument("--out", default="runs/run", help="output directory (default runs/run)")
     run_p.set_defaults(func=_cmd_run)
 
