@@ -94,3 +94,11 @@ def test_a_plugin_module_in_the_working_directory_is_found_by_the_dar_script(tmp
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "r" / "metrics.json").is_file()
+
+
+def test_controllers_lists_the_built_ins_one_line_each(tmp_path):
+    out = dar("controllers", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    names = [line.split()[0] for line in out.stdout.splitlines()]
+    assert {"pd", "computed-torque", "dsc", "rbfn-dsc"} <= set(names)
+    assert all(len(line.split()) > 2 for line in out.stdout.splitlines())

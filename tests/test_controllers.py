@@ -748,3 +748,18 @@ def test_importing_the_controllers_does_not_load_mujoco():
     code = "import sys, dar_mujoco.controllers as c; c.create('rbfn-dsc'); print('mujoco' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_describe_lists_each_controller_in_a_line_and_survives_a_broken_plugin(monkeypatch):
+    from dar_mujoco.controllers import registry
+
+    plugins = {
+        "broken": EntryPoint("broken", "no_such_module_xyz:Cls", registry.ENTRY_POINT_GROUP),
+        "my-pd": EntryPoint("my-pd", "dar_mujoco.controllers.pd:PdController", registry.ENTRY_POINT_GROUP),
+    }
+    monkeypatch.setattr(registry, "_plugins", lambda: plugins)
+    lines = dict(registry.describe())
+    assert set(lines) == set(BUILTINS) | {"broken", "my-pd"}
+    assert lines["dsc"].startswith("Eq. 28")
+    assert lines["broken"].startswith("cannot be loaded: ModuleNotFoundError")
+    assert lines["my-pd"].endswith("(plugin dar_mujoco.controllers.pd:PdController)")

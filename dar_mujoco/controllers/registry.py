@@ -51,6 +51,23 @@ def available() -> list[str]:
     return sorted(set(BUILTINS) | set(_plugins()))
 
 
+def describe() -> list[tuple[str, str]]:
+    """(name, one line) for every controller available(): the first line of its class's
+    docstring, marked "(plugin)" for the registered ones; a plugin that cannot be loaded says so
+    in its line instead of failing the listing."""
+    plugins = _plugins()
+    out = []
+    for name in available():
+        try:
+            factory = _load_path(BUILTINS[name]) if name in BUILTINS else plugins[name].load()
+            doc = (getattr(factory, "__doc__", None) or "").strip().splitlines()
+            line = doc[0] if doc else "(no description)"
+        except (Exception, SystemExit) as exc:  # a broken plugin is listed, not fatal
+            line = f"cannot be loaded: {_first_line(exc)}"
+        out.append((name, line if name in BUILTINS else f"{line} (plugin {plugins[name].value})"))
+    return out
+
+
 def _load_path(spec: str) -> Any:
     module_name, _, attr = spec.partition(":")
     if not module_name or not attr:

@@ -202,6 +202,14 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_controllers(args: argparse.Namespace) -> int:
+    from ..controllers.registry import describe
+
+    for name, line in describe():
+        print(f"{name:18s} {line}")
+    return 0
+
+
 def _cmd_check_model(args: argparse.Namespace) -> int:
     from ..robot.check import check_model, format_table
 
@@ -343,6 +351,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     scen_p = sub.add_parser("scenarios", help="list the bundled scenario presets")
     scen_p.set_defaults(func=_cmd_scenarios)
+    ctl_p = sub.add_parser("controllers", help="list the built-in and installed controllers")
+    ctl_p.set_defaults(func=_cmd_controllers)
     return parser
 
 
