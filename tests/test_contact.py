@@ -76,7 +76,7 @@ def test_the_pads_read_out_is_mujoco_s_contact_force_in_the_payload_frame():
     mujoco.mj_forward(m, d)
     ix, p = Indices(m), RobotParams()
     pads = np.array([m.geom(n).id for n in CONTACT_NAMES["geom"]])
-    offsets = np.array([native.DATA_OFFSETS[f] for f in native.DATA_FIELDS])
+    offsets = native.DATA_OFFSET_VECTOR
     pose, z = d.qpos[ix.payload_qpos].copy(), d.qpos[m.joint("payload_z").qposadr[0]]
     force, vertical, points, found = np.zeros(4), np.zeros(2), np.zeros((2, 3)), np.zeros(2)
     read_pads(

@@ -144,6 +144,10 @@ def _data_offsets() -> tuple[dict[str, int] | None, dict[str, int] | None, str |
 
 
 DATA_OFFSETS, CONTACT_OFFSETS, _WHY = _data_offsets()
+# the same offsets in DATA_FIELDS order, as the compiled code takes them (None where unknown)
+DATA_OFFSET_VECTOR = (
+    None if DATA_OFFSETS is None else np.array([DATA_OFFSETS[f] for f in DATA_FIELDS], dtype=np.int64)
+)
 
 
 def problem() -> str | None:

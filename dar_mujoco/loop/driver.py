@@ -146,6 +146,7 @@ class Loop:
         self.friction = np.array(
             [[sc.robot.friction_coefficient, sc.robot.payload_weight_share] for sc in scenarios]
         )
+        self.assumed_load = np.repeat(self.friction[:, 1:], 2, axis=1)  # (n, 2): m g / 2 each grasp
         self.tally = fresh_tally(n)  # every step accounted (dar_mujoco.core.tally)
         self.contact = first.grasp.model == "contact"  # a batch shares it (batch.shared_key)
         extras = list(ctl.extras()) if self.law is not None else []
@@ -202,8 +203,8 @@ class Loop:
         tally, and its log row's grasp columns (core.tally)."""
         step = block.k0 + j
         row, opens = self.log.buf[0, step // self.log.every], step % self.log.every == 0
-        t, phase, (mu, weight) = block.times[j], block.phases[j], self.friction[0]
-        vertical = np.full(2, weight) if vertical is None else vertical
+        t, phase, mu = block.times[j], block.phases[j], self.friction[0, 0]
+        vertical = self.assumed_load[0] if vertical is None else vertical
         tally_grasp(self.tally[0], row, opens, t, phase, grasped, force, mu, vertical)
 
     def account_contact(self, j: int, block: Block, grasped: bool, reading: tuple) -> None:

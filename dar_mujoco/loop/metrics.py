@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..core.layouts import PHASES, SETTLE_THRESHOLDS, TALLY, WINDOWS
+from ..core.tally import SETTLE_TIME, TORQUE_SETTLE
 from ..robot import analytic
 
 if TYPE_CHECKING:
@@ -39,11 +40,11 @@ LABELS = {
     "friction_margin_min": "friction margin min, carry (mu/mu_req)",
     "squeeze_min": "squeeze min, carry (N; < 0 pulls)",
     "squeeze_max": "squeeze max, carry (N)",
-    "e_max": "e_max, after 0.5 s (rad)",
+    "e_max": f"e_max, after {SETTLE_TIME:g} s (rad)",
     "settle_time:0.01": "settle to 0.01 rad, reach (s)",
     "payload_path_error_max": "payload path error max, carry, logged rows (m)",
     "chattering_index": "chattering, mean abs(u_k - u_k-1) (N m)",
-    "torque_peak": "torque peak, after 0.05 s (N m)",
+    "torque_peak": f"torque peak, after {TORQUE_SETTLE:g} s (N m)",
     "wall_time_s": "wall time, loop (s)",
 }
 LOW_IS_BAD = ("grasp_hold_fraction", "friction_margin_min")  # the others: high is bad

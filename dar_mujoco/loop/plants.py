@@ -236,7 +236,7 @@ class CompiledSegments:
         )  # fmt: skip
         ctx.scalars(
             mj_step=native.MJ_STEP, law=int(loop.law.law), substeps=self.substeps, log_every=loop.log.every,
-            data_offsets=[native.DATA_OFFSETS[f] for f in native.DATA_FIELDS],
+            data_offsets=native.DATA_OFFSET_VECTOR,
             arm_qpos=ix.arm_qpos[0], payload_qpos=ix.payload_qpos[0], arm_dof=ix.arm_dof[0],
             motors=ix.actuators[0], payload_body=self.payload_body, warnings=WATCHED_WARNING_IDS,
         )  # fmt: skip
@@ -289,7 +289,6 @@ class MujocoPlant(CompiledSegments, Plant):
             self._z_k = 0.0
             if native.problem() is not None:
                 raise PlantError(f"the contact grasp reads mjData's contacts natively: {native.problem()}")
-            self._data_offsets = np.array([native.DATA_OFFSETS[f] for f in native.DATA_FIELDS])
             self._layout = contact_layout()
         self._default_eq_data = self.model.eq_data.copy()
         self.geos = geometry(scenario.robot)[None]  # the true robot, for the weld residual
@@ -353,8 +352,7 @@ class MujocoPlant(CompiledSegments, Plant):
     def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
         m, d = self.model, self.data
         q, _, pose, _ = self._views
-        q_k, yaw_k = q[0].copy(), float(pose[0, 2])  # the state the first physics step starts from
-        start = pose[0].copy()
+        q_k, pose_k = q[0].copy(), pose[0].copy()  # the state the first physics step starts from
         if self.contact:
             self._z_k = float(d.qpos[self.payload_z])
         for j in range(self.substeps):
@@ -366,14 +364,14 @@ class MujocoPlant(CompiledSegments, Plant):
             mujoco.mj_step(m, d)
             if j == 0 and self.contact:  # the contacts of the step's start state
                 force, vertical, points, found = self._reading
-                pose_k = np.array([*start[:2], yaw_k])
                 read_pads(
-                    native.pointer_of(d), self._data_offsets, self._layout, self.pad_geoms,
+                    native.pointer_of(d), native.DATA_OFFSET_VECTOR, self._layout, self.pad_geoms,
                     self.payload_geom, pose_k, self._z_k, force, vertical, points, found,
                 )  # fmt: skip
                 self._force[0] = force
             elif j == 0 and self.grasped:  # mj_step leaves the constraint force of its start state
-                grasp_force_from_constraint(q_k, self._arm_constraint, yaw_k, self.geos[0], self._force[0])
+                arm, geo = self._arm_constraint, self.geos[0]
+                grasp_force_from_constraint(q_k, arm, pose_k[2], geo, self._force[0])
 
     def grasp(self) -> None:
         mujoco.mj_forward(self.model, self.data)
