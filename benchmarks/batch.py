@@ -32,10 +32,7 @@ def _scenarios(n: int, duration: float):
     grasp = [f"grasp.time={duration / 2}", "grasp.violation_limit=1"]
     base = with_overrides(load_scenario("paper"), [f"time.duration={duration}", *grasp])
     masses = np.resize(np.linspace(1.0, 3.0, min(n, DISTINCT)), n)
-    return [
-        with_overrides(base, [f"robot.payload_mass={m}", f"nominal.payload_mass={base.nominal.payload_mass}"])
-        for m in masses
-    ]
+    return [with_overrides(base, [f"robot.payload_mass={m}"]) for m in masses]  # the plant alone
 
 
 def bare(scenarios, threads: int) -> tuple[float, float]:

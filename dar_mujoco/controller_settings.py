@@ -102,11 +102,17 @@ class ControllerSettings:
     grasp_margin: float = 1.0  # kappa
     squeeze_projection: bool = False
     rbfn_grasp_feedforward: bool = False
+    # [controller.params]: a plugin controller's own settings, handed to its reset as `params`
+    # and validated by the plugin alone; the built-ins ignore them. Stored as sorted (key,
+    # value) pairs, arrays as tuples, so that settings stay hashable.
+    params: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             name, value = f.name, getattr(self, f.name)
-            if name in PER_JOINT_FIELDS:
+            if name == "params":
+                value = _frozen_params(value)
+            elif name in PER_JOINT_FIELDS:
                 value = _per_link(name, value)
             elif name in _CHOICES:
                 if name == "rbfn_variant" and value in RBFN_VARIANT_ALIASES:
@@ -168,9 +174,46 @@ class ControllerSettings:
             raise ParamsError(f"unknown controller setting(s): {', '.join(sorted(unknown))}")
         return dataclasses.replace(self, **changes)
 
+    def plugin_params(self) -> dict[str, Any]:
+        """[controller.params] as a plain dict (arrays as lists), what a plugin's reset receives."""
+        return {key: _thawed(value) for key, value in self.params}
+
     def to_dict(self) -> dict[str, Any]:
         """Plain numbers, strings and lists, for TOML and JSON."""
-        return {
+        out = {
             f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
             for f in dataclasses.fields(self)
         }
+        out["params"] = self.plugin_params()
+        return out
+
+
+def _frozen_params(value: Any) -> tuple[tuple[str, Any], ...]:
+    """[controller.params] as sorted (key, value) pairs: a table of numbers, strings, booleans
+    and arrays of them (nested arrays allowed, tables not)."""
+    if isinstance(value, dict):
+        pairs = list(value.items())
+    elif isinstance(value, (tuple, list)) and all(isinstance(p, tuple) and len(p) == 2 for p in value):
+        pairs = [tuple(p) for p in value]
+    else:
+        raise ParamsError(f"params: expected a table of a plugin's settings, got {value!r}")
+    out = []
+    for key, item in pairs:
+        if not isinstance(key, str) or not key:
+            raise ParamsError(f"params: a setting's name must be a non-empty string, got {key!r}")
+        out.append((key, _frozen_value(f"params.{key}", item)))
+    return tuple(sorted(out))
+
+
+def _frozen_value(path: str, value: Any) -> Any:
+    if isinstance(value, (list, tuple)):
+        return tuple(_frozen_value(path, v) for v in value)
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ParamsError(f"{path}: must be finite, got {value!r}")
+    if isinstance(value, (bool, int, float, str)):
+        return value
+    raise ParamsError(f"{path}: expected a number, string, boolean or array, got {value!r}")
+
+
+def _thawed(value: Any) -> Any:
+    return [_thawed(v) for v in value] if isinstance(value, tuple) else value

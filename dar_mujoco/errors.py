@@ -7,6 +7,7 @@ class DarError(Exception):
     """Base of every error dar-mujoco raises on purpose (bad input, bad model, bad state)."""
 
     exit_code = 2
+    details = ""  # printed before the one line where there is more to show (a plugin's traceback)
 
 
 class ParamsError(DarError, ValueError):
@@ -19,6 +20,24 @@ class ModelError(DarError):
 
 class KinematicsError(DarError, ValueError):
     """A Cartesian point is out of reach or at a singularity of an arm."""
+
+
+def user_traceback(exc: BaseException) -> str:
+    """The traceback of an exception raised in the user's own code (a plugin), as Python prints
+    it, less the frames of dar_mujoco and of the import machinery that led to that code."""
+    import traceback
+    from pathlib import Path
+
+    ours = str(Path(__file__).resolve().parent)
+    report = traceback.TracebackException.from_exception(exc)
+    report.stack = traceback.StackSummary.from_list(
+        [
+            f
+            for f in report.stack
+            if not f.filename.startswith((ours, "<frozen")) and "importlib" not in f.filename
+        ]
+    )
+    return "".join(report.format())
 
 
 def short_error(

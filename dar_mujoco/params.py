@@ -7,6 +7,7 @@ Indexing follows the paper: entries 0..3 of every per-link tuple belong to links
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from dataclasses import dataclass
 from typing import Any
 
@@ -110,9 +111,12 @@ class RobotParams:
 
     def replace(self, **changes: Any) -> RobotParams:
         """A copy with some fields changed (validated again)."""
-        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        names = [f.name for f in dataclasses.fields(self)]
+        unknown = sorted(set(changes) - set(names))
         if unknown:
-            raise ParamsError(f"unknown robot parameter(s): {', '.join(sorted(unknown))}")
+            close = difflib.get_close_matches(unknown[0], names, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ParamsError(f"unknown robot parameter(s): {', '.join(unknown)}{hint}")
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:

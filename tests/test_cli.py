@@ -40,7 +40,10 @@ def test_check_model_with_changed_parameters(tmp_path):
     "args, message",
     [
         (["--param", "payload_mass=-1"], "payload_mass: must be > 0"),
-        (["--param", "payload_mas=1"], "unknown robot parameter(s): payload_mas"),
+        (
+            ["--param", "payload_mas=1"],
+            "unknown robot parameter(s): payload_mas (did you mean 'payload_mass'?)",
+        ),
         (["--param", "payload_mass=abc"], "--param payload_mass: cannot read value"),
         (["--param", "payload_mass"], "expected NAME=VALUE"),
         (["--param", "link_mass=[1,2]"], "link_mass: expected a number or a list of 4 numbers"),
@@ -102,3 +105,121 @@ def test_controllers_lists_the_built_ins_one_line_each(tmp_path):
     names = [line.split()[0] for line in out.stdout.splitlines()]
     assert {"pd", "computed-torque", "dsc", "rbfn-dsc"} <= set(names)
     assert all(len(line.split()) > 2 for line in out.stdout.splitlines())
+
+
+FAST = ["time.duration=0.05", "time.timestep=1e-3", "time.control_period=1e-3"]
+PLUGIN = """\
+import json
+
+import numpy as np
+
+
+class Gained:
+    \"\"\"A PD whose gain comes from [controller.params].\"\"\"
+
+    name = "gained-pd"
+
+    def reset(self, *, n, params=None, **kwargs):
+        self.kp = params["kp"]
+        with open("seen.json", "w") as f:
+            json.dump(params, f)
+
+    def compute(self, t, q, dq, ref):
+        return -self.kp * (q - ref.q) - 60.0 * (dq - ref.dq)
+
+    def extras(self):
+        return {}
+"""
+
+
+def test_plugin_params_reach_reset_and_its_name_is_used_everywhere(tmp_path):
+    (tmp_path / "gmod.py").write_text(PLUGIN)
+    (tmp_path / "mine.toml").write_text(
+        'base = "paper-consistent"\n[controller.params]\nkp = 900.0\nmode = "fast"\n'
+    )
+    sets = [a for f in [*FAST, "controller.params.kp=400"] for a in ("--set", f)]
+    out = dar(
+        "compare",
+        "mine.toml",
+        "--controllers",
+        "gmod:Gained,pd",
+        *sets,
+        "--no-video",
+        "--out",
+        "c",
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    import json
+
+    assert json.loads((tmp_path / "seen.json").read_text()) == {"kp": 400, "mode": "fast"}  # --set wins
+    assert sorted(p.name for p in (tmp_path / "c").iterdir() if p.is_dir()) == ["figures", "gained-pd", "pd"]
+    assert (
+        json.loads((tmp_path / "c" / "gained-pd" / "metrics.json").read_text())["controller"] == "gained-pd"
+    )
+    assert (tmp_path / "c" / "metrics.csv").read_text().splitlines()[1].startswith("gained-pd,")
+    assert "| gained-pd | mujoco | ok |" in out.stdout
+    toml = (tmp_path / "c" / "gained-pd" / "scenario.toml").read_text()
+    assert "[controller.params]" in toml and "kp = 400" in toml
+
+
+def test_plugin_params_are_refused_by_a_reset_that_cannot_take_them(tmp_path):
+    (tmp_path / "omod.py").write_text(
+        "import numpy as np\n\n\nclass Old:\n"
+        "    def reset(self, *, n, nominal, settings, control_period, q0, dq0, reference, duration, rng):\n"
+        "        pass\n\n    def compute(self, t, q, dq, ref):\n        return np.zeros((1, 4))\n\n"
+        "    def extras(self):\n        return {}\n"
+    )
+    sets = [a for f in FAST for a in ("--set", f)]
+    assert (
+        dar(
+            "run", "paper-consistent", "--controller", "omod:Old", *sets, "--out", "a", cwd=tmp_path
+        ).returncode
+        == 0
+    )
+    out = dar(
+        "run", "paper-consistent", "--controller", "omod:Old", *sets, "--set", "controller.params.k=1",
+        "--out", "b", cwd=tmp_path,
+    )  # fmt: skip
+    assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
+    assert "controller.params sets k, but its reset takes no `params` argument" in out.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def test_show_prints_a_scenario_that_loads_back_as_itself(tmp_path):
+    out = dar(
+        "show", "uncertain", "--set", "robot.payload_mass=4", "--set", "controller.params.k=2", cwd=tmp_path
+    )
+    assert out.returncode == 0, out.stderr
+    assert "robot.* is the true plant, nominal.* what the" in out.stdout  # the rule, stated
+    assert (
+        "# Plant and nominal differ: " in out.stdout and "robot.payload_mass 4.0 (nominal 1.5)" in out.stdout
+    )
+    (tmp_path / "shown.toml").write_text(out.stdout)
+    from dar_mujoco.loop.scenario import load_scenario, with_overrides
+
+    shown = load_scenario(tmp_path / "shown.toml")
+    expected = with_overrides(load_scenario("uncertain"), ["robot.payload_mass=4", "controller.params.k=2"])
+    assert shown == expected
+    assert dar("show", "nope", cwd=tmp_path).returncode == 2
+
+
+def test_set_on_robot_changes_the_plant_alone_in_every_command(tmp_path):
+    sets = [a for f in [*FAST, "robot.payload_mass=3"] for a in ("--set", f)]
+    out = dar("run", "paper-consistent", "--controller", "pd", *sets, "--out", "r", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    from dar_mujoco.loop.results import RunResult
+
+    run = RunResult.load(tmp_path / "r").scenario
+    assert run.robot.payload_mass == 3.0 and run.nominal.payload_mass == 1.5
+    assert (
+        "Plant and nominal differ: robot.payload_mass 3.0 (nominal 1.5)."
+        in (tmp_path / "r" / "summary.md").read_text()
+    )
+    from dar_mujoco.loop.scenario import load_scenario
+    from dar_mujoco.tools.sweep import draw_samples, parse_vary
+
+    (sample,) = draw_samples(
+        load_scenario("paper-consistent"), [parse_vary("robot.payload_mass=choice:3")], 1, 0
+    )
+    assert sample.scenario.robot == run.robot and sample.scenario.nominal == run.nominal

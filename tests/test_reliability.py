@@ -120,6 +120,18 @@ PLUGINS = {
                 raise ValueError("compute failed: singular matrix")
 
 
+        class WrongShape(Zero):
+            """One simulation's torque as (4,) rather than (1, 4), after 20 ms."""
+
+            def compute(self, t, q, dq, ref):
+                return np.zeros(4) if t > 0.02 else np.zeros((1, 4))
+
+
+        class WrongExtras(Zero):
+            def extras(self):
+                return {"s": np.zeros(4)}
+
+
         class MarkedDsc:
             """The built-in dsc; touches $DAR_TEST_MARKER once the loop has simulated 20 ms."""
 
@@ -338,29 +350,17 @@ BAD_INPUTS = {
         [*RUN, "--controller", "nonexistent_mod:Cls"],
         ["cannot import 'nonexistent_mod': ModuleNotFoundError: No module named 'nonexistent_mod'"],
     ),
-    "plugin raises on import": (
-        [*RUN, "--controller", "rel_broken:C"],
-        ["controller 'rel_broken:C': cannot import 'rel_broken': RuntimeError: boom at import"],
-    ),
-    "plugin with a syntax error": (
-        [*RUN, "--controller", "rel_syntax:C"],
-        ["controller 'rel_syntax:C': cannot import 'rel_syntax': SyntaxError"],
-    ),
-    "plugin calls sys.exit": (
-        [*RUN, "--controller", "rel_exits:C"],
-        ["controller 'rel_exits:C': cannot import 'rel_exits': SystemExit: 4"],
-    ),
     "plugin class missing": (
         [*RUN, "--controller", "rel_plugins:Nope"],
         ["controller 'rel_plugins:Nope': 'rel_plugins' has no attribute 'Nope'"],
     ),
+    "plugin class misspelt": (
+        [*RUN, "--controller", "rel_plugins:Nantorque"],
+        ["'rel_plugins' has no attribute 'Nantorque' (did you mean 'NanTorque'?)"],
+    ),
     "plugin that is not a controller": (
         [*RUN, "--controller", "rel_plugins:NotAController"],
         ["NotAController is not a controller (it lacks reset, compute, extras)"],
-    ),
-    "plugin that cannot be built": (
-        [*RUN, "--controller", "rel_plugins:BadInit"],
-        ["controller 'rel_plugins:BadInit': cannot instantiate it: ValueError: no gains given"],
     ),
     "existing --out without --force": (
         ["compare", "paper-consistent", "--out", "o"],
@@ -436,9 +436,40 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, bad_input_results
     assert after == before  # nothing written, nothing changed, no temporary folder left
 
 
-def test_plugin_errors_are_shortened_to_their_first_line(bad_input_results):
-    out, _, _ = bad_input_results["plugin raises on import"]
-    assert "second line" not in out.stderr
+# A plugin whose own code raises (on import, construction, reset): its traceback, then one line
+# (only the first line of its message), exit 3, nothing written.
+PLUGIN_RAISES = {
+    "raises on import": (
+        "rel_broken:C",
+        "rel_broken.py",
+        "controller 'rel_broken:C': cannot import 'rel_broken': RuntimeError: boom at import",
+    ),
+    "syntax error": ("rel_syntax:C", "rel_syntax.py", "cannot import 'rel_syntax': SyntaxError"),
+    "calls sys.exit": ("rel_exits:C", "rel_exits.py", "cannot import 'rel_exits': SystemExit: 4"),
+    "cannot be built": (
+        "rel_plugins:BadInit",
+        "rel_plugins.py",
+        "controller 'rel_plugins:BadInit': cannot instantiate it: ValueError: no gains given",
+    ),
+    "fails in reset": (
+        "rel_plugins:FailsInReset",
+        "rel_plugins.py",
+        "controller zero: reset failed: ValueError: reset failed: no nominal model",  # Zero's name
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(PLUGIN_RAISES))
+def test_a_plugin_that_raises_before_running_shows_its_traceback(case, tmp_path, plugin_dir):
+    spec, filename, line = PLUGIN_RAISES[case]
+    out = dar(*RUN, "--controller", spec, "--out", "o", cwd=tmp_path, env=_env(plugin_dir))
+    assert out.returncode == 3, out.stderr
+    head, last = out.stderr.rstrip("\n").rsplit("\n", 1)
+    assert head.startswith("Traceback") or "SyntaxError" in head, out.stderr
+    assert filename in head and "dar_mujoco" not in head and "importlib" not in head, head
+    assert last.startswith("dar: error: ") and line in last, last
+    assert "second line" not in last  # the one line has the message's first line only
+    assert out.stdout == "" and list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="needs a user that permissions apply to")
@@ -752,7 +783,7 @@ def test_a_non_finite_controller_state_is_divergence(tmp_path, plugin_dir):
     out = dar(
         *RUN, "--controller", "rel_plugins:NanState", "--out", "d", *sets, cwd=tmp_path, env=_env(plugin_dir)
     )
-    _check_diverged(out, tmp_path / "d", "non-finite controller state, at t = 0.021 s")
+    _check_diverged(out, tmp_path / "d", "non-finite torque or controller state at t = 0.021 s")
 
 
 def test_a_comparison_goes_on_after_a_diverged_run(tmp_path, plugin_dir):
@@ -769,31 +800,38 @@ def test_a_comparison_goes_on_after_a_diverged_run(tmp_path, plugin_dir):
     )
     assert out.returncode == 3, out.stderr
     folder = tmp_path / "c"
-    assert RunResult.load(folder / "rel_plugins_NanTorque").status == "diverged"
+    # the plugin's class name names its folder, its row and its metrics
+    assert RunResult.load(folder / "nan-torque").status == "diverged"
     assert RunResult.load(folder / "pd").status == "ok"
     rows = (folder / "metrics.csv").read_text().splitlines()
-    assert len(rows) == 3 and ",diverged," in rows[1] and ",ok," in rows[2]
+    assert (
+        len(rows) == 3 and rows[1].startswith("nan-torque,") and ",diverged," in rows[1] and ",ok," in rows[2]
+    )
     summary = (folder / "summary.md").read_text()
-    assert "NanTorque: diverged: non-finite or misshapen torque" in summary and "at t = 0.021 s" in summary
+    assert "nan-torque: diverged: non-finite torque" in summary and "at t = 0.021 s" in summary
 
 
 @pytest.mark.parametrize(
-    "cls, message", [("FailsInReset", "reset failed"), ("FailsInCompute", "compute failed")]
+    "cls, reason",
+    [
+        ("FailsInCompute", "the controller raised ValueError: compute failed: singular matrix at t = 0 s"),
+        ("WrongShape", "the controller's compute returned shape (4,), expected (1, 4) at t = 0.021 s"),
+        ("WrongExtras", "the controller's extras()['s'] has shape (4,), expected (1, ...) at t = 0 s"),
+    ],
 )
-def test_a_plugin_that_fails_while_running_is_one_line(cls, message, tmp_path, plugin_dir):
+def test_a_plugin_that_fails_while_running_is_a_controller_error(cls, reason, tmp_path, plugin_dir):
+    sets = [a for s in [*COARSE, "time.duration=0.05"] for a in ("--set", s)]
     out = dar(
-        *RUN,
-        "--controller",
-        f"rel_plugins:{cls}",
-        "--out",
-        "o",
-        "--set",
-        "time.duration=0.05",
-        cwd=tmp_path,
-        env=_env(plugin_dir),
+        *RUN, "--controller", f"rel_plugins:{cls}", "--out", "o", *sets, cwd=tmp_path, env=_env(plugin_dir)
     )
-    assert out.returncode in (2, 3) and "Traceback" not in out.stderr, out.stderr
-    assert message in out.stderr.strip().splitlines()[-1]
+    assert out.returncode == 3, out.stderr
+    last = out.stderr.rstrip("\n").rsplit("\n", 1)[-1]
+    assert last == f"dar: zero on mujoco: controller error: {reason} (the log is kept)", last  # Zero's name
+    loaded = RunResult.load(tmp_path / "o")  # the log is kept, with its own status
+    assert loaded.status == "controller_error" and loaded.reason == reason
+    raised = cls == "FailsInCompute"
+    assert ("Traceback" in out.stderr) == raised and ('rel_plugins.py", line' in loaded.traceback) == raised
+    assert "controller_error" in out.stdout  # the summary's row
 
 
 # ------------------------------------------------------------------------------------------
@@ -853,8 +891,8 @@ def test_ctrl_c_stops_a_comparison_and_keeps_the_runs_so_far(tmp_path, plugin_di
     results = compare(scenario, ["rel_plugins:Interrupts", "pd"], "mujoco", tmp_path / "c", figures=False)
     assert [r.status for r in results] == ["interrupted"]  # pd did not start after Ctrl-C
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == [
+        "interrupts",  # the plugin's name
         "metrics.csv",
-        "rel_plugins_Interrupts",
         "summary.md",
     ]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c"]

@@ -9,6 +9,7 @@ from dar_mujoco.loop.scenario import (
     ScenarioError,
     from_dict,
     load_scenario,
+    mismatch,
     preset_names,
     to_toml,
     with_overrides,
@@ -41,11 +42,45 @@ def test_uncertain_believes_table_1_but_is_heavier():
     assert s.initial.theta == "reference"
 
 
-def test_nominal_follows_the_robot_where_not_given():
-    s = with_overrides(load_scenario("paper"), ["robot.payload_mass=2.5"])
-    assert s.nominal.payload_mass == 2.5
-    s = with_overrides(load_scenario("uncertain"), ["robot.payload_mass=4"])
-    assert s.robot.payload_mass == 4 and s.nominal.payload_mass == 1.5
+def test_set_on_robot_changes_the_plant_alone():
+    for preset in ("paper", "uncertain"):  # without [nominal], and with one
+        base = load_scenario(preset)
+        s = with_overrides(base, ["robot.payload_mass=2.5"])
+        assert s.robot.payload_mass == 2.5 and s.nominal == base.nominal
+        s = with_overrides(base, ["nominal.payload_mass=2.5"])
+        assert s.nominal.payload_mass == 2.5 and s.robot == base.robot
+
+
+def test_a_file_without_nominal_believes_its_own_robot(tmp_path):
+    path = tmp_path / "heavy.toml"
+    path.write_text("[robot]\npayload_mass = 2.5\n")
+    s = load_scenario(path)
+    assert s.robot.payload_mass == 2.5 and s.nominal == s.robot
+    # on a base preset with its own belief, the file keeps that belief where it is silent
+    path.write_text('base = "uncertain"\n[robot]\npayload_mass = 4.0\n')
+    s = load_scenario(path)
+    assert s.robot.payload_mass == 4.0 and s.nominal.payload_mass == 1.5
+
+
+def test_mismatch_names_every_differing_field():
+    assert mismatch(load_scenario("paper")) is None
+    line = mismatch(load_scenario("uncertain"))
+    assert line.count("\n") == 0 and "robot.payload_mass 3.0 (nominal 1.5)" in line
+    assert "robot.link_mass [1.8, 1.8, 1.8, 1.8] (nominal [1.5, 1.5, 1.5, 1.5])" in line
+
+
+def test_plugin_params_are_a_table_of_their_own(tmp_path):
+    s = with_overrides(load_scenario("paper"), ["controller.params.my_gain=3", "controller.params.mode=fast"])
+    assert s.controller.plugin_params() == {"my_gain": 3, "mode": "fast"}
+    path = tmp_path / "mine.toml"
+    path.write_text(to_toml(s))
+    assert load_scenario(path).controller == s.controller  # written and read back
+    again = with_overrides(load_scenario(path), ["controller.params.other=[1, 2]"])
+    assert again.controller.plugin_params() == {"my_gain": 3, "mode": "fast", "other": [1, 2]}
+    with pytest.raises(ScenarioError, match="controller.params.x: must be finite"):
+        with_overrides(s, ["controller.params.x=nan"])
+    with pytest.raises(ScenarioError, match="expected SECTION.KEY=VALUE"):
+        with_overrides(s, ["robot.payload_mass.x=1"])
 
 
 @pytest.mark.parametrize(

@@ -164,6 +164,7 @@ def dar(*args, cwd):
         (["--vary", "robot.nope=uniform:1:2"], "every sample is an invalid scenario"),
         (["--vary", "robot.payload_mass=uniform:1:2", "--controllers", "dsc,nope"], "unknown nope"),
         (["--vary", "robot.payload_mass=uniform:1:2", "--samples", "0"], "--samples: must be >= 1"),
+        (["--vary", "seed=choice:1,2"], "--vary seed: cannot be varied"),
     ],
 )
 def test_bad_sweeps_through_the_cli_are_one_line(args, fragment, tmp_path):

@@ -50,8 +50,11 @@ class Controller(Protocol):
         reference: Callable[[float | np.ndarray], RefSample],
         duration: float,
         rng: np.random.Generator,
+        params: dict[str, Any] | None = None,
     ) -> None:
-        """Start a run of n simulations from q0, dq0 (n, 4); reference(t) evaluates it at any t."""
+        """Start a run of n simulations from q0, dq0 (n, 4); reference(t) evaluates it at any t;
+        params: the scenario's [controller.params] (a plugin's own settings, which it validates;
+        a reset without this argument is called without it when there are none)."""
         ...
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray, ref: RefSample) -> np.ndarray:
@@ -126,8 +129,10 @@ class ControllerBase:
         reference: Callable[[float | np.ndarray], RefSample],
         duration: float,
         rng: np.random.Generator,
+        params: dict[str, Any] | None = None,
     ) -> None:
-        """Start a run of n simulations (see Controller.reset)."""
+        """Start a run of n simulations (see Controller.reset); the built-ins take their settings
+        from `settings` and ignore a plugin's `params`."""
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ControllerError(f"{self.name}: n must be an integer >= 1, got {n!r}")
         if not (np.isfinite(control_period) and control_period > 0):

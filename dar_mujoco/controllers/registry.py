@@ -19,7 +19,7 @@ import sys
 from importlib.metadata import EntryPoint, entry_points
 from typing import TYPE_CHECKING, Any
 
-from ..errors import DarError, short_error
+from ..errors import DarError, short_error, user_traceback
 
 if TYPE_CHECKING:
     from .base import Controller
@@ -36,6 +36,29 @@ REQUIRED_METHODS = ("reset", "compute", "extras")
 
 class ControllerError(DarError):
     """A controller cannot be found, imported, built or driven; the message is one line."""
+
+
+class PluginError(ControllerError):
+    """A plugin's own code raised (on import, construction or reset): a bug in the plugin, not
+    bad input, so its traceback is shown (`details`) above the one line, and the exit code is
+    that of a run the controller broke (3)."""
+
+    exit_code = 3
+
+    def __init__(self, message: str, exc: BaseException) -> None:
+        super().__init__(message)
+        self.details = user_traceback(exc)
+
+
+def _missing_module(exc: BaseException, module_name: str) -> bool:
+    """Whether an import failed because the module itself (or a package above it) is not there,
+    which is bad input, rather than because its code raised."""
+    missing = getattr(exc, "name", None)
+    return (
+        isinstance(exc, ModuleNotFoundError)
+        and missing is not None
+        and (module_name == missing or module_name.startswith(missing + "."))
+    )
 
 
 # a plugin's error as its type and the first line of its message (the rest is its traceback's)
@@ -78,15 +101,41 @@ def _load_path(spec: str) -> Any:
     try:
         obj: Any = importlib.import_module(module_name)
     except (Exception, SystemExit) as exc:  # a plugin may fail in any way (even sys.exit); report it
-        raise ControllerError(
-            f"controller {spec!r}: cannot import {module_name!r}: {_first_line(exc)}"
-        ) from None
+        message = f"controller {spec!r}: cannot import {module_name!r}: {_first_line(exc)}"
+        if _missing_module(exc, module_name):
+            raise ControllerError(f"{message} (looked in {cwd} and the installed packages)") from None
+        raise PluginError(message, exc) from None
     for part in attr.split("."):
         try:
             obj = getattr(obj, part)
         except AttributeError:
-            raise ControllerError(f"controller {spec!r}: {module_name!r} has no attribute {attr!r}") from None
+            public = [n for n in dir(obj) if not n.startswith("_")]
+            close = difflib.get_close_matches(part, public, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ControllerError(
+                f"controller {spec!r}: {module_name!r} has no attribute {attr!r}{hint}"
+            ) from None
     return obj
+
+
+def display_name(controller: Any, spec: str) -> str:
+    """What tables, folders, metrics.json and legends call a controller: its class's `name`
+    where the class sets one (a non-empty string), else the name or path it was given by."""
+    name = getattr(type(controller), "name", None)
+    return name.strip() if isinstance(name, str) and name.strip() else spec
+
+
+def names(specs: list[str]) -> list[str]:
+    """The display names of controllers given by name or path, each once (ControllerError when
+    two are called the same, as their run folders and table rows would collide)."""
+    out = [display_name(create(spec), spec) for spec in specs]
+    twice = sorted({n for n in out if out.count(n) > 1})
+    if twice:
+        raise ControllerError(
+            f"controllers {', '.join(specs)}: more than one is named {', '.join(map(repr, twice))}; "
+            "give each a distinct `name`"
+        )
+    return out
 
 
 def create(spec: str) -> Controller:
@@ -107,15 +156,14 @@ def create(spec: str) -> Controller:
         try:
             factory = plugins[spec].load()
         except (Exception, SystemExit) as exc:  # a plugin may fail in any way (even sys.exit)
-            raise ControllerError(
-                f"controller {spec!r}: cannot load plugin {plugins[spec].value!r}: {_first_line(exc)}"
-            ) from None
+            message = f"controller {spec!r}: cannot load plugin {plugins[spec].value!r}: {_first_line(exc)}"
+            raise PluginError(message, exc) from None
     if not callable(factory):
         raise ControllerError(f"controller {spec!r}: {factory!r} is not a class")
     try:
         controller = factory()
     except Exception as exc:  # a plugin may fail in any way
-        raise ControllerError(f"controller {spec!r}: cannot instantiate it: {_first_line(exc)}") from None
+        raise PluginError(f"controller {spec!r}: cannot instantiate it: {_first_line(exc)}", exc) from None
     missing = [m for m in REQUIRED_METHODS if not callable(getattr(controller, m, None))]
     if missing:
         raise ControllerError(

@@ -24,11 +24,11 @@ import numpy as np
 
 from ..controllers import create as create_controller
 from ..controllers.base import Controller, ControllerBase
-from ..controllers.registry import ControllerError
+from ..controllers.registry import ControllerError, PluginError, display_name
 from ..core.layouts import AFTER_PHYSICS, LOG, LOG_CONTACT, LOG_EXTRAS, RESULT, Stop
 from ..core.loop import chattering_index, lag_factor, log_row, loop_io
 from ..core.tally import fresh_tally, tally_contact, tally_grasp, tally_state, tally_violation
-from ..errors import DarError, short_error
+from ..errors import DarError, short_error, user_traceback
 from ..robot import analytic
 from .reference import Reference, RefSample
 from .results import RunResult
@@ -124,7 +124,7 @@ class Loop:
         self.steps, self.grasp_k = tm.control_steps, first.grasp_step
         self.times = np.arange(self.steps) * tm.control_period
         self.controller = ctl = create_controller(controller) if isinstance(controller, str) else controller
-        self.name = controller if isinstance(controller, str) else getattr(ctl, "name", type(ctl).__name__)
+        self.name = display_name(ctl, controller if isinstance(controller, str) else type(ctl).__name__)
         starts = [initial_state(sc, reference) for sc in scenarios]
         self.q0 = np.concatenate([s[0] for s in starts])
         self.dq0 = np.concatenate([s[1] for s in starts])
@@ -153,7 +153,8 @@ class Loop:
         self.log = Log(n, self.steps, tm.log_every, extras, self.contact)
         self.outputs = _law_outputs(self.law, n)
         self.results = RESULT.zeros(n)
-        self.failure: list[str] = []  # what a plugin raised, if it did
+        self.failure: list[str] = []  # what a plugin did wrong (raised, misshapen), if it did
+        self.failure_trace = ""  # the traceback of what it raised
         self.status, self.reason = ["ok"] * n, [""] * n
         self.stop = np.full(n, self.steps)  # the step each simulation stopped at
         self.logged = np.full(n, self.steps)  # the steps whose log rows stand
@@ -233,7 +234,8 @@ class Loop:
             why = stop_reason(
                 code, self.times, k, s0, self.results[i, RESIDUAL], self.limits[i], plant, i, self.failure
             )
-            self.status[i], self.reason[i], self.active[i] = "diverged", why, False
+            status = "controller_error" if code == Stop.PLUGIN_RAISED else "diverged"
+            self.status[i], self.reason[i], self.active[i] = status, why, False
             self.stop[i], self.logged[i] = k, k + int(ran)
 
     def interrupt(self, reached: int) -> None:
@@ -272,26 +274,40 @@ def _plugin_step(loop: Loop, t: float, qm, dqm, ref: RefSample, ctrl) -> int:
     ctl = loop.controller
     try:
         out = np.asarray(ctl.compute(t, np.array(qm), np.array(dqm), ref), dtype=float)
-        extras = ctl.extras()
+        extras = {key: np.asarray(value, dtype=float) for key, value in ctl.extras().items()}
     except (KeyboardInterrupt, DarError):
         raise
     except Exception as exc:  # a plugin's own failure ends its run, keeping what was simulated
-        loop.failure.append(short_error(exc))
+        loop.failure.append(f"the controller raised {short_error(exc)}")
+        loop.failure_trace = user_traceback(exc)
         return Stop.PLUGIN_RAISED
-    if out.shape != loop.u.shape or not np.all(np.isfinite(out)):
-        return Stop.BAD_COMMAND
-    if any(not np.all(np.isfinite(v)) for v in extras.values()):
+    if (wrong := _misshapen(out, extras, loop.n)) is not None:
+        loop.failure.append(wrong)
+        return Stop.PLUGIN_RAISED
+    if not np.all(np.isfinite(out)) or any(not np.all(np.isfinite(v)) for v in extras.values()):
         return Stop.BAD_COMMAND
     loop.u[:] = out
     return actuate(loop.u, loop.io, ctrl)
+
+
+def _misshapen(out: np.ndarray, extras: dict[str, np.ndarray], n: int) -> str | None:
+    """What is wrong with the shapes a plugin returned (None when nothing is): compute's torque
+    must be (n, 4) and each extra have the leading axis n."""
+    if out.shape != (n, 4):
+        return f"the controller's compute returned shape {out.shape}, expected ({n}, 4)"
+    for key, value in extras.items():
+        if value.ndim == 0 or value.shape[0] != n:
+            return f"the controller's extras()[{key!r}] has shape {value.shape}, expected ({n}, ...)"
+    return None
 
 
 def reset_controller(
     ctl: Controller, name: str, scenario: Scenario, reference: Reference, q0, dq0, rng
 ) -> None:
     """ctl.reset for len(q0) simulations of the scenario's controller side; a plugin's own
-    exception becomes a one-line ControllerError."""
+    exception becomes a PluginError (its traceback shown above one line)."""
     tm = scenario.time
+    extra = plugin_params(ctl, name, scenario.controller.plugin_params())
     try:
         ctl.reset(
             n=len(q0),
@@ -303,11 +319,32 @@ def reset_controller(
             reference=reference,
             duration=tm.duration,
             rng=rng,
+            **extra,
         )
     except (KeyboardInterrupt, DarError):
         raise
     except Exception as exc:
-        raise ControllerError(f"controller {name}: reset failed: {short_error(exc)}") from exc
+        raise PluginError(f"controller {name}: reset failed: {short_error(exc)}", exc) from None
+
+
+def plugin_params(ctl: Controller, name: str, params: dict[str, Any]) -> dict[str, Any]:
+    """{"params": params} for a reset that takes them (a `params` argument, or **kwargs); {} for
+    one that does not when there are none; ControllerError when there are some it cannot take."""
+    import inspect
+
+    try:
+        signature = inspect.signature(ctl.reset)
+    except (TypeError, ValueError):  # a reset with no readable signature: hand them over
+        return {"params": params}
+    kinds = {p.kind for p in signature.parameters.values()}
+    if "params" in signature.parameters or inspect.Parameter.VAR_KEYWORD in kinds:
+        return {"params": params}
+    if params:
+        raise ControllerError(
+            f"controller {name}: controller.params sets {', '.join(params)}, but its reset takes no "
+            "`params` argument (add `params=None` to reset's keywords)"
+        )
+    return {}
 
 
 def stop_reason(
@@ -321,7 +358,7 @@ def stop_reason(
             f"(grasp.violation_limit = {limit} m)"
         )
     if code == Stop.PLUGIN_RAISED:
-        return f"the controller raised {failure[0] if failure else 'an error'} at t = {t:.6g} s"
+        return f"{failure[0] if failure else 'the controller raised an error'} at t = {t:.6g} s"
     if code == Stop.MUJOCO_ERROR:
         return f"MuJoCo raised after t = {float(times[s0]):.6g} s: {plant.error(i)}"
     if code in (Stop.MUJOCO_WARNING, Stop.PLANT_STATE, Stop.BAD_STATE):
@@ -329,7 +366,7 @@ def stop_reason(
             return problem
     if code == Stop.BAD_STATE:
         return f"non-finite state at t = {t:.6g} s"
-    return f"non-finite or misshapen torque, or non-finite controller state, at t = {t:.6g} s"
+    return f"non-finite torque or controller state at t = {t:.6g} s"
 
 
 def drive(loop: Loop, plant, *, bar=None) -> None:
@@ -390,6 +427,8 @@ def outcomes(loop: Loop, plant_name: str, *, keep_logs: bool = True) -> list[Run
         else:
             arrays = {}
         result = RunResult(sc, loop.name, plant_name, arrays, status=loop.status[i], reason=loop.reason[i])
+        if loop.status[i] == "controller_error":
+            result.traceback = loop.failure_trace
         ok = loop.status[i] == "ok"
         simulated = (
             loop.steps * tm.control_period

@@ -16,9 +16,10 @@ import numpy as np
 
 from .. import __version__
 from ..errors import DarError, short_error
-from .scenario import SECTIONS, TOP_LEVEL, Scenario, ScenarioError, from_dict, to_toml
+from .scenario import SECTIONS, TOP_LEVEL, Scenario, ScenarioError, from_dict, mismatch, to_toml
 
 RUN_FILES = ("scenario.toml", "log.npz", "metrics.json")
+TRACEBACK_FILE = "traceback.txt"  # a run whose plugin controller raised: what it raised
 
 
 class RunDirError(DarError):
@@ -36,6 +37,7 @@ class RunResult:
     metrics: dict[str, Any] = field(default_factory=dict)
     status: str = "ok"
     reason: str = ""
+    traceback: str = ""  # status controller_error: the traceback of what the plugin raised
 
     @classmethod
     def load(cls, folder) -> RunResult:
@@ -43,7 +45,9 @@ class RunResult:
         return load_run(folder)
 
 
-STATUSES = ("ok", "diverged", "interrupted")
+# controller_error: a plugin controller raised or returned a misshapen command (a bug in the
+# plugin); diverged: the simulation went wrong (non-finite, torn grasp, a MuJoCo warning)
+STATUSES = ("ok", "diverged", "controller_error", "interrupted")
 LOG_KEYS = ("t", "q", "q_ref", "e", "u_applied")  # what every run logs, and the figures read
 
 
@@ -103,6 +107,7 @@ def load_run(folder: Path) -> RunResult:
     problem = _run_dir_problem(doc, metrics, log)
     if problem:
         raise RunDirError(f"{folder}: corrupt run directory ({problem})")
+    trace = folder / TRACEBACK_FILE
     return RunResult(
         scenario,
         metrics.get("controller", "?"),
@@ -111,6 +116,7 @@ def load_run(folder: Path) -> RunResult:
         metrics,
         metrics.get("status", "?"),
         metrics.get("reason", ""),
+        trace.read_text(encoding="utf-8", errors="replace") if trace.is_file() else "",
     )
 
 
@@ -140,7 +146,8 @@ def _json_ready(value: Any) -> Any:
 
 def write_files(result: RunResult, folder: Path) -> None:
     """The run's files into `folder` (made if missing; empty): scenario.toml (every default
-    written out, after the versions), log.npz, metrics.json (with the versions), summary.md."""
+    written out, after the versions), log.npz, metrics.json (with the versions), summary.md, and
+    traceback.txt where a plugin controller raised."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     header = "".join(f"# {k} {v}\n" for k, v in versions().items())
@@ -149,6 +156,8 @@ def write_files(result: RunResult, folder: Path) -> None:
     metrics = {**result.metrics, "versions": versions()}
     (folder / "metrics.json").write_text(json.dumps(_json_ready(metrics), indent=2) + "\n")
     (folder / "summary.md").write_text(summary_markdown([result]))
+    if result.traceback:
+        (folder / TRACEBACK_FILE).write_text(result.traceback)
 
 
 def _fmt(value: Any) -> str:
@@ -180,4 +189,6 @@ def summary_markdown(results: list[RunResult]) -> str:
         )
     notes = [f"- {r.controller}: {r.status}: {r.reason}" for r in results if r.status != "ok"]
     lines += ["", "Per-joint values are [joint 1, 2, 3, 4]; phases, settle times and more in metrics.json."]
+    beliefs = dict.fromkeys(line for r in results if (line := mismatch(r.scenario)))
+    lines += [f"\n{line}" for line in beliefs]
     return "\n".join(lines + ([""] + notes if notes else [])) + "\n"

@@ -246,7 +246,8 @@ class Scenario:
         """Every field written out (what `scenario.toml` of a run holds)."""
         out: dict[str, Any] = {"name": self.name, "description": self.description, "seed": self.seed}
         for name in SECTIONS:
-            out[name] = _plain(dataclasses.asdict(getattr(self, name)))
+            section = getattr(self, name)
+            out[name] = _plain(section.to_dict() if name == "controller" else dataclasses.asdict(section))
         return out
 
 
@@ -328,6 +329,11 @@ def _build(cls: type, path: str, table: Any, base: Any = None) -> Any:
     for key, value in table.items():
         if key not in fields:
             raise ScenarioError(f"{path}.{key}: unknown setting{_did_you_mean(key, fields)}")
+        if cls is ControllerSettings and key == "params":  # a plugin's own table, merged over base's
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{path}.params: expected a table of a plugin's settings, got {value!r}")
+            values[key] = {**base.plugin_params(), **value}
+            continue
         values[key] = _check_value(f"{path}.{key}", value, getattr(defaults, key))
     try:
         return dataclasses.replace(base, **values)
@@ -342,8 +348,15 @@ def _did_you_mean(key: str, options: Any) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-def from_dict(doc: dict[str, Any], *, base: Scenario | None = None) -> Scenario:
-    """A Scenario from a parsed document; keys left out keep `base`'s values (the defaults)."""
+def from_dict(doc: dict[str, Any], *, base: Scenario | None = None, document: bool = True) -> Scenario:
+    """A Scenario from a parsed document; keys left out keep `base`'s values (the defaults).
+
+    robot.* is the true plant, nominal.* what the controllers believe. A document (a scenario
+    file, `document=True`) starts its nominal from its own [robot] as written: a nominal field
+    it leaves out takes its robot's value, unless its base preset believed otherwise there.
+    Overrides (`document=False`: --set, --vary) change exactly the fields they name, so that
+    robot.* changes the plant alone.
+    """
     base = base or Scenario()
     top: dict[str, Any] = {}
     for key, value in doc.items():
@@ -356,15 +369,15 @@ def from_dict(doc: dict[str, Any], *, base: Scenario | None = None) -> Scenario:
     if "seed" in top and top["seed"] < 0:
         raise ScenarioError(f"seed: must be >= 0, got {top['seed']}")
     robot = _build(RobotParams, "robot", doc.get("robot", {}), base.robot)
-    # nominal: what the controllers believe; a field left out takes the robot's value, unless
-    # the base scenario's nominal differed from its robot there (a preset's explicit belief).
-    nominal_base = robot.replace(
-        **{
-            f.name: getattr(base.nominal, f.name)
-            for f in dataclasses.fields(RobotParams)
-            if getattr(base.nominal, f.name) != getattr(base.robot, f.name)
-        }
-    )
+    nominal_base = base.nominal
+    if document:  # a field left out takes the robot's value, unless the base believed otherwise
+        nominal_base = robot.replace(
+            **{
+                f.name: getattr(base.nominal, f.name)
+                for f in dataclasses.fields(RobotParams)
+                if getattr(base.nominal, f.name) != getattr(base.robot, f.name)
+            }
+        )
     nominal = _build(RobotParams, "nominal", doc.get("nominal", {}), nominal_base)
     sections = {
         name: _build(cls, name, doc.get(name, {}), getattr(base, name))
@@ -459,32 +472,56 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 
 
 def with_overrides(scenario: Scenario, assignments: list[str]) -> Scenario:
-    """The scenario with `--set` assignments applied, validated as a whole."""
+    """The scenario with `--set` assignments applied, validated as a whole; each changes the
+    field it names and nothing else (robot.* the plant, nominal.* the controllers' belief)."""
     if not assignments:
         return scenario
     doc: dict[str, Any] = {}
     for text in assignments:
         parts, value = parse_override(text)
-        if len(parts) == 1:
-            doc[parts[0]] = value
-        elif len(parts) == 2:
-            doc.setdefault(parts[0], {})
-            if not isinstance(doc[parts[0]], dict):
-                raise ScenarioError(f"--set {text!r}: {parts[0]} is not a section")
-            doc[parts[0]][parts[1]] = value
-        else:
-            raise ScenarioError(f"--set {text!r}: expected SECTION.KEY=VALUE")
-    return from_dict(doc, base=scenario)
+        plugin = len(parts) == 3 and parts[:2] == ["controller", "params"]
+        if len(parts) > 2 and not plugin:
+            raise ScenarioError(
+                f"--set {text!r}: expected SECTION.KEY=VALUE (or controller.params.KEY=VALUE)"
+            )
+        table = doc
+        for part in parts[:-1]:
+            table = table.setdefault(part, {})
+            if not isinstance(table, dict):
+                raise ScenarioError(f"--set {text!r}: {part} is not a section")
+        table[parts[-1]] = value
+    return from_dict(doc, base=scenario, document=False)
+
+
+def mismatch(scenario: Scenario) -> str | None:
+    """One line naming every field where the plant (robot.*) and the controllers' belief
+    (nominal.*) differ, None where they agree."""
+    diffs = [
+        f"{f.name} {_toml_value(_plain(getattr(scenario.robot, f.name)))} "
+        f"(nominal {_toml_value(_plain(getattr(scenario.nominal, f.name)))})"
+        for f in dataclasses.fields(RobotParams)
+        if getattr(scenario.robot, f.name) != getattr(scenario.nominal, f.name)
+    ]
+    return f"Plant and nominal differ: robot.{', robot.'.join(diffs)}." if diffs else None
 
 
 def to_toml(scenario: Scenario) -> str:
-    """The fully resolved scenario as TOML (every default written out)."""
+    """The fully resolved scenario as TOML (every default written out; a plugin's
+    [controller.params] after [controller])."""
     doc = scenario.to_dict()
+    params = doc["controller"].pop("params")
     lines = [f"{k} = {_toml_value(doc[k])}" for k in TOP_LEVEL]
     for section in SECTIONS:
         lines.append(f"\n[{section}]")
         lines += [f"{k} = {_toml_value(v)}" for k, v in doc[section].items()]
+    lines.append("\n[controller.params]  # a plugin controller's own settings (its reset's `params`)")
+    lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in params.items()]
     return "\n".join(lines) + "\n"
+
+
+def _toml_key(key: str) -> str:
+    bare = key and all(c.isascii() and (c.isalnum() or c in "-_") for c in key)
+    return key if bare else _toml_value(key)
 
 
 def _toml_value(value: Any) -> str:

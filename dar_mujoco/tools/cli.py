@@ -58,12 +58,18 @@ def _warn_initial(scenario) -> None:
 
 
 def _exit_code(results) -> int:
-    """0 when every run finished, 3 when one diverged, 130 when one was interrupted."""
+    """0 when every run finished, 3 when one diverged or its controller failed (a plugin's
+    traceback printed: it is the user's code), 130 when one was interrupted."""
     for r in results:
         if r.status == "diverged":
             print(f"dar: {r.controller} on {r.plant} diverged: {r.reason}", file=sys.stderr)
+        elif r.status == "controller_error":
+            print(r.traceback, end="", file=sys.stderr)
+            why = f"controller error: {r.reason} (the log is kept)"
+            print(f"dar: {r.controller} on {r.plant}: {why}", file=sys.stderr)
     statuses = {r.status for r in results}
-    return 130 if "interrupted" in statuses else 3 if "diverged" in statuses else 0
+    failed = statuses & {"diverged", "controller_error"}
+    return 130 if "interrupted" in statuses else 3 if failed else 0
 
 
 # --- video: MUJOCO_GL is read once, at mujoco's first import, so the backend is chosen
@@ -202,6 +208,24 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+SHOW_HEADER = """\
+# Scenario {name}, fully resolved: every field written out, ready to save and edit
+# (dar show {name} > my.toml; dar run my.toml). robot.* is the true plant, nominal.* what the
+# controllers believe: --set and --vary on robot.* change the plant alone; a scenario file
+# without [nominal] starts with the nominal equal to its own [robot] as written.
+"""
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from ..loop.scenario import mismatch, to_toml
+
+    scenario = _scenario_from(args)
+    line = mismatch(scenario)
+    print(SHOW_HEADER.format(name=args.scenario) + (f"# {line}\n" if line else ""))
+    print(to_toml(scenario), end="")
+    return 0
+
+
 def _cmd_controllers(args: argparse.Namespace) -> int:
     from ..controllers.registry import describe
 
@@ -266,7 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
             action="append",
             default=[],
             metavar="SECTION.KEY=VALUE",
-            help="override a scenario field, e.g. robot.payload_mass=3 (repeatable)",
+            help="override a scenario field, e.g. robot.payload_mass=3 (the plant alone; nominal.* is "
+            "the controllers' belief) or a plugin's controller.params.NAME=3 (repeatable)",
         )
 
     def scenario_args(p: argparse.ArgumentParser) -> None:
@@ -284,7 +309,8 @@ def build_parser() -> argparse.ArgumentParser:
     run_p.add_argument(
         "--controller",
         default="dsc",
-        help="a registered name or module:Class (module found from the working directory first)",
+        help="a registered name (dar controllers) or module:Class; module is looked for in the working "
+        "directory first, then in the installed packages",
     )
     run_p.add_argument("--out", default="runs/run", help="output directory (default runs/run)")
     run_p.set_defaults(func=_cmd_run)
@@ -353,6 +379,14 @@ def build_parser() -> argparse.ArgumentParser:
     scen_p.set_defaults(func=_cmd_scenarios)
     ctl_p = sub.add_parser("controllers", help="list the built-in and installed controllers")
     ctl_p.set_defaults(func=_cmd_controllers)
+    show_p = sub.add_parser(
+        "show",
+        help="print a scenario fully resolved (every default) as TOML, ready to save and edit",
+        description="Print the scenario, with --set applied, as the TOML a run directory records: "
+        "every field written out. robot.* is the true plant, nominal.* what the controllers believe.",
+    )
+    scenario_source(show_p)
+    show_p.set_defaults(func=_cmd_show)
     return parser
 
 
@@ -366,7 +400,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DarError as exc:
         if args.debug:
             raise
-        print(f"dar: error: {exc}", file=sys.stderr)
+        print(f"{exc.details}dar: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("dar: interrupted", file=sys.stderr)

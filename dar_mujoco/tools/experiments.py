@@ -46,15 +46,14 @@ def check_output(out: Path, force: bool) -> None:
 
 def check_inputs(controllers: list[str], plant: str, out: Path, force: bool) -> None:
     """Everything about a run's or comparison's inputs that can fail before simulating."""
-    from ..controllers import create
+    from ..controllers.registry import names
     from ..loop.plants import plant_class
 
     if not controllers or len(set(controllers)) != len(controllers):
         raise DarError(
             f"compare: give each controller once ({', '.join(controllers)!r} lists one twice or none)"
         )
-    for name in controllers:
-        create(name)
+    names(controllers)  # each can be made, and no two share a display name (their folders)
     plant_class(plant)
     check_output(out, force)
 
@@ -135,14 +134,15 @@ def compare(
     progress: bool = False,
     figures: bool = True,
 ) -> list[RunResult]:
-    """One run per controller in out/<controller>/, overlay figures and a metrics table."""
+    """One run per controller in out/<name>/ (the controller's display name, its class's
+    `name` where it has one), overlay figures and a metrics table."""
     check_inputs(controllers, plant, out, force)
     tmp = _prepare(out)
     try:
         results = []
         for name in controllers:
             result = simulate(scenario, name, plant, progress=progress)
-            write_run(result, tmp / _safe(name), figures=figures)
+            write_run(result, tmp / _safe(result.controller), figures=figures)
             results.append(result)
             if result.status == "interrupted":  # Ctrl-C stops the comparison, not just this run
                 break

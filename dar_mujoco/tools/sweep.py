@@ -10,8 +10,9 @@ table an uninterrupted run gives. The engine `local` runs chunks here; `ray` mak
 tasks (retried on failure) on a cluster, with the same table.
 
 SPEC: uniform:a:b, normal:mu:sigma, loguniform:a:b (a, b > 0), grid:a:b:n (n values from a to
-b, given to the samples in turn), choice:x,y,z (TOML values). Varying robot.* keeps the
-controller's belief (nominal.*) at the base scenario's unless nominal.* is varied too.
+b, given to the samples in turn), choice:x,y,z (TOML values). Varying robot.* changes the
+plant alone, as --set does (dar_mujoco.loop.scenario.with_overrides); vary nominal.* for the
+controllers' belief.
 A draw that makes an invalid scenario (a negative mass, say) is a row with status "invalid".
 """
 
@@ -137,18 +138,19 @@ def draw_samples(base: Scenario, specs: Sequence[Spec], samples: int, seed: int)
     fields = [s.field for s in specs]
     if len(set(fields)) != len(fields):
         raise SweepError(f"--vary: a field is given twice ({', '.join(fields)})")
+    if "seed" in fields:  # each sample's seed is spawned from --seed: a drawn one would be lost
+        raise SweepError(
+            "--vary seed: cannot be varied; every sample gets its own seed spawned from --seed "
+            "(results.csv's seed column), so give --seed to draw other seeds"
+        )
     rng = np.random.default_rng(seed)
     columns = {s.field: s.draw(rng, samples) for s in specs}
     seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(samples)]
     out = []
     for i in range(samples):
         values = {f: columns[f][i] for f in fields}
+        # robot.* perturbs the plant alone (the controllers keep their belief), as --set does
         assignments = [f"{f}={json.dumps(v)}" for f, v in values.items()]
-        # robot.* alone perturbs the plant: the controller keeps the base's belief
-        for f in fields:
-            section, _, key = f.partition(".")
-            if section == "robot" and f"nominal.{key}" not in values and hasattr(base.nominal, key):
-                assignments.append(f"nominal.{key}={json.dumps(_plain(getattr(base.nominal, key)))}")
         assignments.append(f"seed={seeds[i]}")
         try:
             scenario = with_overrides(base, assignments)
@@ -158,10 +160,6 @@ def draw_samples(base: Scenario, specs: Sequence[Spec], samples: int, seed: int)
     if all(s.scenario is None for s in out):  # an unknown field, or a distribution with no valid draw
         raise SweepError(f"--vary: every sample is an invalid scenario, e.g. sample 0: {out[0].error}")
     return out
-
-
-def _plain(value: Any) -> Any:
-    return list(value) if isinstance(value, tuple) else value
 
 
 def run_chunk(samples: Sequence[Sample], controller: str, threads: int) -> list[dict[str, Any]]:
