@@ -109,6 +109,30 @@ def test_a_sweep_writes_paired_rows_summary_and_figures(finished):
     ]  # fmt: skip
 
 
+def test_the_sweep_figures_have_titles_and_units(base, finished, tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    out, _ = finished
+    seen = {}
+
+    def record(fig, path, **kwargs):
+        (ax,) = fig.get_axes()
+        seen[path.name] = (ax.get_title(), ax.get_xlabel(), ax.get_ylabel())
+
+    monkeypatch.setattr(Figure, "savefig", record)
+    sw._figures(tmp_path, sw._read_csv(out / "results.csv"), plan(base))
+    assert seen["e_max_vs_robot_payload_mass.png"] == (
+        "e_max against robot.payload_mass",
+        "robot.payload_mass (kg)",
+        "e_max, after 0.5 s (rad), worst joint",
+    )
+    title, xlabel, _ = seen["e_max_vs_disturbance_amplitude.png"]
+    assert title and xlabel.startswith("disturbance.amplitude (N m")
+    title, xlabel, ylabel = seen["distribution_torque_peak.png"]
+    assert "torque_peak" in title and "(N m)" in xlabel and ylabel
+    assert all(title for title, _, _ in seen.values())
+
+
 def test_an_interrupted_sweep_continues_to_the_same_table(base, finished, tmp_path, monkeypatch):
     out, _ = finished
     calls, original = [], sw.run_chunk

@@ -3,11 +3,13 @@ disk, written (write_files) and read back (load_run)."""
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import platform
 import tomllib
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -112,6 +114,48 @@ def load_run(folder: Path) -> RunResult:
         metrics.get("status", "?"),
         metrics.get("reason", ""),
     )
+
+
+def safe_name(name: str) -> str:
+    """A controller's name as the folder of its run inside a compare directory."""
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def compare_run_dirs(folder: Path) -> list[Path]:
+    """The run directories inside a `dar compare` directory, in the comparison's order."""
+    folder = Path(folder)
+    runs = sorted(p for p in folder.iterdir() if p.is_dir() and (p / "log.npz").is_file())
+    order: list[str] = []
+    try:
+        with open(folder / "metrics.csv", newline="") as fh:
+            order = [safe_name(row.get("controller", "")) for row in csv.DictReader(fh)]
+    except (OSError, csv.Error):
+        pass
+
+    def rank(p: Path) -> tuple[int, str]:
+        return (order.index(p.name) if p.name in order else len(order), p.name)
+
+    return sorted(runs, key=rank)
+
+
+def expand_run_dirs(run_dirs: Sequence[Path | str]) -> list[Path]:
+    """Run directories, with each compare directory replaced by the runs it holds; RunDirError
+    for one that does not exist (the cheap part of load_run's check, before any other work)."""
+    out: list[Path] = []
+    for d in run_dirs:
+        d = Path(d)
+        if not d.is_dir():
+            why = "it is not a directory" if d.exists() else "it does not exist"
+            raise RunDirError(f"{d}: not a run directory ({why})")
+        if not (d / "log.npz").exists() and not (d / "scenario.toml").exists():
+            inner = compare_run_dirs(d)
+            if inner:
+                out.extend(inner)
+                continue
+        out.append(d)
+    if not out:
+        raise RunDirError("no run directory given")
+    return out
 
 
 def versions() -> dict[str, str]:

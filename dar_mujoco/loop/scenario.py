@@ -264,6 +264,31 @@ SECTIONS: dict[str, type] = {
 }
 TOP_LEVEL = {"name": str, "description": str, "seed": int}
 
+# The unit of each scalar field a sweep may vary or a figure may name ("" for a dimensionless
+# one; [nominal] has [robot]'s units); a field missing here is drawn with its name alone.
+UNITS = {
+    "robot.link_mass": "kg", "robot.link_inertia": "kg m^2", "robot.link_length": "m",
+    "robot.com_distance": "m", "robot.damping": "N m s/rad", "robot.payload_length": "m",
+    "robot.base_distance": "m", "robot.payload_mass": "kg", "robot.payload_inertia": "kg m^2",
+    "robot.friction_coefficient": "", "robot.gravity": "m/s^2",
+    "time.timestep": "s", "time.control_period": "s", "time.duration": "s",
+    "reference.reach_rate": "1/s^2", "reference.grasp_time": "s", "reference.carry_radius": "m",
+    "reference.carry_duration": "s", "reference.final_hold": "s",
+    "grasp.time": "s", "grasp.violation_limit": "m",
+    "disturbance.amplitude": "N m (payload-sine: N)", "disturbance.start": "s", "disturbance.end": "s",
+    "disturbance.frequency": "Hz",
+    "actuator.deadzone": "N m", "actuator.saturation": "N m", "actuator.bandwidth_hz": "Hz",
+    "sensor.noise_std": "rad", "sensor.velocity_noise_std": "rad/s",
+    "controller.lam": "1/s", "controller.filter_tau": "s", "controller.boundary_layer": "rad/s",
+}  # fmt: skip
+
+
+def field_label(name: str) -> str:
+    """A field "section.key" with its unit (UNITS), for an axis: "robot.payload_mass (kg)"."""
+    section, _, key = name.partition(".")
+    unit = UNITS.get(f"robot.{key}" if section == "nominal" else name)
+    return f"{name} ({unit})" if unit else name
+
 
 def _require(name: str, ok: Any, what: str, value: Any) -> None:
     if not bool(ok):

@@ -137,7 +137,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
-    from .render import VideoSettings, expand_run_dirs, parse_size, render_compare
+    from ..loop.results import expand_run_dirs
+    from .render import VideoSettings, parse_size, render_compare
 
     settings = VideoSettings(  # checked before any GL work
         fps=args.fps, size=parse_size(args.size), speed=args.speed, camera=args.camera,
@@ -148,6 +149,21 @@ def _cmd_render(args: argparse.Namespace) -> int:
     video = dataclasses.asdict(settings)
     out = render_compare(args.run_dirs, args.out, gl=backend, on_start=_say_backend(args.gl), **video)
     print(f"wrote {out}")
+    return 0
+
+
+def _cmd_figures(args: argparse.Namespace) -> int:
+    from ..loop.results import RunResult, expand_run_dirs
+    from .experiments import check_writable
+    from .figures import FigureSettings, parse_formats, write_figures
+
+    dpi = {} if args.dpi is None else {"dpi": args.dpi}
+    settings = FigureSettings(parse_formats(args.format), args.style, **dpi)
+    out = Path(args.out)
+    check_writable(out)
+    results = [RunResult.load(d) for d in expand_run_dirs(args.run_dirs)]
+    paths = write_figures(results, out, settings)
+    print(f"wrote {len(paths)} files to {out} ({', '.join(p.name for p in paths)})")
     return 0
 
 
@@ -323,6 +339,20 @@ def build_parser() -> argparse.ArgumentParser:
     ren_p.add_argument("--shadows", action="store_true", help="draw shadows (2 to 3x slower on llvmpipe)")
     ren_p.add_argument("--msaa", type=int, default=0, help="multisamples: 0 (default), 2, 4 or 8")
     ren_p.set_defaults(func=_cmd_render)
+
+    fig_p = sub.add_parser(
+        "figures",
+        help="the figures of run directories, overlaid, as PNG, PDF or SVG",
+        description="Draw the figures of run directories (or of compare directories: their runs) "
+        "overlaid, one colour per run, into --out: disturbance (Fig. 5), joints (Fig. 6), errors "
+        "(Fig. 7), tip_paths (Fig. 8), torques, grasp_forces, w_norm.",
+    )
+    fig_p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run or compare directories")
+    fig_p.add_argument("--out", required=True, help="output folder (made if missing; its other files kept)")
+    fig_p.add_argument("--format", default="png", help="comma-separated: png, pdf, svg (default png)")
+    fig_p.add_argument("--style", default="screen", help="screen (default) or paper (see README)")
+    fig_p.add_argument("--dpi", type=int, help="PNG resolution, dots per inch (default 110, as the runs')")
+    fig_p.set_defaults(func=_cmd_figures)
 
     sweep_p = sub.add_parser("sweep", help="Monte Carlo: perturbed plants, every controller on each")
     scenario_source(sweep_p)

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DarError
-from ..loop.results import RunDirError, RunResult, summary_markdown, write_files
+from ..loop.results import RunDirError, RunResult, safe_name, summary_markdown, write_files
 from ..loop.runner import simulate
 from ..loop.scenario import Scenario
 
@@ -36,8 +36,17 @@ def check_output(out: Path, force: bool) -> None:
                 f"{out}: already exists and is not a directory (--force replaces directories only)"
             )
         return
-    # The nearest folder that exists must be a writable directory (the run's parents are made).
-    ancestor = next(p for p in target.parents if p.exists())
+    check_writable(out)
+
+
+def check_writable(out: Path) -> None:
+    """RunDirError unless the folder `out` is or can be made: a directory where it exists, the
+    nearest folder above it that exists a writable directory (its parents are made)."""
+    out = Path(out)
+    target = out.resolve()
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"{out}: already exists and is not a directory")
+    ancestor = next(p for p in (target, *target.parents) if p.exists())
     if not ancestor.is_dir():
         raise RunDirError(f"{out}: cannot write here ({ancestor} is not a directory)")
     if not os.access(ancestor, os.W_OK | os.X_OK):
@@ -98,9 +107,9 @@ def write_run(result: RunResult, folder: Path, *, figures: bool = True) -> None:
     """The run's files (results.write_files) and, with figures, its figures into `folder`."""
     write_files(result, folder)
     if figures and result.log:
-        from .figures import run_figures
+        from .figures import write_figures
 
-        run_figures(result, folder / "figures")
+        write_figures([result], folder / "figures")
 
 
 def run(
@@ -142,24 +151,20 @@ def compare(
         results = []
         for name in controllers:
             result = simulate(scenario, name, plant, progress=progress)
-            write_run(result, tmp / _safe(name), figures=figures)
+            write_run(result, tmp / safe_name(name), figures=figures)
             results.append(result)
             if result.status == "interrupted":  # Ctrl-C stops the comparison, not just this run
                 break
         (tmp / "summary.md").write_text(summary_markdown(results))
         (tmp / "metrics.csv").write_text(metrics_csv(results))
-        if figures:
-            from .figures import compare_figures
+        if figures and any(r.log for r in results):
+            from .figures import write_figures
 
-            compare_figures(results, tmp / "figures")
+            write_figures(results, tmp / "figures")
         _commit(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return results
-
-
-def _safe(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
 
 
 def metrics_csv(results: list[RunResult]) -> str:

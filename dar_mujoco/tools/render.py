@@ -31,7 +31,6 @@ about 2x again; see benchmarks/render.py and the README's "Rendering" section.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import os
@@ -51,6 +50,7 @@ import numpy as np
 
 from ..errors import DarError
 from ..files import atomic
+from ..loop.results import compare_run_dirs, expand_run_dirs  # noqa: F401 (render's names too)
 from . import gl as _gl
 
 DEFAULT_FPS = 30.0
@@ -183,47 +183,6 @@ def nearest_samples(t_log: np.ndarray, times: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- run directories
-
-
-def _check_dir(folder: Path) -> None:
-    """The cheap part of experiments.load_run's check, before any GL or mujoco work."""
-    if not folder.is_dir():
-        raise RenderError(f"{folder}: not a run directory (it does not exist)")
-
-
-def compare_run_dirs(folder: Path) -> list[Path]:
-    """The run directories inside a `dar compare` directory, in the comparison's order."""
-    folder = Path(folder)
-    runs = sorted(p for p in folder.iterdir() if p.is_dir() and (p / "log.npz").is_file())
-    order: list[str] = []
-    try:
-        with open(folder / "metrics.csv", newline="") as fh:
-            order = [row.get("controller", "") for row in csv.DictReader(fh)]
-    except (OSError, csv.Error):
-        pass
-
-    def rank(p: Path) -> tuple[int, str]:
-        safe = ["".join(c if c.isalnum() or c in "-_." else "_" for c in name) for name in order]
-        return (safe.index(p.name) if p.name in safe else len(safe), p.name)
-
-    return sorted(runs, key=rank)
-
-
-def expand_run_dirs(run_dirs: Sequence[Path | str]) -> list[Path]:
-    """Run directories, with each compare directory replaced by the runs it holds."""
-    out: list[Path] = []
-    for d in run_dirs:
-        d = Path(d)
-        _check_dir(d)
-        if not (d / "log.npz").exists() and not (d / "scenario.toml").exists():
-            inner = compare_run_dirs(d)
-            if inner:
-                out.extend(inner)
-                continue
-        out.append(d)
-    if not out:
-        raise RenderError("no run directory given")
-    return out
 
 
 def default_output(run_dirs: Sequence[Path | str]) -> Path:
@@ -942,7 +901,7 @@ def render_still(
     with the chosen backend in this process."""
     s = video_settings(video)
     folder = Path(run_dir)
-    _check_dir(folder)
+    expand_run_dirs([folder])  # one that does not exist: RunDirError, before any GL work
     _gl.select_backend(gl)
     result = _load_log(folder)
     replay = _Replay(result, s, float(result.log["t"][-1]))

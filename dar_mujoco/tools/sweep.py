@@ -465,6 +465,8 @@ def _dropped(row: dict[str, str]) -> bool:
 def _drop_figures(folder: Path, rows: list[dict[str, str]], plan: SweepPlan, plt) -> None:
     """figures/drop_probability_vs_FIELD.png: per controller, the share of runs (status ok or
     diverged) that dropped the payload, in bins of each varied field (its values for choice)."""
+    from ..loop.scenario import field_label
+
     for spec in plan.specs:
         fig, ax = plt.subplots(figsize=(6, 4))
         for controller in plan.controllers:
@@ -484,8 +486,9 @@ def _drop_figures(folder: Path, rows: list[dict[str, str]], plan: SweepPlan, plt
                     [dropped[which == b].mean() if np.any(which == b) else np.nan for b in range(8)]
                 )
             ax.plot(centres, share, "o-", label=controller)
-        ax.set_xlabel(spec.field)
+        ax.set_xlabel(field_label(spec.field))
         ax.set_ylabel("share of runs that dropped the payload")
+        ax.set_title(f"Payload dropped against {spec.field} ({plan.samples} samples)")
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
         ax.legend()
@@ -554,6 +557,7 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
     import matplotlib.pyplot as plt
 
     from ..loop.metrics import LABELS
+    from ..loop.scenario import field_label
 
     folder = out / "figures"
     folder.mkdir(exist_ok=True)
@@ -566,8 +570,10 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
             values = values[np.isfinite(values)]
             if values.size:
                 ax.hist(values, bins=min(40, max(5, values.size // 4)), alpha=0.5, label=controller)
-        ax.set_xlabel(LABELS[key] + (", worst joint" if key.startswith("e_") else ""))
-        ax.set_ylabel("runs")
+        label = LABELS[key] + (", worst joint" if key.startswith("e_") else "")
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs (status ok)")
+        ax.set_title(f"Distribution of {key} ({plan.samples} samples)")
         ax.legend()
         fig.tight_layout()
         fig.savefig(folder / f"distribution_{key}.png", dpi=100)
@@ -578,8 +584,9 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
                 mine = [r for r in rows if r["controller"] == controller and r["status"] == "ok"]
                 x = [_number(r[spec.field]) for r in mine]
                 ax.plot(x, [_metric(r, key) for r in mine], ".", alpha=0.6, label=controller)
-            ax.set_xlabel(spec.field)
-            ax.set_ylabel(LABELS[key] + (", worst joint" if key.startswith("e_") else ""))
+            ax.set_xlabel(field_label(spec.field))
+            ax.set_ylabel(label)
+            ax.set_title(f"{key} against {spec.field}")
             ax.legend()
             fig.tight_layout()
             fig.savefig(folder / f"{key}_vs_{spec.field.replace('.', '_')}.png", dpi=100)
