@@ -2,8 +2,9 @@
 
 MUJOCO_GL is read once per process, at mujoco's import, and this process imported mujoco in
 conftest: every rendering check runs in a fresh subprocess. Pixel checks look at colours in
-regions found by projecting the logged state through the camera (pose and fovy from the
-model), never at hashes: Mesa builds differ by a pixel.
+regions found by projecting the logged state through the camera (its orientation from the
+model, its position and fovy as the video frames the run: render.frame_camera), never at
+hashes: Mesa builds differ by a pixel.
 """
 
 import colorsys
@@ -56,7 +57,7 @@ import mujoco
 import numpy as np
 from dar_mujoco.loop.results import load_run
 from dar_mujoco.robot.model import Indices, load_model
-from dar_mujoco.tools.render import render_compare, render_run, render_still
+from dar_mujoco.tools.render import frame_camera, render_compare, render_run, render_still
 
 run_dir, out = Path(sys.argv[2]), Path(sys.argv[3])
 W, H = json.loads(sys.argv[4])
@@ -66,6 +67,7 @@ model = load_model(result.scenario.robot, result.scenario.task)
 data = mujoco.MjData(model)
 ix = Indices(model)
 cam = model.camera("overview").id
+assert frame_camera(model, result, cam, (W, H))  # as the video frames the run at this size
 
 
 def pixel(world):

@@ -146,7 +146,14 @@ def _cmd_render(args: argparse.Namespace) -> int:
     expand_run_dirs(args.run_dirs)
     backend = _select_gl(args.gl)
     video = dataclasses.asdict(settings)
-    out = render_compare(args.run_dirs, args.out, gl=backend, on_start=_say_backend(args.gl), **video)
+    stats: dict = {}
+    on_start = _say_backend(args.gl)
+    out = render_compare(
+        args.run_dirs, args.out, gl=backend, on_start=on_start, stats=stats, max_mb=args.max_mb, **video
+    )
+    if stats.get("gif_fps", args.fps) != args.fps:
+        note = f"dar: note: --max-mb {args.max_mb:g}: the GIF plays at {stats['gif_fps']:.3g} fps to fit"
+        print(note, file=sys.stderr)
     print(f"wrote {out}")
     return 0
 
@@ -322,6 +329,12 @@ def build_parser() -> argparse.ArgumentParser:
     ren_p.add_argument("--panel", action="store_true", help="a plot of the joint errors beside the scene")
     ren_p.add_argument("--shadows", action="store_true", help="draw shadows (2 to 3x slower on llvmpipe)")
     ren_p.add_argument("--msaa", type=int, default=0, help="multisamples: 0 (default), 2, 4 or 8")
+    ren_p.add_argument(
+        "--max-mb",
+        type=float,
+        metavar="MB",
+        help="a GIF's size budget: re-encoded at lower frame rates until it fits (GIF only)",
+    )
     ren_p.set_defaults(func=_cmd_render)
 
     sweep_p = sub.add_parser("sweep", help="Monte Carlo: perturbed plants, every controller on each")

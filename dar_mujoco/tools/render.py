@@ -70,8 +70,15 @@ VIDEO_SUFFIXES = (".mp4", ".gif")
 # One encoder thread and nearest-neighbour chroma: the least CPU per frame (the renderer needs
 # the cores; about 2 ms a 640x480 frame here). Files stay small: flat graphics compress well.
 _X264_PARAMS = ["-preset", "ultrafast", "-crf", "20", "-threads", "1", "-sws_flags", "neighbor"]
-# GIF: one palette per frame (streams; a palette for the whole video would need every frame).
-_GIF_FILTER = "split[a][b];[a]palettegen=stats_mode=single[p];[b][p]paletteuse=new=1:dither=bayer"
+# GIF: one palette for the whole video, made from GIF_PALETTE_FRAMES frames spread over it and
+# rendered first (the video streams, so a palette of every frame would need them all at once),
+# with ordered dithering redone only where a frame changed: unchanged pixels stay the same
+# colour, and the GIF encoder stores only what changed.
+_GIF_PALETTEGEN = "palettegen=max_colors=256:stats_mode=full"
+_GIF_FILTER = "paletteuse=dither=bayer:bayer_scale=4:diff_mode=rectangle"
+GIF_PALETTE_FRAMES = 8
+GIF_MIN_FPS = 2.0  # --max-mb lowers a GIF's frame rate down to this, no further
+_GIF_FIT = 0.95  # --max-mb aims this fraction of the budget below it (sizes are not quite linear)
 _WRITER_DEPTH = 3  # frames queued for the encoder (bounded: memory stays flat)
 _ENCODER_NICENESS = 19  # ffmpeg's scheduling priority (Unix nice): it runs on what the renderer leaves
 
@@ -86,6 +93,14 @@ _TRAIL_WIDTH = 0.007  # m, half width of the trails
 _WELD_RADIUS = 0.03  # m, of the weld markers
 _TEXELS_PER_M = 400.0  # most texels per m of the painted table (reference paths)
 _MAX_TEXTURE = 4096  # texels, per side
+LEGEND_MAX = 0.3  # of the scene's width and height: the most a legend may take (else none is drawn)
+LEGEND_FONT_DIVISOR = 45  # the legend's font: the scene's height / this, px (at least 10)
+ERROR_FLOOR = 1e-9  # rad: the error plots' floor (|e| = 0 has no logarithm)
+ERROR_RANGE_QUANTILE = 0.01  # of the nonzero |e|: the bottom of a comparison's shared error range
+STRIP_FRACTION = 0.2  # of a tile's height: the error strip under each scene in a video of several runs
+FRAME_MARGIN = 0.04  # of the frame's width (height), left clear on each side of the framed workspace
+WORKSPACE_PAD = 0.06  # m, added around the workspace's points (the bases' radius, the widest geom)
+WORKSPACE_SAMPLES = 400  # logged states sampled for the arms' reach over a run
 
 
 class RenderError(DarError):
@@ -277,11 +292,9 @@ class _TextBox:
     """
 
     def __init__(self, height_px: int, chars: int) -> None:
-        from matplotlib import font_manager
-        from PIL import Image, ImageDraw, ImageFont
+        from PIL import Image, ImageDraw
 
-        path = font_manager.findfont(font_manager.FontProperties(family="DejaVu Sans Mono"))
-        font = ImageFont.truetype(path, max(10, height_px // 30))
+        font = _mono_font(max(10, height_px // 30))
         ascent, descent = font.getmetrics()
         self.cell = (ascent + descent + 2, int(math.ceil(font.getlength("M"))))
         self.chars = chars
@@ -316,28 +329,137 @@ class _TextBox:
         inner[:] = dark + ((255 - dark) * a + 127) // 255  # white over the box, by the glyphs' alpha
 
 
-class _ErrorPanel:
-    """|e_i(t)| of the whole run (log scale), drawn once; each frame copies it and adds a cursor."""
+def _mono_font(px: int):
+    """The monospaced TrueType font of the frames' text, px pixels high."""
+    from matplotlib import font_manager
+    from PIL import ImageFont
 
-    def __init__(self, t: np.ndarray, e: np.ndarray, width: int, height: int, t_end: float) -> None:
+    return ImageFont.truetype(
+        font_manager.findfont(font_manager.FontProperties(family="DejaVu Sans Mono")), px
+    )
+
+
+class _Legend:
+    """What the drawn colours mean, in a light box at the top right of the scene.
+
+    Static: drawn once (Pillow) into a per-pixel scale and offset, so a frame's legend is one
+    multiply and add over the box (bottom row first, like the frames). `fits` is False when the
+    box would take more than LEGEND_MAX of the scene's width or height (small frames: no legend).
+    """
+
+    def __init__(self, width: int, height: int, obstacle_rgb, obstacle_radius: float) -> None:
+        from PIL import Image, ImageDraw
+
+        font = _mono_font(max(10, height // LEGEND_FONT_DIVISOR))
+        ascent, descent = font.getmetrics()
+        line = ascent + descent + 2
+        swatch = int(math.ceil(font.getlength("MMM")))
+        pad = max(3, height // 120)
+        entries = (
+            ("reach, arm 1 (ref.)", [_REACH_RGBA[0]], "dash"),
+            ("reach, arm 2 (ref.)", [_REACH_RGBA[1]], "dash"),
+            ("payload path (ref.)", [_CARRY_RGBA], "dash"),
+            (f"tip trails (last {TRAIL_S:g} s)", _TRAIL_RGB, "line"),
+            ("grasp points, grasped", [_WELD_RGB], "dot"),
+            (f"obstacle, r = {1000 * obstacle_radius:.0f} mm", [obstacle_rgb], "dot"),
+        )
+        text_w = max(int(math.ceil(font.getlength(label))) for label, _, _ in entries)
+        w, h = 3 * pad + swatch + text_w, 2 * pad + line * len(entries)
+        self.fits = w <= LEGEND_MAX * width and h <= LEGEND_MAX * height
+        self.box = (h, w)
+        image = Image.new("RGBA", (w, h), (0, 0, 0, 0))
+        draw = ImageDraw.Draw(image)
+        stroke = max(2, line // 6)
+        for i, (label, colours, kind) in enumerate(entries):
+            y = pad + i * line + line // 2
+            fills = [tuple(int(round(255 * c)) for c in rgb[:3]) + (255,) for rgb in colours]
+            if kind == "dot":
+                r = line // 3
+                draw.ellipse((pad + swatch // 2 - r, y - r, pad + swatch // 2 + r, y + r), fill=fills[0])
+            else:
+                parts = 3 if kind == "dash" else len(fills)
+                step = swatch / (2 * parts - 1 if kind == "dash" else parts)
+                for j in range(parts):
+                    x0 = pad + j * step * (2 if kind == "dash" else 1)
+                    draw.line((x0, y, x0 + step, y), fill=fills[j % len(fills)], width=stroke)
+            draw.text((2 * pad + swatch, pad + i * line + 1), label, fill=(20, 20, 20, 255), font=font)
+        rgba = np.asarray(image, dtype=np.float32)[::-1] / 255.0  # bottom row first
+        alpha = rgba[:, :, 3:]
+        # A light box (the swatches are dark colours): a quarter of the scene behind it, the rest
+        # white, then the swatches and text over it: out = (scene * scale >> 8) + offset.
+        self._scale = np.round(256 * 0.25 * (1 - alpha)).astype(np.uint16)
+        self._offset = np.round(255 * (0.75 * (1 - alpha) + rgba[:, :, :3] * alpha)).astype(np.uint16)
+
+    def blend(self, frame: np.ndarray) -> None:
+        """The legend at the top right of frame (H, W, 3), bottom row first."""
+        h, w = self.box
+        region = frame[frame.shape[0] - h :, frame.shape[1] - w :]
+        region[:] = (region * self._scale >> 8) + self._offset
+
+
+def error_range(errors: Sequence[np.ndarray]) -> tuple[float, float]:
+    """A y range (rad) for log plots of the joint errors of several runs, shared so that they
+    compare: whole decades from the ERROR_RANGE_QUANTILE quantile of the nonzero |e| (a sign
+    change dips to ~0 on a log scale) to the largest |e|, and no lower than ERROR_FLOOR."""
+    values = np.concatenate([np.abs(np.asarray(e, dtype=float)).ravel() for e in errors])
+    values = values[np.isfinite(values) & (values > 0)]
+    if values.size == 0:
+        return ERROR_FLOOR, 10 * ERROR_FLOOR
+    lo = max(float(np.quantile(values, ERROR_RANGE_QUANTILE)), ERROR_FLOOR)
+    hi = max(float(values.max()), 10 * lo)
+    return 10.0 ** math.floor(math.log10(lo)), 10.0 ** math.ceil(math.log10(hi))
+
+
+class _ErrorPanel:
+    """|e_i(t)| of the whole run (log scale), drawn once; each frame copies it and adds a cursor.
+
+    Two layouts: the panel beside the scene (title, axis labels, legend) and the strip under it
+    in a video of several runs (strip=True: ticks and a legend only, sized by the tile's height
+    `scale_height`). ylim: the y range (rad), shared by the runs of a comparison (error_range);
+    None: matplotlib's.
+    """
+
+    def __init__(
+        self,
+        t: np.ndarray,
+        e: np.ndarray,
+        width: int,
+        height: int,
+        t_end: float,
+        *,
+        ylim: tuple[float, float] | None = None,
+        strip: bool = False,
+        scale_height: int | None = None,
+    ) -> None:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 
         dpi = 100
         fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor="white")
         FigureCanvasAgg(fig)
-        ax = fig.add_axes((0.2, 0.1, 0.75, 0.82))
-        abs_e = np.maximum(np.abs(e), 1e-9)
+        pt = max(0.6, (scale_height or height) / 600)  # font sizes scale with the frame, pt
+        if strip:  # margins in pixels: tick labels left and below
+            left, bottom, top, right = 56 * pt, 20 * pt, 5 * pt, 10 * pt
+            rect = (left / width, bottom / height, 1 - (left + right) / width, 1 - (top + bottom) / height)
+            ax = fig.add_axes(tuple(max(v, 0.01) for v in rect))
+        else:
+            ax = fig.add_axes((0.2, 0.1, 0.75, 0.82))
+        abs_e = np.maximum(np.abs(e), ERROR_FLOOR)
         for i in range(e.shape[1]):
             ax.semilogy(t, abs_e[:, i], lw=1.0, label=f"$|e_{i + 1}|$")
         ax.set_xlim(float(t[0]), max(float(t_end), float(t[0]) + 1e-6))
-        pt = max(0.6, height / 600)  # font sizes scale with the frame, pt
-        ax.set_xlabel("t (s)", fontsize=9 * pt)
-        ax.set_ylabel("joint error (rad)", fontsize=9 * pt)
-        ax.set_title("joint errors", fontsize=10 * pt)
+        if ylim is not None:
+            ax.set_ylim(*ylim)
         ax.tick_params(labelsize=8 * pt)
         ax.grid(True, which="major", alpha=0.3)
-        ax.legend(fontsize=7 * pt, loc="lower left", ncol=4, handlelength=1.0, columnspacing=0.8)
+        if strip:
+            ax.text(0.005, 0.95, "joint errors (rad)", transform=ax.transAxes, fontsize=7 * pt, va="top")
+            ax.legend(fontsize=7 * pt, loc="upper right", ncol=4, handlelength=1.0, columnspacing=0.8)
+        else:
+            ax.set_xlabel("t (s)", fontsize=9 * pt)
+            ax.set_ylabel("joint error (rad)", fontsize=9 * pt)
+            ax.set_title("joint errors", fontsize=10 * pt)
+            ax.legend(fontsize=7 * pt, loc="lower left", ncol=4, handlelength=1.0, columnspacing=0.8)
         fig.canvas.draw()
         # Bottom row first, like the frames read back from OpenGL (see _Offscreen).
         rgb = np.asarray(fig.canvas.buffer_rgba())[:, :, :3]
@@ -345,7 +467,7 @@ class _ErrorPanel:
         hh, ww = min(height, rgb.shape[0]), min(width, rgb.shape[1])  # Agg may round the size
         self.background[-hh:, :ww] = rgb[:hh, :ww][::-1]
         x0, y0, x1, y1 = ax.get_window_extent().extents  # display pixels, origin bottom-left
-        self._rows = (int(math.ceil(y0)), int(y1))
+        self._rows = (max(int(math.ceil(y0)), 0), max(int(y1), int(math.ceil(y0)) + 1))
         self._x = ax.transData.transform(np.column_stack([t, np.ones_like(t)]))[:, 0]
         self._t = t
 
@@ -355,6 +477,11 @@ class _ErrorPanel:
         x = int(round(float(np.interp(t, self._t, self._x))))
         x = min(max(x, 1), out.shape[1] - 2)
         out[self._rows[0] : self._rows[1], x - 1 : x + 1] = (200, 30, 30)
+
+
+def strip_height(tile_height: int) -> int:
+    """Height (px, even) of the error strip under a scene in a tile of that height."""
+    return 2 * round(STRIP_FRACTION * tile_height / 2)
 
 
 def _even(points: np.ndarray, n: int) -> np.ndarray:
@@ -471,6 +598,103 @@ def pixels_per_metre(model, data, camera: int, size: tuple[int, int], z: float) 
     return float(np.hypot(*(ends[1] - ends[0])))
 
 
+def _reference_paths(scenario) -> list:
+    """The reference paths painted on the table: (points (n, 2) m, rgba, dashed) triples, the tips'
+    reach (one per arm) and the payload's semicircle."""
+    from ..loop.reference import Reference
+
+    ref = Reference(scenario.reference, scenario.nominal)
+    rs = scenario.reference
+    reach = ref(np.linspace(0.0, rs.grasp_time, 400)).tips
+    carry = ref(np.linspace(rs.grasp_time, rs.carry_end, 400)).payload[:, :2]
+    paths = [(_even(reach[:, k], 40), _REACH_RGBA[k], True) for k in range(2)]
+    paths.append((_even(carry, 48), _CARRY_RGBA, True))
+    return paths
+
+
+def workspace_box(result, model) -> np.ndarray:
+    """Corners (8, 3) m of the box a video frames: every body and site of the run's model over
+    the logged states (up to WORKSPACE_SAMPLES of them, evenly spread), the obstacle at its
+    radius and the reference paths, widened by WORKSPACE_PAD on each side. model: the run's
+    model (load_model or load_spec of its scenario)."""
+    import mujoco
+
+    from ..robot.model import Indices
+
+    log = result.log
+    data = mujoco.MjData(model)
+    ix = Indices(model)
+    z_adr = model.joint("payload_z").qposadr[0] if "payload_z" in log else None
+    rows = np.unique(np.linspace(0, len(log["t"]) - 1, min(len(log["t"]), WORKSPACE_SAMPLES)).round())
+    points = []
+    for k in rows.astype(int):
+        data.qpos[ix.arm_qpos] = log["q"][k]
+        data.qpos[ix.payload_qpos] = log["payload"][k]
+        if z_adr is not None:
+            data.qpos[z_adr] = log["payload_z"][k]
+        mujoco.mj_kinematics(model, data)
+        points += [data.xpos[1:].copy(), data.site_xpos.copy()]
+    obstacle = model.geom("obstacle")
+    centre, radius = data.geom_xpos[obstacle.id], float(model.geom_size[obstacle.id][0])
+    points.append(centre + np.array([[-radius, -radius, 0.0], [radius, radius, 0.0]]))
+    for path, _, _ in _reference_paths(result.scenario):
+        points.append(np.column_stack([path, np.zeros(len(path))]))
+    points = np.vstack(points)
+    lo, hi = points.min(axis=0) - WORKSPACE_PAD, points.max(axis=0) + WORKSPACE_PAD
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
+def framed_camera(
+    model, data, camera: int, points: np.ndarray, size: tuple[int, int]
+) -> tuple[np.ndarray, float]:
+    """World position (3,) m and fovy (degrees) for a camera, its orientation kept, that frame the
+    points (n, 3) m in a (W, H) frame: centred, the tighter axis filled to within FRAME_MARGIN of
+    the frame on each side, the other axis with more room. A perspective camera moves along and
+    across its axis (fovy kept); an orthographic one moves across it and changes fovy (the
+    view's height, m). Needs mj_camlight for data's state (the camera's orientation)."""
+    import mujoco
+
+    w, h = size
+    rot = data.cam_xmat[camera].reshape(3, 3)  # columns: the camera's right, up and back axes
+    local = np.asarray(points, dtype=float) @ rot  # coordinates along those axes
+    fill = 1.0 - 2.0 * FRAME_MARGIN
+    fovy = float(model.cam_fovy[camera])
+    if model.cam_projection[camera] == mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC:
+        lo, hi = local.min(axis=0), local.max(axis=0)
+        across = (lo[:2] + hi[:2]) / 2
+        height = max(hi[1] - lo[1], (hi[0] - lo[0]) * h / w) / fill
+        depth = float(data.cam_xpos[camera] @ rot[:, 2])
+        return rot @ np.array([across[0], across[1], depth]), float(height)
+    # A point (X, Z) (Z along the view) is in the frame when |X - cx| <= a (Z - cz) with
+    # a = fill * tan(half the field of view): cx - a cz >= max(X - a Z) = A and
+    # cx + a cz <= min(X + a Z) = B, so the nearest camera has cx = (A + B) / 2, cz = (B - A) / 2a.
+    ahead = -local[:, 2]
+    tan_y = math.tan(math.radians(fovy) / 2) * fill
+    centre, near = [], []
+    for axis, a in ((0, tan_y * w / h), (1, tan_y)):
+        lo_, hi_ = np.max(local[:, axis] - a * ahead), np.min(local[:, axis] + a * ahead)
+        centre.append((lo_ + hi_) / 2)
+        near.append((hi_ - lo_) / (2 * a))
+    return rot @ np.array([centre[0], centre[1], -min(near)]), fovy
+
+
+def frame_camera(model, result, camera: int, size: tuple[int, int]) -> bool:
+    """Move a camera of model (cam_pos, cam_fovy; its orientation kept) so that the run's
+    workspace (workspace_box) fills a (W, H) frame (framed_camera). Only a fixed camera of the
+    world body is moved; False (model untouched) for one that rides on a body or tracks one."""
+    import mujoco
+
+    if model.cam_bodyid[camera] != 0 or model.cam_mode[camera] != mujoco.mjtCamLight.mjCAMLIGHT_FIXED:
+        return False
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_camlight(model, data)
+    pos, fovy = framed_camera(model, data, camera, workspace_box(result, model), size)
+    model.cam_pos[camera] = pos
+    model.cam_fovy[camera] = fovy
+    return True
+
+
 class _Brush:
     """Anti-aliased round strokes of a given radius (px) painted onto RGB frames with numpy."""
 
@@ -518,13 +742,25 @@ class _Brush:
 
 
 class _Replay:
-    """One run replayed: its model (table painted with the reference paths), MjData, off-screen
-    renderer, trails, markers, text and panel."""
+    """One run replayed: its model (camera framing the workspace, table painted with the
+    reference paths), MjData, off-screen renderer, trails, markers, text, legend, panel and strip.
 
-    def __init__(self, result, settings: VideoSettings, t_end: float) -> None:
+    strip: the error strip under the scene (a video of several runs): the scene then takes the
+    top of the tile's height and the strip the rest (strip_height). ylim: the y range (rad) of
+    the panel and strip, shared across the runs of a comparison; None: the run's own.
+    """
+
+    def __init__(
+        self,
+        result,
+        settings: VideoSettings,
+        t_end: float,
+        *,
+        strip: bool = False,
+        ylim: tuple[float, float] | None = None,
+    ) -> None:
         import mujoco
 
-        from ..loop.reference import Reference
         from ..robot.model import Indices, load_spec
 
         self.result, self.settings, self.mj = result, settings, mujoco
@@ -544,21 +780,21 @@ class _Replay:
         if camera not in cameras:
             names = ", ".join(cameras) or "none"
             raise RenderError(f"--camera: unknown camera {camera!r} (the model has: {names}, or auto)")
-        w, h = settings.size
+        w, tile_h = settings.size
+        self.strip_h = strip_height(tile_h) if strip else 0
+        h = tile_h - self.strip_h  # the scene's height
         self.camera = model.camera(camera).id
         self.z = log.get("payload_z")  # the contact grasp's payload height, m
         drop = result.metrics.get("drop_time") if result.metrics.get("payload_dropped") else None
         self.drop_time = None if drop is None else float(drop)
+        if frame_camera(model, result, self.camera, (w, h)):  # the workspace fills the frame
+            spec.camera(camera).pos = model.cam_pos[self.camera].tolist()
+            spec.camera(camera).fovy = float(model.cam_fovy[self.camera])
         data = mujoco.MjData(model)
         mujoco.mj_kinematics(model, data)
         mujoco.mj_camlight(model, data)
-        ref = Reference(scenario.reference, scenario.nominal)
-        rs = scenario.reference
-        reach = ref(np.linspace(0.0, rs.grasp_time, 400)).tips
-        carry = ref(np.linspace(rs.grasp_time, rs.carry_end, 400)).payload[:, :2]
-        paths = [(_even(reach[:, k], 40), _REACH_RGBA[k], True) for k in range(2)]
-        paths.append((_even(carry, 48), _CARRY_RGBA, True))
-        _paint_table(spec, model, data, self.camera, (w, h), paths, settings.shadows)
+        self.paths = _reference_paths(scenario)
+        _paint_table(spec, model, data, self.camera, (w, h), self.paths, settings.shadows)
         model = spec.compile()
         self.model = model
         model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), w)
@@ -571,8 +807,21 @@ class _Replay:
         ended = f"phase: {result.status} at {self.t_last:.3f} s" if result.status != "ok" else ""
         dropped = "payload dropped at t = 0.000 s" if self.drop_time is not None else ""
         self.text = _TextBox(h, max(22, len(self.label), len(ended), len(dropped)))
+        obstacle = model.geom("obstacle")
+        material = model.geom_matid[obstacle.id]
+        rgb = (model.mat_rgba[material] if material >= 0 else model.geom_rgba[obstacle.id])[:3]
+        # The obstacle is the model's geom, whose radius load_spec set from the scenario's task.
+        legend = _Legend(w, h, rgb, float(model.geom_size[obstacle.id][0]))
+        self.legend = legend if legend.fits else None
         self.frame = np.empty((h, w, 3), dtype=np.uint8)
-        self.panel = _ErrorPanel(self.t, self.e, settings.panel_width, h, t_end) if settings.panel else None
+        self.panel = None
+        if settings.panel:
+            self.panel = _ErrorPanel(self.t, self.e, settings.panel_width, tile_h, t_end, ylim=ylim)
+        self.strip = None
+        if self.strip_h:
+            self.strip = _ErrorPanel(
+                self.t, self.e, w, self.strip_h, t_end, ylim=ylim, strip=True, scale_height=tile_h
+            )
         self._trail_alpha = np.linspace(0.05, 1.0, TRAIL_SEGMENTS)
         self.size = (w, h)
         px_per_m = pixels_per_metre(model, data, self.camera, self.size, _TRAIL_Z)  # same camera
@@ -634,16 +883,20 @@ class _Replay:
         if self.drop_time is not None and t >= self.drop_time:
             lines += (f"payload dropped at t = {self.drop_time:.3f} s",)
         w = self.settings.size[0]
-        scene = out[:, :w]
+        scene = out[self.strip_h :, :w]  # the top of the picture (bottom row first)
         direct = scene.flags.c_contiguous
         target = scene if direct else self.frame
         self.view.draw(target)
         self._decorate(k, t, target)
         self.text.blend(target, lines)
+        if self.legend is not None:
+            self.legend.blend(target)
         if not direct:
             scene[:] = target
         if self.panel is not None:
             self.panel.draw(out[:, w:], t)
+        if self.strip is not None:
+            self.strip.draw(out[: self.strip_h, :w], t)
 
 
 class _Offscreen:
@@ -706,21 +959,93 @@ class _Offscreen:
 # ----------------------------------------------------------------------------- encoding
 
 
+def _ffmpeg_cmd() -> list[str]:
+    import imageio_ffmpeg
+
+    return [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-hide_banner", "-loglevel", "error"]
+
+
+def _raw_input(width: int, height: int, rate) -> list[str]:
+    """ffmpeg's command up to its first input: raw RGB frames of that size on stdin."""
+    return [
+        *_ffmpeg_cmd(),
+        "-f",
+        "rawvideo",
+        "-pix_fmt",
+        "rgb24",
+        "-s",
+        f"{width}x{height}",
+        "-r",
+        str(rate),
+        "-i",
+        "-",
+    ]
+
+
+def _run_ffmpeg(cmd: list[str], stdin: bytes | None = None) -> None:
+    """Run ffmpeg to the end; RenderError with its last line when it fails."""
+    try:
+        done = subprocess.run(cmd, input=stdin, capture_output=True)
+    except OSError as exc:
+        raise RenderError(f"cannot start ffmpeg ({exc.strerror or exc})") from None
+    if done.returncode != 0:
+        lines = [ln.strip() for ln in done.stderr.decode(errors="replace").splitlines() if ln.strip()]
+        raise RenderError(f"ffmpeg failed: {lines[-1][:200] if lines else f'exit status {done.returncode}'}")
+
+
+def _gif_palette(frames: Sequence[np.ndarray], path: Path) -> Path:
+    """A PNG palette (256 colours) of frames (H, W, 3) uint8, at path."""
+    h, w = frames[0].shape[:2]
+    cmd = [*_raw_input(w, h, 1), "-vf", _GIF_PALETTEGEN, "-frames:v", "1", "-update", "1", str(path)]
+    _run_ffmpeg(cmd, b"".join(np.ascontiguousarray(f).tobytes() for f in frames))
+    return path
+
+
+def _fit_gif(path: Path, palette: Path, fps: float, max_mb: float, stats: dict | None) -> None:
+    """Re-encode the GIF at path in place at lower frame rates until it takes at most max_mb
+    (10^6 bytes): each try keeps every k-th frame in time (GIF delays are whole centiseconds, so
+    the rates tried are 100 / k fps), k chosen from the size measured; the colours are the
+    palette's already, so nothing is dithered again. RenderError when it does not fit at
+    GIF_MIN_FPS."""
+    budget = max_mb * 1e6
+    size = path.stat().st_size
+    rate = fps
+    trial = path.with_name(path.stem + ".fit" + path.suffix)
+    try:
+        slowest = math.floor(100.0 / GIF_MIN_FPS)  # cs: the longest delay tried
+        while size > budget:
+            if 100.0 / rate >= slowest:
+                raise RenderError(
+                    f"--max-mb {max_mb:g}: the GIF takes {size / 1e6:.2f} MB even at {rate:.3g} fps (the "
+                    "lowest rate --max-mb tries); give a smaller --size, a larger --speed or --max-mb"
+                )
+            wanted = math.ceil(100.0 / (rate * budget / size * _GIF_FIT))
+            cs = min(max(wanted, math.floor(100.0 / rate) + 1), slowest)
+            rate = 100.0 / cs
+            filters = f"[0:v]fps=100/{cs}[v];[v][1:v]paletteuse=dither=none:diff_mode=rectangle"
+            cmd = [*_ffmpeg_cmd(), "-i", str(path), "-i", str(palette), "-filter_complex", filters]
+            _run_ffmpeg([*cmd, "-c:v", "gif", "-an", str(trial)])
+            size = trial.stat().st_size
+        if rate != fps:
+            os.replace(trial, path)
+    finally:
+        trial.unlink(missing_ok=True)
+    if stats is not None:
+        stats["gif_fps"] = rate
+
+
 class _Writer:
     """Frames (H, W, 3) uint8, bottom row first, piped to ffmpeg (imageio-ffmpeg's bundled binary)
     from a pool of reused buffers by a writer thread, so that encoding overlaps rendering."""
 
-    def __init__(self, path: Path, width: int, height: int, fps: float) -> None:
-        import imageio_ffmpeg
-
-        if path.suffix.lower() == ".gif":
-            codec = ["-filter_complex", "vflip," + _GIF_FILTER, "-c:v", "gif"]
+    def __init__(self, path: Path, width: int, height: int, fps: float, palette: Path | None = None) -> None:
+        if path.suffix.lower() == ".gif":  # palette: a PNG of the GIF's colours (_gif_palette)
+            filters = "[0:v]vflip[v];[v][1:v]" + _GIF_FILTER
+            codec = ["-i", str(palette), "-filter_complex", filters, "-c:v", "gif"]
         else:
             codec = ["-vf", "vflip", "-c:v", "libx264", "-pix_fmt", "yuv420p", *_X264_PARAMS]
         rate = Fraction(fps).limit_denominator(1001)
-        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-hide_banner", "-loglevel", "error"]
-        cmd += ["-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{width}x{height}", "-r", str(rate), "-i", "-"]
-        cmd += ["-an", *codec, str(path)]
+        cmd = [*_raw_input(width, height, rate), *codec, "-an", str(path)]
         self._log = tempfile.TemporaryFile()
         try:
             self._proc = subprocess.Popen(
@@ -814,12 +1139,32 @@ def _in_process(gl: str) -> bool:
     return True
 
 
-def _subprocess_render(run_dirs: Sequence[Path], out: Path, s: VideoSettings, gl: str, on_start) -> Path:
+def _check_max_mb(max_mb, gif: bool) -> float | None:
+    """--max-mb as a number (MB), or None; RenderError for a bad one or a video that is not a GIF."""
+    if max_mb is None:
+        return None
+    if not gif:
+        raise RenderError(
+            "--max-mb: for a .gif FILE only (an MP4's size follows from --size, --fps and --speed)"
+        )
+    try:
+        value = float(max_mb)
+    except (TypeError, ValueError):
+        raise RenderError(f"--max-mb: expected a number of MB, got {max_mb!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise RenderError(f"--max-mb: must be > 0, got {max_mb!r}")
+    return value
+
+
+def _subprocess_render(
+    run_dirs: Sequence[Path], out: Path, s: VideoSettings, gl: str, on_start, max_mb: float | None
+) -> Path:
     """The same video by `python -m dar_mujoco render` in a fresh process (its own MUJOCO_GL)."""
     args = [sys.executable, "-m", "dar_mujoco", "render", *map(str, run_dirs), "--out", str(out)]
     args += ["--fps", repr(s.fps), "--size", f"{s.size[0]}x{s.size[1]}", "--speed", repr(s.speed)]
     args += ["--camera", s.camera, "--gl", gl, "--msaa", str(s.multisamples)]
     args += ["--panel"] * s.panel + ["--shadows"] * s.shadows
+    args += [] if max_mb is None else ["--max-mb", repr(max_mb)]
     env = dict(os.environ)
     env.pop("MUJOCO_GL", None)
     if env.get("PYOPENGL_PLATFORM", "").lower() == (_gl.imported_backend() or ""):
@@ -840,6 +1185,23 @@ def _subprocess_render(run_dirs: Sequence[Path], out: Path, s: VideoSettings, gl
     return out
 
 
+def _open_replays(results, s: VideoSettings, t_end: float, replays: list) -> list:
+    """A _Replay per run, appended to replays (so that the caller closes what was opened). With
+    several runs the panels and strips share one error range, and each scene has the error
+    strip under it unless the panel is beside it."""
+    several = len(results) > 1
+    ylim = error_range([r.log["e"] for r in results]) if several else None
+    for r in results:
+        replays.append(_Replay(r, s, t_end, strip=several and not s.panel, ylim=ylim))
+    return replays
+
+
+def _render_row(replays: Sequence[_Replay], t: float, buf: np.ndarray, tile_width: int) -> None:
+    """The tiles of every run at run time t (s), side by side, into buf (bottom row first)."""
+    for j, rep in enumerate(replays):
+        rep.render(t, buf[:, j * tile_width : (j + 1) * tile_width])
+
+
 def render_compare(
     run_dirs: Sequence[Path | str],
     out: Path | str | None = None,
@@ -847,6 +1209,7 @@ def render_compare(
     gl: str = "auto",
     stats: dict | None = None,
     on_start: Callable[[str], None] | None = None,
+    max_mb: float | None = None,
     **video,
 ) -> Path:
     """One video of several runs side by side (each tile `size`), on one clock; returns its path.
@@ -856,15 +1219,19 @@ def render_compare(
     compare.mp4 in a compare directory, video.mp4 in a run directory). stats: a dict to fill
     with "frames", "backend", "setup_s" (loading, models, renderers) and "frames_s" (the frame
     loop, encoding included, s). on_start: called with the backend's name ("egl", "osmesa")
-    once the runs are read and rendering starts. Raises RenderError (or RunDirError, GLError:
+    once the runs are read and rendering starts. max_mb: a GIF's size budget, MB (10^6 bytes):
+    a GIF over it is re-encoded at lower frame rates until it fits (stats gets "gif_fps", the
+    rate it plays at). Raises RenderError (or RunDirError, GLError:
     all DarError) with a one-line message. video: any field of VideoSettings (fps, size, speed,
     camera, panel, shadows, multisamples), its default where not given.
     """
     s = video_settings(video)
     dirs = expand_run_dirs(run_dirs)
     out = _check_output(Path(out) if out is not None else default_output(run_dirs))
+    gif = out.suffix.lower() == ".gif"
+    max_mb = _check_max_mb(max_mb, gif)
     if not _in_process(gl):
-        return _subprocess_render(dirs, out, s, gl, on_start)  # stats stay unfilled
+        return _subprocess_render(dirs, out, s, gl, on_start, max_mb)  # stats stay unfilled
     start = time.perf_counter()
     results = [_load_log(d) for d in dirs]
     t0 = min(float(r.log["t"][0]) for r in results)
@@ -873,23 +1240,33 @@ def render_compare(
     replays: list[_Replay] = []
     tmp: Path | None = None
     writer: _Writer | None = None
+    scratch = tempfile.TemporaryDirectory(prefix="dar-video-") if gif else None
     try:
-        for r in results:
-            replays.append(_Replay(r, s, t_end))
+        _open_replays(results, s, t_end, replays)
         # A hidden name beside the target, ending like it (ffmpeg picks the format by suffix).
         tmp = out.with_name(f".{out.stem}.{os.getpid()}.{secrets.token_hex(4)}{out.suffix}")
-        writer = _Writer(tmp, s.tile_width * len(replays), s.size[1], s.fps)
         tw = s.tile_width
+        size = (tw * len(replays), s.size[1])
+        palette = None
+        if scratch is not None:
+            samples = []
+            for i in np.unique(np.linspace(0, len(times) - 1, GIF_PALETTE_FRAMES).round().astype(int)):
+                samples.append(np.empty((size[1], size[0], 3), dtype=np.uint8))
+                _render_row(replays, float(times[i]), samples[-1], tw)
+            palette = _gif_palette(samples, Path(scratch.name) / "palette.png")
+            del samples
+        writer = _Writer(tmp, *size, s.fps, palette)
         if on_start is not None:
             on_start(_gl.chosen_backend() or gl)
         loop = time.perf_counter()
         for t in times:
             buf = writer.buffer()
-            for j, rep in enumerate(replays):
-                rep.render(float(t), buf[:, j * tw : (j + 1) * tw])
+            _render_row(replays, float(t), buf, tw)
             writer.submit(buf)
         writer.close()
         writer = None
+        if max_mb is not None:
+            _fit_gif(tmp, palette, s.fps, max_mb, stats)
         done = time.perf_counter()
         os.replace(tmp, out)
         tmp = None
@@ -904,6 +1281,8 @@ def render_compare(
             writer.abort()
         if tmp is not None:
             tmp.unlink(missing_ok=True)
+        if scratch is not None:
+            scratch.cleanup()
         for rep in replays:
             rep.close()
     return out
@@ -916,6 +1295,7 @@ def render_run(
     gl: str = "auto",
     stats: dict | None = None,
     on_start: Callable[[str], None] | None = None,
+    max_mb: float | None = None,
     **video,
 ) -> Path:
     """The video of one run directory (default RUN_DIR/video.mp4; .gif for a GIF); returns its path.
@@ -923,34 +1303,37 @@ def render_run(
     gl: "auto", "egl" or "osmesa"; video: any field of VideoSettings (fps: frames per video
     second; size: (width, height) px or "WxH"; speed: run seconds per video second, 0.5 = slow
     motion; camera: a camera of the model; panel: the joint-error plot beside the scene;
-    shadows, multisamples: quality, defaults chosen for software rendering). Raises a DarError
-    with a one-line message.
+    shadows, multisamples: quality, defaults chosen for software rendering); max_mb: a GIF's
+    size budget (render_compare). Raises a DarError with a one-line message.
     """
-    return render_compare([run_dir], out, gl=gl, stats=stats, on_start=on_start, **video)
+    return render_compare([run_dir], out, gl=gl, stats=stats, on_start=on_start, max_mb=max_mb, **video)
 
 
 def render_still(
-    run_dir: Path | str,
+    run_dir: Path | str | Sequence[Path | str],
     t: float,
     out: Path | str | None = None,
     *,
     gl: str = "auto",
     **video,
 ) -> np.ndarray:
-    """The frame (H, W, 3) uint8 of one run at run time t (s), as a video would show it; a PNG too
-    when `out` is given (video: fields of VideoSettings, as render_run). Needs mujoco importable
-    with the chosen backend in this process."""
+    """The frame (H, W, 3) uint8 of a run at run time t (s), as a video would show it; a PNG too
+    when `out` is given (video: fields of VideoSettings, as render_run). run_dir: a run
+    directory, or several (or a compare directory): the frame of their tiled video, as
+    render_compare makes it. Needs mujoco importable with the chosen backend in this process."""
     s = video_settings(video)
-    folder = Path(run_dir)
-    _check_dir(folder)
+    many = not isinstance(run_dir, (str, Path))
+    dirs = expand_run_dirs(run_dir if many else [run_dir])
     _gl.select_backend(gl)
-    result = _load_log(folder)
-    replay = _Replay(result, s, float(result.log["t"][-1]))
+    results = [_load_log(d) for d in dirs]
+    replays: list[_Replay] = []
     try:
-        bottom_up = np.empty((s.size[1], s.tile_width, 3), dtype=np.uint8)
-        replay.render(float(t), bottom_up)
+        _open_replays(results, s, max(float(r.log["t"][-1]) for r in results), replays)
+        bottom_up = np.empty((s.size[1], s.tile_width * len(replays), 3), dtype=np.uint8)
+        _render_row(replays, float(t), bottom_up, s.tile_width)
     finally:
-        replay.close()
+        for rep in replays:
+            rep.close()
     frame = np.ascontiguousarray(bottom_up[::-1])
     if out is not None:
         from PIL import Image
