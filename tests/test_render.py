@@ -23,7 +23,16 @@ from dar_mujoco.loop.runner import simulate
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
 from dar_mujoco.tools import gl
 from dar_mujoco.tools.experiments import write_run
-from dar_mujoco.tools.render import RenderError, VideoSettings, frame_times, nearest_samples, parse_size
+from dar_mujoco.tools.render import (
+    FRAME_MARGIN,
+    RenderError,
+    VideoSettings,
+    error_range,
+    frame_times,
+    nearest_samples,
+    parse_size,
+    strip_height,
+)
 
 BACKENDS = ("egl", "osmesa")
 DURATION = 2.5  # s: the reach, the grasp at 2 s and the start of the carry
@@ -243,7 +252,123 @@ def test_panel_puts_the_error_plot_beside_the_scene(rendered):
     assert panel["cursor"] > h // 3  # the red time cursor
 
 
+# The scene alone (no text, legend or trails: they are drawn over it) at a few times, for each
+# camera at two aspect ratios: the bounding box of what is not the table, over those times.
+FRAMING = r"""
+import json, sys
+from pathlib import Path
+from dar_mujoco.tools import gl
+
+gl.select_backend(sys.argv[1])
+import mujoco
+import numpy as np
+from dar_mujoco.tools.render import VideoSettings, _load_log, _Replay, pixels_per_metre, project
+
+result = _load_log(Path(sys.argv[2]))
+t_end = float(result.log["t"][-1])
+
+
+def scene(rep, t):
+    w, h = rep.size
+    buf = np.empty((h, w, 3), dtype=np.uint8)
+    rep.render(t, buf)  # puts the state of t into the scene
+    rep.view.draw(buf)  # the scene alone, bottom row first
+    return buf[::-1].astype(int)
+
+
+report = {"boxes": {}}
+for camera in ("overview", "oblique"):
+    for w, h in json.loads(sys.argv[3]):
+        rep = _Replay(result, VideoSettings(size=(w, h), camera=camera), t_end)
+        try:
+            thing = np.zeros((h, w), dtype=bool)
+            for t in np.linspace(0.0, t_end, 6):
+                rgb = scene(rep, float(t))
+                # the table is a light grey checker; links, paths, payload, obstacle are coloured,
+                # bases and joints dark
+                thing |= (rgb.max(axis=2) - rgb.min(axis=2) > 40) | (rgb.max(axis=2) < 120)
+        finally:
+            rep.close()
+        rows, cols = np.nonzero(thing)
+        box = [cols.min(), rows.min(), cols.max(), rows.max()]
+        report["boxes"][f"{camera} {w}x{h}"] = [int(v) for v in box]
+# The obstacle, seen from above: its red area against the radius the scenario gives.
+rep = _Replay(result, VideoSettings(size=(640, 360)), t_end)
+try:
+    rgb = scene(rep, 0.5)
+    centre = rep.data.geom_xpos[rep.model.geom("obstacle").id]
+    px = project(rep.model, rep.data, rep.camera, centre[None] + [0, 0, 0.04], rep.size)[0]
+    c, r = int(px[0]), rep.size[1] - 1 - int(px[1])
+    window = rgb[r - 20 : r + 21, c - 20 : c + 21]
+    red = window[:, :, 0] - window[:, :, 1:].max(axis=2) > 80  # the obstacle's red, lit or shaded
+    report["obstacle_px"] = int(red.sum())
+    report["px_per_m"] = pixels_per_metre(rep.model, rep.data, rep.camera, rep.size, 0.04)
+finally:
+    rep.close()
+print(json.dumps(report))
+"""
+FRAMING_SIZES = [(320, 180), (180, 320)]
+
+
+@pytest.fixture(scope="module")
+def framing(run_dir):
+    args = ["egl", str(run_dir), json.dumps(FRAMING_SIZES)]
+    done = subprocess.run([sys.executable, "-c", FRAMING, *args], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("camera", ["overview", "oblique"])
+@pytest.mark.parametrize("size", FRAMING_SIZES)
+def test_the_camera_frames_the_workspace_at_any_aspect(framing, camera, size):
+    """What is drawn spans most of the frame on its tighter axis and stays clear of the edges."""
+    w, h = size
+    x0, y0, x1, y1 = framing["boxes"][f"{camera} {w}x{h}"]
+    assert x0 >= 2 and y0 >= 2 and x1 <= w - 3 and y1 <= h - 3, (x0, y0, x1, y1)
+    assert max((x1 - x0 + 1) / w, (y1 - y0 + 1) / h) > 0.8, (x0, y0, x1, y1)
+
+
+def test_the_obstacle_is_drawn_at_the_scenario_s_radius(framing, run_dir):
+    radius = load_scenario(run_dir / "scenario.toml").task.obstacle_radius
+    drawn = math.sqrt(framing["obstacle_px"] / math.pi)  # px, from the red area seen from above
+    assert drawn == pytest.approx(radius * framing["px_per_m"], rel=0.25)
+
+
 # --------------------------------------------------------------------------- without a GL context
+
+
+@pytest.mark.parametrize("camera", ["overview", "oblique"])
+@pytest.mark.parametrize("size", [(1280, 720), (640, 480), (480, 640), (160, 120)])
+def test_framed_camera_holds_the_workspace_within_the_margin(run_dir, camera, size):
+    import mujoco
+
+    from dar_mujoco.loop.results import load_run
+    from dar_mujoco.robot.model import load_model
+    from dar_mujoco.tools.render import frame_camera, project, workspace_box
+
+    result = load_run(run_dir)
+    model = load_model(result.scenario.robot, result.scenario.task)
+    cam = model.camera(camera).id
+    before = model.cam_pos[cam].copy()
+    assert frame_camera(model, result, cam, size)
+    assert not np.allclose(model.cam_pos[cam], before)
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_camlight(model, data)
+    px = project(model, data, cam, workspace_box(result, model), size) / np.array(size)
+    lo, hi = px.min(axis=0), px.max(axis=0)
+    assert np.all(lo >= FRAME_MARGIN - 1e-9) and np.all(hi <= 1 - FRAME_MARGIN + 1e-9), (lo, hi)
+    assert np.max(hi - lo) == pytest.approx(1 - 2 * FRAME_MARGIN)  # the tighter axis is filled
+    assert np.allclose((lo + hi)[np.argmax(hi - lo)], 1.0)  # and centred
+
+
+def test_error_range_is_whole_decades_holding_every_run():
+    a = np.array([[1e-6, 3e-5], [2e-4, 0.0]])
+    b = np.array([[5e-7, 2e-2], [1e-5, 4e-6]])
+    lo, hi = error_range([a, b])
+    assert (lo, hi) == (error_range([b, a])) and hi == pytest.approx(0.1)
+    assert lo <= 5e-7 * 1.01 and math.log10(lo) == pytest.approx(round(math.log10(lo)))
+    assert error_range([np.zeros((3, 4))])[0] > 0  # all zero: still a log range
 
 
 def test_frame_clock_is_the_logs():
@@ -350,6 +475,8 @@ def test_render_a_corrupt_directory(run_dir, tmp_path):
             "unknown camera 'top' (the model has: overview, oblique, or auto)",
         ),
         (["--out", "v.avi"], "expected a file ending in .mp4 or .gif"),
+        (["--max-mb", "5"], "--max-mb: for a .gif FILE only"),
+        (["--out", "v.gif", "--max-mb", "0"], "--max-mb: must be > 0"),
     ],
 )
 def test_render_bad_options(run_dir, args, message):
@@ -404,6 +531,91 @@ def test_a_contact_run_s_video_says_when_the_payload_dropped(tmp_path):
     # the text box (darkened, top left) is taller once the payload has dropped
     dark = lambda frame: int((np.median(frame[:, :40].astype(int).sum(axis=2), axis=1) < 450).sum())  # noqa: E731
     assert dark(frames[-1]) > dark(frames[5])
+
+
+def scaled_run(run_dir, folder, factor):
+    """A copy of run_dir whose logged joint errors are factor times the run's."""
+    folder.mkdir()
+    for name in ("scenario.toml", "metrics.json"):
+        (folder / name).write_bytes((run_dir / name).read_bytes())
+    log = dict(np.load(run_dir / "log.npz"))
+    log["e"] = log["e"] * factor
+    np.savez(folder / "log.npz", **log)
+    return folder
+
+
+def test_compare_video_has_an_error_strip_per_run_on_a_shared_range(run_dir, tmp_path):
+    """Two runs, the second with errors 1000 times the first's: under each scene a strip of
+    |e_i(t)|, on one y range (the second's curves sit three decades higher), with a time cursor."""
+    big = scaled_run(run_dir, tmp_path / "big", 1000.0)
+    w, h = 400, 300
+    out = dar("render", str(run_dir), str(big), "--out", str(tmp_path / "c.mp4"), "--size", f"{w}x{h}")
+    assert out.returncode == 0, out.stderr
+    meta, frames = decode(tmp_path / "c.mp4")
+    assert meta["size"] == (2 * w, h)  # each tile is --size: the scene above, the strip below
+    sh = strip_height(h)
+
+    def strip(frame, j):
+        return frame[h - sh :, j * w : (j + 1) * w].astype(int)
+
+    def red(frame, j):
+        s = strip(frame, j)
+        return s[:, :, 0] - s[:, :, 1:].max(axis=2) > 70  # H.264's halved chroma dims a thin red line
+
+    def cursor(frame, other, j):  # the red column of frame that the other frame lacks: the cursor
+        only = (red(frame, j) & ~red(other, j)).sum(axis=0)
+        return int(only.argmax()), int(only.max())
+
+    def ink_row(frame, j):  # mean row of the curves' coloured pixels (the cursor left out)
+        s = strip(frame, j)
+        coloured = s.max(axis=2) - s.min(axis=2) > 60
+        col, _ = cursor(frame, frames[len(frames) // 4], j)
+        coloured[:, max(col - 2, 0) : col + 3] = False
+        return np.nonzero(coloured)[0].mean()
+
+    first, last = frames[len(frames) // 4], frames[-1]
+    for j in range(2):
+        assert strip(last, j).mean() > 180  # a white plot
+        (x0, n0), (x1, n1) = cursor(first, last, j), cursor(last, first, j)
+        assert min(n0, n1) > sh // 2 and x1 > x0 + w // 3, (x0, n0, x1, n1)
+    assert cursor(last, first, 0)[0] == pytest.approx(cursor(last, first, 1)[0], abs=2)  # one clock
+    # one y range: the curves of the run with 1000x the errors are higher in its strip
+    assert ink_row(last, 0) - ink_row(last, 1) > 0.15 * sh
+    # and the scenes above are the same run's
+    assert np.abs(last[: h - sh, :w].astype(int) - last[: h - sh, w:]).mean() < 3
+
+
+def gif_frames(path):
+    """The delays (ms) of a GIF's frames."""
+    from PIL import Image
+
+    delays = []
+    with Image.open(path) as im:
+        for i in range(im.n_frames):
+            im.seek(i)
+            delays.append(im.info["duration"])
+    return delays
+
+
+def test_max_mb_lowers_a_gif_s_frame_rate_until_it_fits(run_dir, tmp_path):
+    args = ["render", str(run_dir), "--size", "160x120", "--fps", "20", "--gl", "egl"]
+    full = dar(*args, "--out", str(tmp_path / "full.gif"))
+    assert full.returncode == 0, full.stderr
+    size = (tmp_path / "full.gif").stat().st_size
+    budget = 0.6 * size / 1e6  # sizes fall more slowly than frame rates: 1/3 of the frames take 0.4 to 0.6
+    fit = dar(*args, "--out", str(tmp_path / "fit.gif"), "--max-mb", f"{budget:.6f}")
+    assert fit.returncode == 0, fit.stderr
+    assert "--max-mb" in fit.stderr and "fps to fit" in fit.stderr
+    assert (tmp_path / "fit.gif").stat().st_size <= budget * 1e6
+    full_delays, fit_delays = gif_frames(tmp_path / "full.gif"), gif_frames(tmp_path / "fit.gif")
+    assert len(fit_delays) < 0.6 * len(full_delays)
+    assert sum(fit_delays) == pytest.approx(sum(full_delays), abs=max(fit_delays))  # the run's clock
+    # a budget no frame rate meets: one line, and nothing left in the folder
+    tiny = dar(*args, "--out", str(tmp_path / "tiny.gif"), "--max-mb", "0.0001")
+    lines = tiny.stderr.strip().splitlines()  # the backend's line, then the error's
+    assert tiny.returncode == 2 and "Traceback" not in tiny.stderr and len(lines) == 2, tiny.stderr
+    assert lines[-1].startswith("dar: error: --max-mb 0.0001: the GIF takes"), tiny.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fit.gif", "full.gif"]
 
 
 def test_an_unknown_video_setting_is_refused_in_one_line(tmp_path):

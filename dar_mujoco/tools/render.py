@@ -1016,7 +1016,7 @@ def _fit_gif(path: Path, palette: Path, fps: float, max_mb: float, stats: dict |
         while size > budget:
             if 100.0 / rate >= slowest:
                 raise RenderError(
-                    f"--max-mb {max_mb:g}: the GIF takes {size / 1e6:.2f} MB even at {rate:.3g} fps (the "
+                    f"--max-mb {max_mb:g}: the GIF takes {size / 1e6:.3g} MB even at {rate:.3g} fps (the "
                     "lowest rate --max-mb tries); give a smaller --size, a larger --speed or --max-mb"
                 )
             wanted = math.ceil(100.0 / (rate * budget / size * _GIF_FIT))
