@@ -262,7 +262,7 @@ from dar_mujoco.tools import gl
 gl.select_backend(sys.argv[1])
 import mujoco
 import numpy as np
-from dar_mujoco.tools.render import VideoSettings, _load_log, _Replay, pixels_per_metre, project
+from dar_mujoco.tools.render import VideoSettings, _load_log, _Replay, pixels_per_metre, project, render_still
 
 result = _load_log(Path(sys.argv[2]))
 t_end = float(result.log["t"][-1])
@@ -305,6 +305,17 @@ try:
     report["px_per_m"] = pixels_per_metre(rep.model, rep.data, rep.camera, rep.size, 0.04)
 finally:
     rep.close()
+# The legend: the top right corner of a still, beside the bare scene's.
+report["legend"] = {}
+for w, h in ((640, 480), (320, 240)):
+    rep = _Replay(result, VideoSettings(size=(w, h)), t_end)
+    try:
+        bare = scene(rep, 0.5)
+    finally:
+        rep.close()
+    still = render_still(Path(sys.argv[2]), 0.5, size=(w, h)).astype(int)
+    corner = (slice(0, int(0.3 * h)), slice(int(0.7 * w), w))
+    report["legend"][f"{w}x{h}"] = {"still": still[corner].tolist(), "bare": bare[corner].tolist()}
 print(json.dumps(report))
 """
 FRAMING_SIZES = [(320, 180), (180, 320)]
@@ -332,6 +343,24 @@ def test_the_obstacle_is_drawn_at_the_scenario_s_radius(framing, run_dir):
     radius = load_scenario(run_dir / "scenario.toml").task.obstacle_radius
     drawn = math.sqrt(framing["obstacle_px"] / math.pi)  # px, from the red area seen from above
     assert drawn == pytest.approx(radius * framing["px_per_m"], rel=0.25)
+
+
+def test_a_legend_names_the_drawn_colours_where_it_fits(framing):
+    """At 640x480 the top right corner holds each colour drawn over the scene (the reference
+    paths, the trails, the grasp markers, the obstacle) that the bare scene's corner lacks; at
+    320x240 there is no room and the corner is the scene's."""
+    from dar_mujoco.tools import render
+
+    big, small = framing["legend"]["640x480"], framing["legend"]["320x240"]
+    colours = [*render._REACH_RGBA, render._CARRY_RGBA, *render._TRAIL_RGB, render._WELD_RGB]
+
+    def has(pixels, rgb):
+        pixels = np.asarray(pixels, dtype=float).reshape(-1, 3)
+        return bool((np.abs(pixels - 255 * np.asarray(rgb[:3])).max(axis=1) < 25).any())
+
+    for rgb in colours:
+        assert has(big["still"], rgb) and not has(big["bare"], rgb), rgb
+    assert np.abs(np.array(small["still"]) - np.array(small["bare"])).mean() < 1
 
 
 # --------------------------------------------------------------------------- without a GL context

@@ -94,6 +94,7 @@ _WELD_RADIUS = 0.03  # m, of the weld markers
 _TEXELS_PER_M = 400.0  # most texels per m of the painted table (reference paths)
 _MAX_TEXTURE = 4096  # texels, per side
 LEGEND_MAX = 0.3  # of the scene's width and height: the most a legend may take (else none is drawn)
+_LEGEND_WHITE = 191  # of 255: the white in the legend's box (3/4 white over 1/4 scene)
 LEGEND_FONT_DIVISOR = 45  # the legend's font: the scene's height / this, px (at least 10)
 ERROR_FLOOR = 1e-9  # rad: the error plots' floor (|e| = 0 has no logarithm)
 ERROR_RANGE_QUANTILE = 0.01  # of the nonzero |e|: the bottom of a comparison's shared error range
@@ -386,15 +387,31 @@ class _Legend:
         rgba = np.asarray(image, dtype=np.float32)[::-1] / 255.0  # bottom row first
         alpha = rgba[:, :, 3:]
         # A light box (the swatches are dark colours): a quarter of the scene behind it, the rest
-        # white, then the swatches and text over it: out = (scene * scale >> 8) + offset.
-        self._scale = np.round(256 * 0.25 * (1 - alpha)).astype(np.uint16)
-        self._offset = np.round(255 * (0.75 * (1 - alpha) + rgba[:, :, :3] * alpha)).astype(np.uint16)
+        # white (scene >> 2, + _LEGEND_WHITE); over it the swatches and text, blended by their
+        # alpha: (scene * scale >> 8) + offset at the pixels they touch (a fifth of the box).
+        self._ink = np.nonzero(alpha[:, :, 0] > 0)
+        self._at: tuple[int, int] | None = None
+        a = alpha[self._ink]
+        white = _LEGEND_WHITE / 255.0
+        scale = np.broadcast_to(np.round(256 * 0.25 * (1 - a)), (len(a), 3))
+        self._scale = scale.ravel().astype(np.uint16)  # per byte, as the frame's gathered bytes
+        offset = np.round(255 * (white * (1 - a) + rgba[self._ink][:, :3] * a))
+        self._offset = offset.ravel().astype(np.uint16)
 
     def blend(self, frame: np.ndarray) -> None:
-        """The legend at the top right of frame (H, W, 3), bottom row first."""
+        """The legend at the top right of frame (H, W, 3) (C-contiguous), bottom row first."""
         h, w = self.box
-        region = frame[frame.shape[0] - h :, frame.shape[1] - w :]
-        region[:] = (region * self._scale >> 8) + self._offset
+        fh, fw = frame.shape[:2]
+        if self._at != (fh, fw):  # the ink's bytes as indices into the flat frame (fast to gather)
+            self._at = (fh, fw)
+            pixel = (fh - h + self._ink[0]) * fw + (fw - w + self._ink[1])
+            self._flat = (pixel[:, None] * 3 + np.arange(3)).ravel()
+        flat = frame.reshape(-1)  # a view: the frame is contiguous
+        ink = ((np.take(flat, self._flat) * self._scale >> 8) + self._offset).astype(np.uint8)
+        region = frame[fh - h :, fw - w :]
+        np.right_shift(region, 2, out=region)
+        region += _LEGEND_WHITE
+        flat[self._flat] = ink
 
 
 def error_range(errors: Sequence[np.ndarray]) -> tuple[float, float]:
