@@ -6,13 +6,17 @@ by side, time-synchronised; `render_still(run_dir, t)` gives one frame as an arr
 
 What is seen is what was logged: frame i puts the log sample nearest t = t0 + i * speed / fps
 (s) into an MjData (arm joint angles `q` and payload pose `payload` of log.npz; mj_kinematics),
-so the video's clock is the log's and speed < 1 is slow motion. Drawn in: the reference paths
-(the tips' reach, dashed, and the payload's semicircle, painted onto the table's texture, under
-the robot), fading trails of the logged tip paths (the last TRAIL_S seconds) and a marker on
-each grasp point while the welds are active (t >= the scenario's grasp time), both drawn over
-the rendered frame at their projections through the camera; the obstacle is the model's. Text
-on each frame: time, phase, controller and plant, the current max |e| (rad). `panel=True` puts
-a plot of the joint errors |e_i(t)| (log scale, with a moving time cursor) beside the scene.
+so the video's clock is the log's and speed < 1 is slow motion. The camera keeps its
+orientation and moves so that the run's workspace fills the frame (frame_camera). Drawn in:
+the reference paths (the tips' reach, dashed, and the payload's semicircle, painted onto the
+table's texture, under the robot), fading trails of the logged tip paths (the last TRAIL_S
+seconds) and a marker on each grasp point while the welds are active (t >= the scenario's
+grasp time), both drawn over the rendered frame at their projections through the camera; the
+obstacle is the model's (its radius the scenario's). Text on each frame: time, phase,
+controller and plant, the current max |e| (rad); a legend of the colours where it fits.
+`panel=True` puts a plot of the joint errors |e_i(t)| (log scale, with a moving time cursor)
+beside the scene; in a video of several runs, a strip of the same under each scene (without
+the panel), on one y range for all runs.
 
 Frames stream to ffmpeg one by one from a small pool of reused buffers, through a writer
 thread that overlaps encoding with rendering: memory stays flat however long the run. The
@@ -123,9 +127,10 @@ def parse_size(text: str) -> tuple[int, int]:
 @dataclass(frozen=True)
 class VideoSettings:
     """How a video looks: fps (frames per video second), size (width, height) px of one run's
-    scene, speed (run seconds per video second), camera (a camera of the model, or "auto":
-    overview, oblique for the contact grasp), panel (the
-    error plot beside the scene), shadows, multisamples (off-screen MSAA samples)."""
+    scene (in a video of several runs, its scene and error strip), speed (run seconds per video
+    second), camera (a camera of the model, or "auto": overview, oblique for the contact
+    grasp), panel (the error plot beside the scene), shadows, multisamples (off-screen MSAA
+    samples)."""
 
     fps: float = DEFAULT_FPS
     size: tuple[int, int] = DEFAULT_SIZE
