@@ -67,7 +67,10 @@ def bare_fps(
         model = replay.model
         replay.close()
     else:
+        from dar_mujoco.tools.render import frame_camera
+
         model = load_model(result.scenario.robot, result.scenario.task)
+        frame_camera(model, result, model.camera("overview").id, size)  # the view the pipeline renders
     model.vis.quality.offsamples = multisamples
     data = mujoco.MjData(model)
     ix = Indices(model)
