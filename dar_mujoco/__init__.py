@@ -59,15 +59,37 @@ class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
 sys.meta_path.append(_MovedModules())
 
 
+# What a script or notebook reaches for, as attributes of the package (loaded on first use, so
+# that `import dar_mujoco` stays light): name -> the module that defines it.
+_API = {
+    "load_scenario": "loop.scenario", "with_overrides": "loop.scenario", "simulate": "loop.runner",
+    "RunResult": "loop.results", "load_sweep": "tools.sweep", "draw_figures": "tools.figures",
+    "write_figures": "tools.figures", "FigureSettings": "tools.figures", "create_controller": "controllers",
+}  # fmt: skip
+
+
 def __getattr__(name: str):
-    """dar_mujoco.analytic and the other old names as attributes of the package, loaded lazily."""
+    """dar_mujoco.analytic and the other old names as attributes of the package, and the names
+    of _API, loaded lazily."""
     if f"{__name__}.{name}" in _MOVED:
         return importlib.import_module(f"{__name__}.{name}")
+    if name in _API:
+        module = importlib.import_module(f"{__name__}.{_API[name]}")
+        return getattr(module, "create" if name == "create_controller" else name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = [
     "DarError",
+    "FigureSettings",
+    "RunResult",
+    "create_controller",
+    "draw_figures",
+    "load_scenario",
+    "load_sweep",
+    "simulate",
+    "with_overrides",
+    "write_figures",
     "KinematicsError",
     "ModelError",
     "ParamsError",

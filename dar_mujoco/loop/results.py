@@ -46,10 +46,51 @@ class RunResult:
         """Read a run directory written by `dar run` (RunDirError when incomplete or corrupt)."""
         return load_run(folder)
 
+    def to_dataframe(self):
+        """The log as a pandas DataFrame: one row per logged step, column `t` and every logged
+        array flattened as KEY_I (I from 1, in the array's row-major order: q_1 .. q_4,
+        tips_1 .. tips_4 = arm 1 x, y, arm 2 x, y; grasp_force_1 .. _4 = N1, T1, N2, T2); each
+        column's unit in df.attrs["units"], and the run's controller, plant, scenario and
+        status in df.attrs. Needs pandas (the `analysis` extra)."""
+        pd = _pandas()
+        columns: dict[str, np.ndarray] = {}
+        units: dict[str, str] = {}
+        for key, value in self.log.items():
+            value = np.asarray(value)
+            unit = LOG_UNITS.get(key, "")
+            if value.ndim <= 1:
+                columns[key], units[key] = value, unit
+                continue
+            flat = value.reshape(len(value), -1)
+            for i in range(flat.shape[1]):
+                columns[f"{key}_{i + 1}"], units[f"{key}_{i + 1}"] = flat[:, i], unit
+        df = pd.DataFrame(columns)
+        df.attrs.update(
+            units=units,
+            controller=self.controller,
+            plant=self.plant,
+            scenario=self.scenario.name,
+            status=self.status,
+        )
+        return df
+
 
 # controller_error: a plugin controller raised or returned a misshapen command (a bug in the
 # plugin); diverged: the simulation went wrong (non-finite, torn grasp, a MuJoCo warning)
 STATUSES = ("ok", "diverged", "controller_error", "interrupted")
+
+# The unit of every array a log holds (dar_mujoco.core.layouts.LOG and the columns derived from
+# it after the run); grasp forces per grasp [normal (the squeeze), tangential], pad forces per
+# pad [normal, tangential across, vertical].
+LOG_UNITS = {
+    "t": "s", "q": "rad", "dq": "rad/s", "q_ref": "rad", "dq_ref": "rad/s", "e": "rad",
+    "u_cmd": "N m", "u_applied": "N m", "disturbance": "N m",
+    "payload": "m, m, rad", "payload_ref": "m, m, rad", "tips": "m", "tips_ref": "m",
+    "grasp_force": "N", "mu_required": "1", "squeeze_envelope": "N", "mu_required_envelope": "1",
+    "grasp_violation": "m", "phase": "0 reach, 1 carry, 2 hold",
+    "s": "rad/s", "w_norm": "1", "network_output": "N m (rbfn_variant delta: rad/s^2)",
+    "payload_z": "m", "pad_force": "N",
+}  # fmt: skip
 LOG_KEYS = ("t", "q", "q_ref", "e", "u_applied")  # what every run logs, and the figures read
 
 
@@ -162,6 +203,15 @@ def expand_run_dirs(run_dirs: Sequence[Path | str]) -> list[Path]:
     if not out:
         raise RunDirError("no run directory given")
     return out
+
+
+def _pandas():
+    """pandas, or a one-line DarError saying how to install it."""
+    try:
+        import pandas
+    except ImportError:
+        raise DarError("this needs pandas: pip install 'dar-mujoco[analysis]'") from None
+    return pandas
 
 
 def versions() -> dict[str, str]:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -19,7 +20,8 @@ from pathlib import Path
 
 import matplotlib
 
-matplotlib.use("Agg")  # headless: figures go to files only
+if "ipykernel" not in sys.modules:  # headless: figures go to files only (a notebook keeps its inline backend)
+    matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402

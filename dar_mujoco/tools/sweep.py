@@ -251,6 +251,7 @@ def sweep(
     keep: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run (or continue) a sweep into out; returns the rows of results.csv. keep: --keep-logs."""
+    out = Path(out)
     parse_keep(keep)  # bad input before any work
     if plan.chunk < 1:
         raise SweepError(f"--chunk: must be >= 1, got {plan.chunk}")
@@ -291,6 +292,28 @@ def sweep(
     _figures(out, rows, plan)
     keep_logs(plan, rows, out, keep)
     return rows
+
+
+def load_sweep(folder: Path | str):
+    """A finished sweep's results.csv as a pandas DataFrame (one row per sample and controller:
+    the drawn fields, controller, seed, every metric, per-joint ones as KEY_1 .. KEY_4, and the
+    status), what was swept (sweep.json: samples, controllers, seed, vary) in df.attrs["sweep"].
+    SweepError when `folder` holds no finished sweep. Needs pandas (the `analysis` extra)."""
+    from ..loop.results import _pandas
+
+    pd = _pandas()
+    folder = Path(folder)
+    table, marker = folder / "results.csv", folder / "sweep.json"
+    if not table.is_file() or not marker.is_file():
+        missing = ", ".join(p.name for p in (marker, table) if not p.is_file())
+        raise SweepError(f"{folder}: not a finished sweep directory (no {missing})")
+    try:
+        df = pd.read_csv(table)
+        plan = json.loads(marker.read_text(encoding="utf-8"))
+    except (OSError, ValueError, pd.errors.ParserError) as exc:
+        raise SweepError(f"{folder}: corrupt sweep directory ({type(exc).__name__}: {exc})") from None
+    df.attrs["sweep"] = {k: v for k, v in plan.items() if k != "identity"}
+    return df
 
 
 def parse_keep(text: str | None) -> tuple[int, int, list[int]]:
