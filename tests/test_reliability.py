@@ -49,6 +49,7 @@ PLUGINS = {
     "rel_plugins.py": '''
         import os
         import pathlib
+        import sys
 
         import numpy as np
 
@@ -130,6 +131,58 @@ PLUGINS = {
         class WrongExtras(Zero):
             def extras(self):
                 return {"s": np.zeros(4)}
+
+
+        class Recorded(Zero):
+            """Zero that keeps the time of its last command."""
+
+            def compute(self, t, q, dq, ref):
+                self.t = t
+                return np.zeros((1, 4))
+
+
+        class TextExtras(Zero):
+            def extras(self):
+                return {"s": "abc"}
+
+
+        class ScalarExtras(Zero):
+            def extras(self):
+                return {"s": 1.5}
+
+
+        class ExtrasChangeShape(Recorded):
+            """An extra of shape (1, 4) that grows to (1, 5) after 20 ms."""
+
+            def extras(self):
+                return {"s": np.zeros((1, 5 if self.t > 0.02 else 4))}
+
+
+        class ExtrasGainAKey(Recorded):
+            def extras(self):
+                return {"a": np.zeros((1, 2)), **({"b": np.zeros((1, 1))} if self.t > 0.02 else {})}
+
+
+        class ComplexTorque(Zero):
+            def compute(self, t, q, dq, ref):
+                return np.zeros((1, 4)) + 1j
+
+
+        class ExitsInCompute(Zero):
+            def compute(self, t, q, dq, ref):
+                if t > 0.02:
+                    sys.exit(0)
+                return np.zeros((1, 4))
+
+
+        class ExitsInExtras(Zero):
+            def extras(self):
+                raise SystemExit(5)
+
+
+        class ExitsInReset(Zero):
+            def reset(self, **kwargs):
+                sys.exit()
 
 
         class MarkedDsc:
@@ -455,6 +508,11 @@ PLUGIN_RAISES = {
         "rel_plugins:FailsInReset",
         "rel_plugins.py",
         "controller zero: reset failed: ValueError: reset failed: no nominal model",  # Zero's name
+    ),
+    "calls sys.exit in reset": (
+        "rel_plugins:ExitsInReset",
+        "rel_plugins.py",
+        "controller zero: reset failed: the controller called sys.exit()",
     ),
 }
 
@@ -811,15 +869,38 @@ def test_a_comparison_goes_on_after_a_diverged_run(tmp_path, plugin_dir):
     assert "nan-torque: diverged: non-finite torque" in summary and "at t = 0.021 s" in summary
 
 
-@pytest.mark.parametrize(
-    "cls, reason",
-    [
-        ("FailsInCompute", "the controller raised ValueError: compute failed: singular matrix at t = 0 s"),
-        ("WrongShape", "the controller's compute returned shape (4,), expected (1, 4) at t = 0.021 s"),
-        ("WrongExtras", "the controller's extras()['s'] has shape (4,), expected (1, ...) at t = 0 s"),
-    ],
-)
-def test_a_plugin_that_fails_while_running_is_a_controller_error(cls, reason, tmp_path, plugin_dir):
+# A plugin's fault while running: its class, the run's reason, whether its traceback is shown
+# (it raised or called sys.exit, rather than returned something wrong).
+RUNNING_FAULTS = {
+    "FailsInCompute": ("the controller raised ValueError: compute failed: singular matrix at t = 0 s", True),
+    "WrongShape": ("the controller's compute returned shape (4,), expected (1, 4) at t = 0.021 s", False),
+    "WrongExtras": ("the controller's extras()['s'] has shape (4,), expected (1, ...) at t = 0 s", False),
+    "TextExtras": (
+        "the controller's extras()['s'] is text ('abc'), expected real numbers of shape (1, ...) at t = 0 s",
+        False,
+    ),
+    "ScalarExtras": ("the controller's extras()['s'] has shape (), expected (1, ...) at t = 0 s", False),
+    "ExtrasChangeShape": (
+        "the controller's extras()['s'] changed shape from (1, 4) to (1, 5) at t = 0.021 s",
+        False,
+    ),
+    "ExtrasGainAKey": (
+        "the controller's extras() keys changed from ['a'] to ['a', 'b'] at t = 0.021 s",
+        False,
+    ),
+    "ComplexTorque": (
+        "the torque from the controller's compute is complex (complex128: its imaginary parts would be "
+        "dropped), expected real numbers of shape (1, 4) at t = 0 s",
+        False,
+    ),
+    "ExitsInCompute": ("the controller called sys.exit(0) at t = 0.021 s", True),
+    "ExitsInExtras": ("the controller called sys.exit(5) at t = 0 s", True),
+}
+
+
+@pytest.mark.parametrize("cls", list(RUNNING_FAULTS))
+def test_a_plugin_that_fails_while_running_is_a_controller_error(cls, tmp_path, plugin_dir):
+    reason, raised = RUNNING_FAULTS[cls]
     sets = [a for s in [*COARSE, "time.duration=0.05"] for a in ("--set", s)]
     out = dar(
         *RUN, "--controller", f"rel_plugins:{cls}", "--out", "o", *sets, cwd=tmp_path, env=_env(plugin_dir)
@@ -827,10 +908,12 @@ def test_a_plugin_that_fails_while_running_is_a_controller_error(cls, reason, tm
     assert out.returncode == 3, out.stderr
     last = out.stderr.rstrip("\n").rsplit("\n", 1)[-1]
     assert last == f"dar: zero on mujoco: controller error: {reason} (the log is kept)", last  # Zero's name
+    assert "Warning" not in out.stderr
     loaded = RunResult.load(tmp_path / "o")  # the log is kept, with its own status
     assert loaded.status == "controller_error" and loaded.reason == reason
-    raised = cls == "FailsInCompute"
     assert ("Traceback" in out.stderr) == raised and ('rel_plugins.py", line' in loaded.traceback) == raised
+    rows = len(loaded.log.get("t", ()))  # the steps before the fault, a row every 10 (log_every)
+    assert rows == (3 if "0.021" in reason else 0) and all(len(v) == rows for v in loaded.log.values())
     assert "controller_error" in out.stdout  # the summary's row
 
 

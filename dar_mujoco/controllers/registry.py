@@ -65,6 +65,14 @@ def _missing_module(exc: BaseException, module_name: str) -> bool:
 _first_line = functools.partial(short_error, first_line=True, limit=None)
 
 
+def plugin_fault(exc: BaseException) -> str:
+    """What a plugin's code did wrong while it was being driven, in one line: it called
+    sys.exit (a plugin cannot end the program: its run stops instead), or it raised."""
+    if isinstance(exc, SystemExit):
+        return f"the controller called sys.exit({'' if exc.code is None else repr(exc.code)})"
+    return f"the controller raised {short_error(exc)}"
+
+
 def _plugins() -> dict[str, EntryPoint]:
     return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
@@ -162,7 +170,7 @@ def create(spec: str) -> Controller:
         raise ControllerError(f"controller {spec!r}: {factory!r} is not a class")
     try:
         controller = factory()
-    except Exception as exc:  # a plugin may fail in any way
+    except (Exception, SystemExit) as exc:  # a plugin may fail in any way (even sys.exit)
         raise PluginError(f"controller {spec!r}: cannot instantiate it: {_first_line(exc)}", exc) from None
     missing = [m for m in REQUIRED_METHODS if not callable(getattr(controller, m, None))]
     if missing:

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..controllers import create as create_controller
 from ..controllers.base import Controller, ControllerBase
-from ..controllers.registry import ControllerError, PluginError, display_name
+from ..controllers.registry import ControllerError, PluginError, display_name, plugin_fault
 from ..core.layouts import AFTER_PHYSICS, LOG, LOG_CONTACT, LOG_EXTRAS, RESULT, Stop
 from ..core.loop import chattering_index, lag_factor, log_row, loop_io
 from ..core.tally import fresh_tally, tally_contact, tally_grasp, tally_state, tally_violation
@@ -155,6 +155,8 @@ class Loop:
         self.results = RESULT.zeros(n)
         self.failure: list[str] = []  # what a plugin did wrong (raised, misshapen), if it did
         self.failure_trace = ""  # the traceback of what it raised
+        self.plugin_extras: dict[str, np.ndarray] = {}  # a plugin's extras at the current step, checked
+        self.extras_layout: dict[str, tuple] | None = None  # their keys and shapes, from the first step
         self.status, self.reason = ["ok"] * n, [""] * n
         self.stop = np.full(n, self.steps)  # the step each simulation stopped at
         self.logged = np.full(n, self.steps)  # the steps whose log rows stand
@@ -190,9 +192,9 @@ class Loop:
         its grasp columns come after the step's physics (account_grasp)."""
         row = self.log.buf[0, step // self.log.every]
         log_row(row, 0, t, (q, dq, pose), (self.u, ctrl), dist, (_NO_FORCE, violation), self.outputs)
-        if self.law is None:
-            for name, value in self.controller.extras().items():
-                self.log.plugin.setdefault(name, []).append(np.asarray(value)[0].copy())
+        if self.law is None:  # the extras _plugin_step checked at this step
+            for name, value in self.plugin_extras.items():
+                self.log.plugin.setdefault(name, []).append(value[0].copy())
 
     def account_state(self, j: int, block: Block, q: np.ndarray, ctrl: np.ndarray) -> None:
         """Simulation 0's step j of the block in the tally, before its physics (core.tally)."""
@@ -268,26 +270,79 @@ def _law_outputs(law, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _plugin_step(loop: Loop, t: float, qm, dqm, ref: RefSample, ctrl) -> int:
-    """A Controller-protocol object's command into u, then the actuator kernel."""
+    """A Controller-protocol object's command into u, then the actuator kernel; its extras,
+    checked, into loop.plugin_extras (what log_row logs)."""
     from ..core.loop import actuate
 
     ctl = loop.controller
     try:
-        out = np.asarray(ctl.compute(t, np.array(qm), np.array(dqm), ref), dtype=float)
-        extras = {key: np.asarray(value, dtype=float) for key, value in ctl.extras().items()}
+        out = ctl.compute(t, np.array(qm), np.array(dqm), ref)
+        extras = ctl.extras()
     except (KeyboardInterrupt, DarError):
         raise
-    except Exception as exc:  # a plugin's own failure ends its run, keeping what was simulated
-        loop.failure.append(f"the controller raised {short_error(exc)}")
+    except (Exception, SystemExit) as exc:  # a plugin's failure (or exit) ends its run, keeping the log
+        loop.failure.append(plugin_fault(exc))
         loop.failure_trace = user_traceback(exc)
         return Stop.PLUGIN_RAISED
-    if (wrong := _misshapen(out, extras, loop.n)) is not None:
+    out, wrong = _real_array(out, "the torque from the controller's compute", f"({loop.n}, 4)")
+    if wrong is None:
+        extras, wrong = _checked_extras(extras, loop.n, loop.extras_layout)
+    if wrong is None:
+        wrong = _misshapen(out, extras, loop.n)
+    if wrong is not None:
         loop.failure.append(wrong)
         return Stop.PLUGIN_RAISED
+    if loop.extras_layout is None:  # the first step sets the extras' keys and shapes for the run
+        loop.extras_layout = {key: value.shape for key, value in extras.items()}
+    loop.plugin_extras = extras
     if not np.all(np.isfinite(out)) or any(not np.all(np.isfinite(v)) for v in extras.values()):
         return Stop.BAD_COMMAND
     loop.u[:] = out
     return actuate(loop.u, loop.io, ctrl)
+
+
+def _real_array(value: Any, what: str, expected: str) -> tuple[np.ndarray, str | None]:
+    """value as an array of real numbers (bool, integer or float), and what is wrong with it
+    (None when nothing is): complex numbers (numpy would drop their imaginary parts), text,
+    objects and ragged lists are refused."""
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError) as exc:  # a ragged list, or an object numpy cannot take
+        why = short_error(exc, limit=80)
+        return np.zeros(0), f"{what} is not an array of numbers ({why}), expected shape {expected}"
+    if arr.dtype.kind in "biuf":
+        return arr, None
+    if arr.dtype.kind == "c":
+        kind = f"complex ({arr.dtype}: its imaginary parts would be dropped)"
+    elif arr.dtype.kind in "US":
+        kind = f"text ({short_error(ValueError(repr(value)), named=False, limit=40)})"
+    else:
+        kind = f"a {type(value).__name__}"
+    return arr, f"{what} is {kind}, expected real numbers of shape {expected}"
+
+
+def _checked_extras(extras: Any, n: int, layout: dict | None) -> tuple[dict[str, np.ndarray], str | None]:
+    """A plugin's extras() as arrays, and what is wrong with them (None when nothing is): a dict
+    of real arrays with the leading axis n, the same keys and shapes at every step (layout: the
+    first step's keys and shapes; None at the first step), since each step's values are a row
+    of the log."""
+    if not isinstance(extras, dict):
+        return {}, f"the controller's extras() returned {type(extras).__name__}, expected a dict of arrays"
+    out = {}
+    for key, value in extras.items():
+        if not isinstance(key, str):
+            return {}, f"the controller's extras() has a key {key!r}, expected names (strings)"
+        what = f"the controller's extras()[{key!r}]"
+        arr, wrong = _real_array(value, what, f"({n}, ...)")
+        if wrong is not None:
+            return {}, wrong
+        out[key] = arr
+    if layout is not None and list(out) != list(layout):
+        return {}, f"the controller's extras() keys changed from {list(layout)} to {list(out)}"
+    for key, arr in out.items():
+        if layout is not None and arr.shape != layout[key]:
+            return {}, f"the controller's extras()[{key!r}] changed shape from {layout[key]} to {arr.shape}"
+    return out, None
 
 
 def _misshapen(out: np.ndarray, extras: dict[str, np.ndarray], n: int) -> str | None:
@@ -323,8 +378,9 @@ def reset_controller(
         )
     except (KeyboardInterrupt, DarError):
         raise
-    except Exception as exc:
-        raise PluginError(f"controller {name}: reset failed: {short_error(exc)}", exc) from None
+    except (Exception, SystemExit) as exc:  # a plugin cannot end the program
+        why = plugin_fault(exc) if isinstance(exc, SystemExit) else short_error(exc)
+        raise PluginError(f"controller {name}: reset failed: {why}", exc) from None
 
 
 def plugin_params(ctl: Controller, name: str, params: dict[str, Any]) -> dict[str, Any]:
