@@ -337,6 +337,13 @@ BAD_INPUTS = {
         [*RUN, "--set", "time.duration=1e300"],
         ["time.duration: must be at most 1e+09 control"],
     ),
+    "a log too large to hold": (
+        [*RUN, "--set", "time.duration=1e5"],
+        [
+            "time.duration: the run's log would take 42.4 GB (100,000,000 rows of 424 bytes",
+            "more than the 1 GB a run may log; log less often (a larger time.log_every)",
+        ],
+    ),
     "payload longer than the arms": (
         [*RUN, "--set", "robot.payload_length=20"],
         ["robot.payload_length: 20.0 m is longer than the two arms can hold"],
@@ -487,6 +494,23 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, bad_input_results
     for fragment in fragments:
         assert fragment in out.stderr, out.stderr
     assert after == before  # nothing written, nothing changed, no temporary folder left
+
+
+def test_the_log_is_planned_before_anything_is_allocated():
+    from dar_mujoco.core.layouts import LOG
+    from dar_mujoco.loop.batch import simulate_batch
+    from dar_mujoco.loop.scenario import MAX_LOG_BYTES, log_bytes
+
+    every_step = with_overrides(load_scenario("paper"), ["time.log_every=1"])  # 7 s, 70,000 rows
+    assert log_bytes(every_step.time) == 70_000 * LOG.size * 8 < MAX_LOG_BYTES / 20
+    # 400 MB a simulation: one is a run, three at once (a batch keeps every log while it runs,
+    # even with keep_logs=False) are refused, before any of them is allocated or run
+    rows = MAX_LOG_BYTES * 0.4 / (LOG.size * 8)
+    big = with_overrides(every_step, [*COARSE, f"time.duration={round(rows) * 1e-3}"])
+    refused = r"time.duration: the logs of a batch of 3 simulations would take 1.2 GB"
+    with pytest.raises(ScenarioError, match=refused) as err:
+        simulate_batch([big] * 3, "pd", keep_logs=False)
+    assert "dar sweep --chunk" in str(err.value) and "\n" not in str(err.value)
 
 
 # A plugin whose own code raises (on import, construction, reset): its traceback, then one line

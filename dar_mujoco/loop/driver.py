@@ -32,7 +32,7 @@ from ..errors import DarError, short_error, user_traceback
 from ..robot import analytic
 from .reference import Reference, RefSample
 from .results import RunResult
-from .scenario import Scenario
+from .scenario import Scenario, check_batch_log
 from .uncertainty import Disturbance, Sensor
 
 # Control steps whose references, sensor noise and disturbances are computed in one go: large
@@ -121,6 +121,7 @@ class Loop:
         self.n = n = len(scenarios)
         first = scenarios[0]
         self.time = tm = first.time
+        check_batch_log(tm, self.n)  # before anything is allocated
         self.steps, self.grasp_k = tm.control_steps, first.grasp_step
         self.times = np.arange(self.steps) * tm.control_period
         self.controller = ctl = create_controller(controller) if isinstance(controller, str) else controller

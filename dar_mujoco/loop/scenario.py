@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..controller_settings import ControllerSettings
+from ..core.layouts import LOG
 from ..errors import DarError, ParamsError
 from ..params import RobotParams, TaskGeometry
 from .reference_spec import ReferenceSpec
@@ -33,6 +34,10 @@ class ScenarioError(DarError):
 # The most control periods one run may take: far beyond any protocol (7 s at 1e-4 s is 7e4), and
 # below the sizes at which the per-step arrays of a run could not even be allocated.
 MAX_CONTROL_STEPS = 10**9
+# bytes: the most the logs of the simulations run at once may take (the loop's log buffer, rows
+# of layouts.LOG, preallocated before running): a 7 s run logged at every 1e-4 s step takes 30 MB,
+# a sweep's chunk of 64 such runs at the default log_every = 10 takes 190 MB.
+MAX_LOG_BYTES = 10**9
 # s: times this close to the grasp time count as the grasp time (its control step is k T)
 GRASP_TIME_TOL = 1e-12
 
@@ -74,6 +79,12 @@ class TimeSettings:
         _require(
             "duration", self.duration >= self.control_period, "must cover one control period", self.duration
         )
+        check_log_size(self)
+
+    @property
+    def log_rows(self) -> int:
+        """Rows of the run's log: one every log_every control periods, the first at t = 0."""
+        return -(-self.control_steps // self.log_every)
 
     @property
     def substeps(self) -> int:
@@ -84,6 +95,38 @@ class TimeSettings:
     def control_steps(self) -> int:
         """Control periods in the run."""
         return int(math.floor(self.duration / self.control_period + 1e-9))
+
+
+def log_bytes(tm: TimeSettings, n: int = 1) -> int:
+    """Bytes of the logs of n simulations run at once (rows of layouts.LOG, float64)."""
+    return n * tm.log_rows * LOG.size * 8
+
+
+def check_log_size(tm: TimeSettings, n: int = 1) -> None:
+    """ParamsError (duration) when the logs of n simulations run at once would take more than
+    MAX_LOG_BYTES: planned before anything is allocated (for one by TimeSettings itself, for a
+    batch by check_batch_log)."""
+    size = log_bytes(tm, n)
+    if size <= MAX_LOG_BYTES:
+        return
+    who = "the run's log" if n == 1 else f"the logs of a batch of {n} simulations"
+    fewer = "" if n == 1 else ", or fewer simulations at once (dar sweep --chunk)"
+    raise ParamsError(
+        f"duration: {who} would take {size / 1e9:.3g} GB ({n * tm.log_rows:,} rows of {LOG.size * 8} bytes, "
+        f"a row every time.log_every = {tm.log_every} control periods), more than the "
+        f"{MAX_LOG_BYTES / 1e9:g} GB a run may log; log less often (a larger time.log_every), run "
+        f"shorter (a smaller time.duration){fewer}, got {tm.duration!r}"
+    )
+
+
+def check_batch_log(tm: TimeSettings, n: int) -> None:
+    """ScenarioError when the logs of a batch of n simulations of these times would take more
+    than MAX_LOG_BYTES (a batch keeps every simulation's log while it runs, whatever it keeps
+    after)."""
+    try:
+        check_log_size(tm, n)
+    except ParamsError as exc:
+        raise ScenarioError(f"time.{exc}") from None
 
 
 @dataclass(frozen=True)
