@@ -673,6 +673,38 @@ def _junk_member(folder: Path) -> None:
         z.writestr("t.npy", b"not an array")
 
 
+def _huge_header(folder: Path) -> None:
+    """q.npy's header claims (1e9, 4) float64 (32 GB) over the 32 bytes it holds."""
+    import io
+
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        header, {"descr": "<f8", "fortran_order": False, "shape": (10**9, 4)}
+    )
+    _rewrite_log(lambda a: a.update(q=np.zeros(4)))(folder)
+    _replace_member(folder, "q.npy", header.getvalue() + np.zeros(4).tobytes())
+
+
+def _replace_member(folder: Path, name: str, data: bytes) -> None:
+    import zipfile
+
+    with zipfile.ZipFile(folder / "log.npz") as z:
+        members = {m: z.read(m) for m in z.namelist()}
+    members[name] = data
+    with zipfile.ZipFile(folder / "log.npz", "w", zipfile.ZIP_DEFLATED) as z:
+        for m, value in members.items():
+            z.writestr(m, value)
+
+
+def _claims_4_gb(folder: Path) -> None:
+    """t.npy's entry in the zip's central directory says it inflates to 4e9 bytes (a zip bomb's
+    claim: a few kB that inflate to GB)."""
+    data = bytearray((folder / "log.npz").read_bytes())
+    entry = data.index(b"PK\x01\x02")  # the first member's central directory entry
+    data[entry + 24 : entry + 28] = (4 * 10**9).to_bytes(4, "little")  # its uncompressed size
+    (folder / "log.npz").write_bytes(bytes(data))
+
+
 CORRUPTIONS = {
     "metrics.json missing": (
         lambda f: (f / "metrics.json").unlink(),
@@ -704,6 +736,16 @@ CORRUPTIONS = {
     "log.npz holds no arrays": (_junk_member, "log.npz lacks"),
     "log.npz without q": (_rewrite_log(lambda a: a.pop("q")), "log.npz lacks q"),
     "log.npz ragged": (_rewrite_log(lambda a: a.update(q=a["q"][:-1])), "q has .* rows but t has"),
+    "log.npz claims a huge array": (
+        _huge_header,
+        r"corrupt run directory \(log.npz: q.npy declares shape \(1000000000, 4\) of float64 \(32 GB\) but "
+        r"holds 32 bytes\)",
+    ),
+    "log.npz inflates past the limit": (
+        _claims_4_gb,
+        r"corrupt run directory \(log.npz: its arrays would take 4(\.\d+)? GB once read, more than the 2 GB "
+        r"a run's log may take\)",
+    ),
     "log.npz with pickled objects": (
         _rewrite_log(lambda a: a.update(q=np.array([{"a": 1}], dtype=object))),
         "allow_pickle=False",

@@ -18,10 +18,23 @@ import numpy as np
 
 from .. import __version__
 from ..errors import DarError, short_error
-from .scenario import SECTIONS, TOP_LEVEL, Scenario, ScenarioError, from_dict, mismatch, to_toml
+from .scenario import (
+    MAX_LOG_BYTES,
+    SECTIONS,
+    TOP_LEVEL,
+    Scenario,
+    ScenarioError,
+    from_dict,
+    mismatch,
+    to_toml,
+)
 
 RUN_FILES = ("scenario.toml", "log.npz", "metrics.json")
 TRACEBACK_FILE = "traceback.txt"  # a run whose plugin controller raised: what it raised
+# bytes: the most a log.npz's arrays may take once read, checked against the zip's and each
+# array's own headers before anything is inflated or allocated. A run's log is its loop's
+# buffer (at most scenario.MAX_LOG_BYTES) and the columns derived from it, fewer a row.
+MAX_LOG_FILE_BYTES = 2 * MAX_LOG_BYTES
 
 
 class RunDirError(DarError):
@@ -117,6 +130,55 @@ def _run_dir_problem(doc: dict[str, Any], metrics: Any, log: dict[str, Any]) -> 
     return None
 
 
+class _Misdeclared(ValueError):
+    """A log.npz whose declared sizes are absurd or do not match what it holds."""
+
+
+def _size(n: float) -> str:
+    return f"{n / 1e9:.3g} GB" if n >= 1e8 else f"{n:,.0f} bytes"
+
+
+def read_log(path: Path) -> dict[str, Any]:
+    """The arrays of a log.npz, as np.load gives them (a member that is not an .npy file as its
+    bytes), each size checked before it is read: the members' inflated sizes (the zip's
+    ZipInfo.file_size, which bounds what zipfile inflates) against MAX_LOG_FILE_BYTES, and each
+    array's declared shape and dtype (its .npy header) against its member's size; ValueError
+    (zipfile.BadZipFile, OSError) when something does not hold."""
+    fmt = np.lib.format
+    out: dict[str, Any] = {}
+    with zipfile.ZipFile(path) as z:
+        members = z.infolist()
+        total = sum(m.file_size for m in members)
+        if total > MAX_LOG_FILE_BYTES:
+            raise _Misdeclared(
+                f"its arrays would take {_size(total)} once read, more than the "
+                f"{_size(MAX_LOG_FILE_BYTES)} a run's log may take"
+            )
+        for m in members:
+            key = m.filename[:-4] if m.filename.endswith(".npy") else m.filename
+            with z.open(m) as f:
+                if f.read(len(fmt.MAGIC_PREFIX)) != fmt.MAGIC_PREFIX:  # not an array: its bytes
+                    out[key] = fmt.MAGIC_PREFIX + f.read()
+                    continue
+                f.seek(0)
+                version = fmt.read_magic(f)
+                if version not in ((1, 0), (2, 0)):
+                    raise _Misdeclared(f"{m.filename} is an .npy file of version {version}, not 1.0 or 2.0")
+                read_header = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+                shape, _, dtype = read_header(f)
+                if dtype.hasobject:
+                    raise _Misdeclared("Object arrays cannot be loaded when allow_pickle=False")
+                declared = math.prod(shape) * dtype.itemsize
+                if f.tell() + declared != m.file_size:
+                    raise _Misdeclared(
+                        f"{m.filename} declares shape {shape} of {dtype} ({_size(declared)}) but holds "
+                        f"{_size(m.file_size - f.tell())}"
+                    )
+            with z.open(m) as f:
+                out[key] = fmt.read_array(f, allow_pickle=False)
+    return out
+
+
 def load_run(folder: Path) -> RunResult:
     """Read a run directory back; RunDirError when it is missing, incomplete or corrupt."""
     folder = Path(folder)
@@ -133,8 +195,7 @@ def load_run(folder: Path) -> RunResult:
         name = "metrics.json"
         metrics = json.loads((folder / name).read_text(encoding="utf-8"))
         name = "log.npz"
-        with np.load(folder / name) as npz:
-            log = {k: npz[k] for k in npz.files}
+        log = read_log(folder / name)
     except (
         tomllib.TOMLDecodeError,
         ScenarioError,
