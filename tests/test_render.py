@@ -413,7 +413,8 @@ def test_frame_clock_is_the_logs():
     [
         (dict(size=(321, 240)), "even numbers"),
         (dict(size=(8, 8)), "from 16"),
-        (dict(fps=0), "--fps: must be > 0"),
+        (dict(fps=0), "--fps: must be >= 1 and <= 240"),
+        (dict(fps=1e-9), "--fps: must be >= 1 and <= 240, got 1e-09"),
         (dict(fps=float("nan")), "--fps"),
         (dict(speed=-1), "--speed: must be > 0"),
         (dict(multisamples=3), "--msaa"),
@@ -496,7 +497,13 @@ def test_render_a_corrupt_directory(run_dir, tmp_path):
     [
         (["--size", "640by480"], "--size: expected WIDTHxHEIGHT"),
         (["--size", "641x480"], "even numbers"),
-        (["--fps", "0"], "--fps: must be > 0"),
+        (["--fps", "0"], "--fps: must be >= 1 and <= 240, got 0.0"),
+        (["--fps", "1e-9"], "--fps: must be >= 1 and <= 240, got 1e-09"),
+        (
+            ["--speed", "1e-12"],
+            "the video would have 7.5e+13 frames (2.499 s of run at --speed 1e-12, --fps 30), more than the "
+            "1,000,000 a video may have; raise --speed or lower --fps",
+        ),
         (["--speed", "fast"], "invalid float value"),
         (["--gl", "vulkan"], "--gl: expected one of auto, egl, osmesa"),
         (
@@ -510,6 +517,27 @@ def test_render_a_corrupt_directory(run_dir, tmp_path):
 )
 def test_render_bad_options(run_dir, args, message):
     one_line_error(dar("render", str(run_dir), *args), message)
+
+
+def test_a_video_of_too_many_frames_is_refused_before_its_times_are_allocated():
+    from dar_mujoco.tools.render import MAX_FRAMES
+
+    t_log = np.array([0.0, 7.0])
+    assert len(frame_times(t_log, 30, 7.0 * 30 / (MAX_FRAMES - 1))) == MAX_FRAMES  # the most there may be
+    for fps, speed, t in ((30, 1e-12, t_log), (30, 1, t_log * 1e12), (30, 1, np.array([0.0, np.inf]))):
+        with pytest.raises(RenderError, match="more than the 1,000,000 a video may have"):
+            frame_times(t, fps, speed)
+
+
+def test_render_a_log_on_an_absurd_clock(run_dir, tmp_path):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    for name in ("scenario.toml", "metrics.json"):
+        (folder / name).write_bytes((run_dir / name).read_bytes())
+    log = dict(np.load(run_dir / "log.npz"))
+    np.savez(folder / "log.npz", **{**log, "t": log["t"] * 1e12})
+    one_line_error(dar("render", str(folder), "--size", "160x120"), "frames (")
+    assert sorted(p.name for p in folder.iterdir()) == ["log.npz", "metrics.json", "scenario.toml"]
 
 
 def test_run_with_video(tmp_path):

@@ -359,7 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
         "run_dirs", nargs="+", metavar="RUN_DIR", help="run directories, or a compare directory (tiled)"
     )
     ren_p.add_argument("--out", help="output .mp4 or .gif (default RUN_DIR/video.mp4, DIR/compare.mp4)")
-    ren_p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
+    ren_p.add_argument("--fps", type=float, default=30.0, help="frames per second, 1 to 240 (default 30)")
     ren_p.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT of a run's scene (default 1280x720)")
     ren_p.add_argument("--speed", type=float, default=1.0, help="run seconds per video second (default 1)")
     ren_p.add_argument(

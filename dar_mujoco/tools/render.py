@@ -66,6 +66,12 @@ DEFAULT_MULTISAMPLES = 0
 MULTISAMPLE_CHOICES = (0, 2, 4, 8)
 MAX_SIDE = 4096  # px, per tile
 MAX_FPS = 240.0
+MIN_FPS = 1.0  # a slower video is a slide show; ffmpeg cannot take rates near 0
+MAX_SPEED = 1000.0  # run seconds per video second
+# The most frames a video may have: 9.3 h at 30 fps, hours of rendering (a 7 s run at 30 fps
+# has 211); checked before the frame times are allocated, so that a tiny --speed (or a log on
+# an absurd clock) is refused in one line.
+MAX_FRAMES = 10**6
 TRAIL_S = 1.0  # s of logged tip path drawn behind each tip
 TRAIL_SEGMENTS = 24  # segments per tip trail
 PHASES = ("reach", "carry", "hold")
@@ -152,14 +158,15 @@ class VideoSettings:
                 f"(H.264 needs even sizes), got {w}x{h}"
             )
         object.__setattr__(self, "size", (w, h))
-        for name, top in (("fps", MAX_FPS), ("speed", 1000.0)):
+        for name, bottom, top in (("fps", MIN_FPS, MAX_FPS), ("speed", 0.0, MAX_SPEED)):
             value = getattr(self, name)
             try:
                 value = float(value)
             except (TypeError, ValueError):
                 raise RenderError(f"--{name}: expected a number, got {value!r}") from None
-            if not (math.isfinite(value) and 0 < value <= top):
-                raise RenderError(f"--{name}: must be > 0 and <= {top:g}, got {value!r}")
+            if not (math.isfinite(value) and (value >= bottom if bottom else value > 0) and value <= top):
+                least = f">= {bottom:g}" if bottom else "> 0"
+                raise RenderError(f"--{name}: must be {least} and <= {top:g}, got {value!r}")
             object.__setattr__(self, name, value)
         if self.multisamples not in MULTISAMPLE_CHOICES:
             choices = ", ".join(map(str, MULTISAMPLE_CHOICES))
@@ -188,10 +195,17 @@ def video_settings(video: dict) -> VideoSettings:
 
 
 def frame_times(t_log: np.ndarray, fps: float, speed: float, t_end: float | None = None) -> np.ndarray:
-    """Run times (s) of the video's frames: t0 + i * speed / fps up to t_end (the log's last time)."""
+    """Run times (s) of the video's frames: t0 + i * speed / fps up to t_end (the log's last time);
+    RenderError when they would be more than MAX_FRAMES (before any is allocated)."""
     t0 = float(t_log[0])
     end = float(t_log[-1]) if t_end is None else float(t_end)
     step = speed / fps
+    frames = (end - t0) / step + 1
+    if not frames <= MAX_FRAMES:  # nan (a log on an absurd clock) too
+        raise RenderError(
+            f"the video would have {frames:.3g} frames ({end - t0:.6g} s of run at --speed {speed:g}, "
+            f"--fps {fps:g}), more than the {MAX_FRAMES:,} a video may have; raise --speed or lower --fps"
+        )
     n = int(math.floor((end - t0) / step + 1e-9)) + 1
     return t0 + np.arange(max(n, 1)) * step
 
