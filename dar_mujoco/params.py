@@ -16,6 +16,9 @@ import numpy as np
 from .errors import ParamsError
 
 PER_LINK_FIELDS = ("link_mass", "link_inertia", "link_length", "com_distance", "damping")
+# m/s^2: the most gravity a robot may have (about 100 g; Jupiter's is 25 m/s^2): far beyond any
+# experiment, and far below the values whose weights and grasp forces overflow a float.
+MAX_GRAVITY = 1000.0
 
 
 def _per_link(name: str, value: Any) -> tuple[float, float, float, float]:
@@ -96,6 +99,11 @@ class RobotParams:
         for name in ("damping", "gravity"):
             if np.any(np.atleast_1d(getattr(self, name)) < 0):
                 raise ParamsError(f"{name}: must be >= 0, got {getattr(self, name)!r}")
+        if self.gravity > MAX_GRAVITY:
+            raise ParamsError(
+                f"gravity: must be at most {MAX_GRAVITY:g} m/s^2 (about {MAX_GRAVITY / 9.8:.0f} g), "
+                f"got {self.gravity!r}"
+            )
         for i, (k, length) in enumerate(zip(self.com_distance, self.link_length, strict=True)):
             if not 0.0 <= k <= length:
                 raise ParamsError(

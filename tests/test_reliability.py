@@ -319,6 +319,10 @@ BAD_INPUTS = {
         [*RUN, "--set", "nominal.payload_mass=-1"],
         ["nominal.payload_mass: must be > 0"],
     ),
+    "absurd gravity": (
+        [*RUN, "--set", "robot.gravity=1e308"],
+        ["robot.gravity: must be at most 1000 m/s^2 (about 102 g), got 1e+308"],
+    ),
     "zero length": ([*RUN, "--set", "robot.link_length=[1.2,0,1.2,1.2]"], ["robot.link_length: must be > 0"]),
     "negative length": ([*RUN, "--set", "robot.payload_length=-0.1"], ["robot.payload_length: must be > 0"]),
     "zero inertia": ([*RUN, "--set", "robot.link_inertia=0"], ["robot.link_inertia: must be > 0"]),

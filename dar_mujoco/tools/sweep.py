@@ -483,6 +483,13 @@ def _dropped(row: dict[str, str]) -> bool:
     return str(row.get("payload_dropped", "")) == "True"
 
 
+def _legend(ax) -> None:
+    """A legend of the labelled curves, where there are any (none: no legend, rather than
+    matplotlib's warning), at a fixed place: finding the "best" one is slow with many points."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right")
+
+
 def _drop_figures(folder: Path, rows: list[dict[str, str]], plan: SweepPlan, plt) -> None:
     """figures/drop_probability_vs_FIELD.png: per controller, the share of runs (status ok or
     diverged) that dropped the payload, in bins of each varied field (its values for choice)."""
@@ -512,7 +519,7 @@ def _drop_figures(folder: Path, rows: list[dict[str, str]], plan: SweepPlan, plt
         ax.set_title(f"Payload dropped against {spec.field} ({plan.samples} samples)")
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
-        ax.legend()
+        _legend(ax)
         fig.tight_layout()
         fig.savefig(folder / f"drop_probability_vs_{spec.field.replace('.', '_')}.png", dpi=100)
         plt.close(fig)
@@ -591,11 +598,13 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
             values = values[np.isfinite(values)]
             if values.size:
                 ax.hist(values, bins=min(40, max(5, values.size // 4)), alpha=0.5, label=controller)
+        if not ax.has_data():  # e.g. a carry metric of runs that end before the grasp
+            ax.text(0.5, 0.5, "no run has a value", ha="center", va="center", transform=ax.transAxes)
         label = LABELS[key] + (", worst joint" if key.startswith("e_") else "")
         ax.set_xlabel(label)
         ax.set_ylabel("runs (status ok)")
         ax.set_title(f"Distribution of {key} ({plan.samples} samples)")
-        ax.legend()
+        _legend(ax)
         fig.tight_layout()
         fig.savefig(folder / f"distribution_{key}.png", dpi=100)
         plt.close(fig)
@@ -608,7 +617,7 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
             ax.set_xlabel(field_label(spec.field))
             ax.set_ylabel(label)
             ax.set_title(f"{key} against {spec.field}")
-            ax.legend()
+            _legend(ax)
             fig.tight_layout()
             fig.savefig(folder / f"{key}_vs_{spec.field.replace('.', '_')}.png", dpi=100)
             plt.close(fig)
