@@ -338,7 +338,7 @@ def _checked_extras(extras: Any, n: int, layout: dict | None) -> tuple[dict[str,
         if wrong is not None:
             return {}, wrong
         out[key] = arr
-    if layout is not None and list(out) != list(layout):
+    if layout is not None and set(out) != set(layout):
         return {}, f"the controller's extras() keys changed from {list(layout)} to {list(out)}"
     for key, arr in out.items():
         if layout is not None and arr.shape != layout[key]:
