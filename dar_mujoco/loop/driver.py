@@ -32,7 +32,7 @@ from ..errors import DarError, short_error, user_traceback
 from ..robot import analytic
 from .reference import Reference, RefSample
 from .results import RunResult
-from .scenario import Scenario, check_batch_log
+from .scenario import Scenario, TimeSettings, check_batch_log
 from .uncertainty import Disturbance, Sensor
 
 # Control steps whose references, sensor noise and disturbances are computed in one go: large
@@ -89,10 +89,10 @@ class Log:
     (n, rows, LOG.size), written by core.loop.log_row from Python or from the compiled segment;
     a plugin's own extras beside it (one simulation)."""
 
-    def __init__(self, n: int, steps: int, every: int, extras: list[str], contact: bool = False) -> None:
-        self.rows = -(-steps // every)
+    def __init__(self, n: int, time: TimeSettings, extras: list[str], contact: bool = False) -> None:
+        self.rows = time.log_rows
         self.buf = np.zeros((n, self.rows, LOG.size))
-        self.every = every
+        self.every = time.log_every
         self.extras = extras  # the built-in extras kept
         self.contact = contact  # the contact grasp's columns kept
         self.plugin: dict[str, list[np.ndarray]] = {}
@@ -151,7 +151,7 @@ class Loop:
         self.tally = fresh_tally(n)  # every step accounted (dar_mujoco.core.tally)
         self.contact = first.grasp.model == "contact"  # a batch shares it (batch.shared_key)
         extras = list(ctl.extras()) if self.law is not None else []
-        self.log = Log(n, self.steps, tm.log_every, extras, self.contact)
+        self.log = Log(n, tm, extras, self.contact)
         self.outputs = _law_outputs(self.law, n)
         self.results = RESULT.zeros(n)
         self.failure: list[str] = []  # what a plugin did wrong (raised, misshapen), if it did
