@@ -153,6 +153,43 @@ PLUGINS = {
             def extras(self):
                 return self._inner.extras()
     ''',
+    # The real `dar` (cli.main), with a hook in one step of writing: DAR_TEST_HOOK=MODULE.NAME
+    # (the function to wrap), DAR_TEST_SIGNALS=INT or TERM, repeated (signals this process gets
+    # inside it, the first time it is called), DAR_TEST_RACE=a dar command line run to its end
+    # there (another run racing this one).
+    "rel_cli.py": """
+        import importlib
+        import os
+        import shlex
+        import signal
+        import subprocess
+        import sys
+
+        from dar_mujoco.tools.cli import main
+
+
+        def hooked(real):
+            calls = []
+
+            def hook(*args, **kwargs):
+                calls.append(1)
+                if len(calls) == 1:
+                    if os.environ.get("DAR_TEST_RACE"):
+                        cmd = [sys.executable, "-m", "dar_mujoco", *shlex.split(os.environ["DAR_TEST_RACE"])]
+                        subprocess.run(cmd, check=True, capture_output=True)
+                    for name in os.environ.get("DAR_TEST_SIGNALS", "").split():
+                        os.kill(os.getpid(), getattr(signal, "SIG" + name))
+                return real(*args, **kwargs)
+
+            return hook
+
+
+        if __name__ == "__main__":
+            module, _, name = os.environ["DAR_TEST_HOOK"].rpartition(".")
+            module = importlib.import_module(module)
+            setattr(module, name, hooked(getattr(module, name)))
+            sys.exit(main(sys.argv[1:]))
+    """,
 }
 
 
@@ -208,6 +245,12 @@ def _file(name: str, text: str | bytes):
 def _existing_run_dir(folder: Path) -> None:
     (folder / "o").mkdir()
     (folder / "o" / "keep.txt").write_text("an earlier result")
+
+
+def _linked_run_dir(folder: Path) -> None:
+    _existing_run_dir(folder)
+    (folder / "o").rename(folder / "real")
+    (folder / "o").symlink_to("real")
 
 
 def _regular_file(folder: Path) -> None:
@@ -382,6 +425,19 @@ BAD_INPUTS = {
         ["..: is the current directory or holds it"],
         _subfolder,
         "sub",
+    ),
+    "--force on a symbolic link": (
+        [*RUN, "--out", "o", "--force"],
+        ["o: is a symbolic link (to real); --force replaces directories only (give the folder it points to)"],
+        _linked_run_dir,
+    ),
+    "--out name too long": (
+        [*RUN, "--out", "n" * 256],
+        [f"{'n' * 256}: cannot write here (a name of 256 bytes (at most 255): {'n' * 24}…)"],
+    ),
+    "sweep --out name too long": (
+        ["sweep", "--vary", "robot.payload_mass=uniform:1:2", "--out", "n" * 256],
+        [f"--out {'n' * 256}: cannot write here (a name of 256 bytes (at most 255): {'n' * 24}…)"],
     ),
     "--param nested too deeply": (
         ["check-model", "--param", "payload_mass=" + "[" * 3000 + "]" * 3000],
@@ -1105,3 +1161,253 @@ def test_fuzzed_scenario_files(fuzz_dir, text):
         assert isinstance(load_scenario(path), Scenario)
     except ScenarioError as exc:
         assert "\n" not in str(exc)
+
+
+# ------------------------------------------------------------------------------------------
+# Writing run directories: interrupts while writing, runs racing to one folder, full disks,
+# names too long, links, and the temporary folders of killed runs.
+
+SHORT = [f"--set={s}" for s in (*COARSE, "time.duration=0.05")]
+
+
+def hooked_dar(hook: str, *args, cwd, plugin_dir, signals="", race="", timeout=300):
+    """The real `dar` (rel_cli.py) with DAR_TEST_HOOK, DAR_TEST_SIGNALS and DAR_TEST_RACE set."""
+    env = _env(plugin_dir, DAR_TEST_HOOK=hook, DAR_TEST_SIGNALS=signals, DAR_TEST_RACE=race)
+    return subprocess.run(
+        [sys.executable, "-m", "rel_cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=timeout,
+    )
+
+
+WRITING = (
+    "dar: interrupted while writing: finishing r without figures (interrupt again to abort: then nothing"
+)
+
+
+@pytest.mark.parametrize(
+    "hook, sig",
+    [
+        ("dar_mujoco.tools.experiments.write_files", "INT"),  # while log.npz and metrics are written
+        ("dar_mujoco.tools.figures.draw_figures", "TERM"),  # while the figures are drawn
+    ],
+    ids=["Ctrl-C while writing the log", "SIGTERM while drawing the figures"],
+)
+def test_an_interrupt_while_a_finished_run_is_written_keeps_it_without_figures(
+    hook, sig, tmp_path, plugin_dir
+):
+    out = hooked_dar(hook, *RUN, *SHORT, "--out", "r", cwd=tmp_path, plugin_dir=plugin_dir, signals=sig)
+    assert out.returncode == 130, out.stderr
+    assert "Traceback" not in out.stderr
+    assert WRITING in out.stderr
+    assert out.stdout.endswith("wrote r (without figures: interrupted while writing)\n")
+    loaded = RunResult.load(tmp_path / "r")
+    assert loaded.status == "ok"  # the simulation finished
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == [
+        "log.npz",
+        "metrics.json",
+        "scenario.toml",
+        "summary.md",
+    ]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
+
+
+def test_a_second_interrupt_while_writing_aborts_and_writes_nothing(tmp_path, plugin_dir):
+    hook = "dar_mujoco.tools.experiments.write_files"
+    out = hooked_dar(hook, *RUN, *SHORT, "--out", "r", cwd=tmp_path, plugin_dir=plugin_dir, signals="INT INT")
+    assert out.returncode == 130, out.stderr
+    assert out.stderr.splitlines()[-2:] == [WRITING + " is written)", "dar: interrupted"], out.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_interrupt_while_a_comparison_is_written_keeps_the_runs_so_far(tmp_path, plugin_dir):
+    hook = "dar_mujoco.tools.experiments.write_files"
+    args = ["compare", "paper-consistent", *SHORT, "--controllers", "pd,dsc", "--no-video", "--out", "r"]
+    out = hooked_dar(hook, *args, cwd=tmp_path, plugin_dir=plugin_dir, signals="INT")
+    assert out.returncode == 130, out.stderr
+    assert WRITING in out.stderr and "Traceback" not in out.stderr
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == ["metrics.csv", "pd", "summary.md"]
+    assert RunResult.load(tmp_path / "r" / "pd").status == "ok"
+    assert not (tmp_path / "r" / "pd" / "figures").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
+
+
+@pytest.mark.parametrize("force", [False, True], ids=["new folder", "--force"])
+def test_of_two_runs_racing_to_one_folder_exactly_one_is_written(force, tmp_path, plugin_dir):
+    """The other run writes the same --out, to its end, just before this one commits."""
+    flags = ["--force"] if force else []
+    if force:
+        scenario = with_overrides(load_scenario("paper-consistent"), [*COARSE, "time.duration=0.02"])
+        run(scenario, "computed-torque", "mujoco", tmp_path / "r", figures=False)
+    other = f"run paper-consistent --controller pd {' '.join(SHORT)} --out r {' '.join(flags)}"
+    hook = "dar_mujoco.tools.experiments._commit"
+    out = hooked_dar(
+        hook, *RUN, *SHORT, *flags, "--out", "r", cwd=tmp_path, plugin_dir=plugin_dir, race=other
+    )
+    assert out.returncode == 2, out.stderr
+    expected = (
+        "r: already exists (another run wrote it while this one ran; this one is not written)"
+        if force
+        else "r: already exists (use --force to replace it)"
+    )
+    assert out.stderr == f"dar: error: {expected}\n"
+    assert RunResult.load(tmp_path / "r").controller == "pd"  # the other run's, whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MiB tmpfs at tmp_path/disk (root only), filled up to FREE_BYTES; unmounted after."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root (the fault-injected tests cover a full disk)")
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(disk)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"mount -t tmpfs is not permitted here: {done.stderr.decode().strip()}")
+    try:
+        free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
+        (disk / "filler").write_bytes(b"\0" * (free - FREE_BYTES))
+        yield disk
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
+
+
+FREE_BYTES = 40_000  # room for a run's small files, not for its log and figures
+DISK_FULL = re.compile(
+    r"^dar: error: (.*): cannot write \(No space left on device; [\d.]+ (bytes|kB) free\)\n$"
+)
+
+
+def _no_part_files(folder: Path) -> None:
+    """Every file under folder is whole: no hidden temporary, every PNG one PIL can read."""
+    from PIL import Image
+
+    for p in folder.rglob("*"):
+        assert not p.name.startswith("."), p
+        if p.suffix == ".png":
+            with Image.open(p) as image:
+                image.load()
+
+
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_a_full_disk_is_one_line_and_leaves_nothing(command, small_disk):
+    args = [command, "paper-consistent", *SHORT, "--out", "r"]
+    out = dar(*args, *(["--no-video"] if command == "compare" else []), cwd=small_disk)
+    assert out.returncode == 2, out.stderr
+    assert DISK_FULL.match(out.stderr) and DISK_FULL.match(out.stderr)[1] == "r", out.stderr
+    assert sorted(p.name for p in small_disk.iterdir()) == ["filler"]
+
+
+def test_a_sweep_on_a_full_disk_is_one_line_and_leaves_whole_files(small_disk):
+    args = ["sweep", "paper-consistent", *SHORT, "--vary", "robot.payload_mass=uniform:1:2", "--samples", "2"]
+    out = dar(*args, "--controllers", "pd", "--out", "s", cwd=small_disk)
+    assert out.returncode == 2, out.stderr
+    last = out.stderr.splitlines()[-1] + "\n"  # after matplotlib's warning of a legend with no runs in it
+    assert DISK_FULL.match(last) and DISK_FULL.match(last)[1] == "s", out.stderr
+    assert "Traceback" not in out.stderr
+    _no_part_files(small_disk)
+
+
+def test_a_sweep_figure_that_fails_to_write_is_absent(tmp_path, monkeypatch):
+    """A full disk while a figure is saved (fault-injected: half the file, then ENOSPC)."""
+    import errno
+
+    from matplotlib.figure import Figure
+
+    from dar_mujoco.tools import sweep as sw
+
+    real = Figure.savefig
+
+    def savefig(self, fname, **kwargs):
+        real(self, fname, **kwargs)
+        Path(fname).write_bytes(Path(fname).read_bytes()[:100])
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    base = with_overrides(load_scenario("paper-consistent"), [*COARSE, "time.duration=0.05"])
+    plan = sw.SweepPlan(base, [sw.parse_vary("robot.payload_mass=uniform:1:2")], 2, ["pd"], 0, 64)
+    monkeypatch.setattr(Figure, "savefig", savefig)
+    with pytest.raises(sw.SweepError, match=r": cannot write \(No space left on device; .* free\)$"):
+        sw.sweep(plan, tmp_path / "s")
+    assert list((tmp_path / "s" / "figures").iterdir()) == []  # no figure cut short
+
+
+def test_a_run_whose_log_fails_to_write_is_one_line_and_absent(tmp_path, monkeypatch):
+    """A full disk while log.npz is written (fault-injected), through the library's door."""
+    import errno
+
+    import dar_mujoco.loop.results as results
+
+    def savez(path, **arrays):
+        Path(path).write_bytes(b"PK half a zip")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(results.np, "savez_compressed", savez)
+    scenario = with_overrides(load_scenario("paper-consistent"), [*COARSE, "time.duration=0.02"])
+    with pytest.raises(RunDirError, match=r"^.*/r: cannot write \(No space left on device; .* free\)$"):
+        run(scenario, "pd", "mujoco", tmp_path / "r", figures=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_name_of_255_bytes_less_its_dots_is_written_and_its_temporaries_fit(tmp_path):
+    name = "n" * 250  # legal; ".NAME.XXXXXXXX" beside it would not be
+    out = dar(*RUN, *SHORT, "--out", name, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert RunResult.load(tmp_path / name).status == "ok"
+    assert sorted(p.name for p in (tmp_path / name / "figures").iterdir())  # drawn, renamed in
+    assert [p.name for p in tmp_path.iterdir()] == [name]
+
+
+def test_dar_render_refuses_a_name_too_long_in_one_line(good_run, tmp_path):
+    out = dar("render", str(good_run), "--out", "v" * 256 + ".mp4", cwd=tmp_path)  # 260 bytes
+    assert out.returncode == 2, out.stderr
+    name = "v" * 256 + ".mp4"
+    assert (
+        out.stderr
+        == f"dar: error: --out {name}: cannot write here (a name of 260 bytes (at most 255): {'v' * 24}…)\n"
+    )
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_every_temporary_name_fits_beside_the_longest_name(tmp_path):
+    from dar_mujoco import files
+
+    target = tmp_path / ("n" * files.NAME_MAX)
+    with files.atomic(target) as tmp:
+        tmp.write_text("whole")
+    assert target.read_text() == "whole"
+    folder = files.temporary_folder(tmp_path / ("m" * files.NAME_MAX))
+    assert len(folder.name) <= files.NAME_MAX
+    assert (
+        files.unique_hidden(target, "old").name.startswith(".")
+        and len(files.unique_hidden(target, "old").name) <= files.NAME_MAX
+    )
+
+
+def test_a_killed_runs_temporary_folder_is_removed_by_the_next_run_and_nothing_else(tmp_path):
+    """Only a folder that proves it is a dead dar process's, for the same --out, goes."""
+    from dar_mujoco import files
+
+    killed = subprocess.run(
+        [sys.executable, "-c", "import os, sys; from dar_mujoco import files; "
+         "print(files.temporary_folder(sys.argv[1])); os._exit(9)", str(tmp_path / "r")],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    stale = Path(killed.stdout.strip())
+    assert stale.is_dir() and stale.name.startswith(".r.")
+    (stale / "log.npz").write_bytes(b"\0" * 1000)
+    alive = files.temporary_folder(tmp_path / "r")  # this process's: alive
+    not_ours = tmp_path / ".r.notdar1"  # no owner file
+    not_ours.mkdir()
+    other_target = files.temporary_folder(tmp_path / "r.b")  # another --out's
+    forged = tmp_path / ".r.forged12"  # names a process that does not exist, on another host
+    forged.mkdir()
+    owner = json.loads((alive / files.OWNER_FILE).read_text())
+    (forged / files.OWNER_FILE).write_text(json.dumps({**owner, "host": "elsewhere", "pid": 2**22 + 1}))
+    out = dar(*RUN, *SHORT, "--out", "r", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert not stale.exists()
+    assert alive.is_dir() and not_ours.is_dir() and other_target.is_dir() and forged.is_dir()

@@ -97,19 +97,42 @@ def _video(args: argparse.Namespace, results, out: Path, backend: str | None) ->
 # --- end video
 
 
+def _written(call) -> tuple[list, bool]:
+    """The runs that call() wrote, and whether an interrupt came while they were written (then
+    they are written without the figures not yet drawn: experiments.InterruptedWhileWriting)."""
+    from .experiments import InterruptedWhileWriting
+
+    try:
+        results = call()
+    except InterruptedWhileWriting as exc:
+        return exc.results, True
+    return (results if isinstance(results, list) else [results]), False
+
+
+def _report(args: argparse.Namespace, results, interrupted: bool, video: Path, backend) -> int:
+    from ..loop.results import summary_markdown
+
+    print(summary_markdown(results), end="")
+    if interrupted:
+        print(f"wrote {args.out} (without figures: interrupted while writing)")
+        _exit_code(results)
+        return 130
+    print(f"wrote {args.out}")
+    _video(args, results, video, backend)
+    return _exit_code(results)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     backend = _select_gl(args.gl) if args.video else None
-    from ..loop.results import summary_markdown
     from .experiments import check_inputs, run
 
     scenario = _scenario_from(args)
     check_inputs([args.controller], args.plant, Path(args.out), args.force)
     _warn_initial(scenario)
-    result = run(scenario, args.controller, args.plant, Path(args.out), force=args.force, progress=True)
-    print(summary_markdown([result]), end="")
-    print(f"wrote {args.out}")
-    _video(args, [result], Path(args.out) / "video.mp4", backend)
-    return _exit_code([result])
+    results, interrupted = _written(
+        lambda: run(scenario, args.controller, args.plant, Path(args.out), force=args.force, progress=True)
+    )
+    return _report(args, results, interrupted, Path(args.out) / "video.mp4", backend)
 
 
 def _compare_backend(args: argparse.Namespace) -> str | None:
@@ -128,18 +151,16 @@ def _compare_backend(args: argparse.Namespace) -> str | None:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     backend = _compare_backend(args)
-    from ..loop.results import summary_markdown
     from .experiments import check_inputs, compare
 
     scenario = _scenario_from(args)
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     check_inputs(names, args.plant, Path(args.out), args.force)
     _warn_initial(scenario)
-    results = compare(scenario, names, args.plant, Path(args.out), force=args.force, progress=True)
-    print(summary_markdown(results), end="")
-    print(f"wrote {args.out}")
-    _video(args, results, Path(args.out) / "compare.mp4", backend)
-    return _exit_code(results)
+    results, interrupted = _written(
+        lambda: compare(scenario, names, args.plant, Path(args.out), force=args.force, progress=True)
+    )
+    return _report(args, results, interrupted, Path(args.out) / "compare.mp4", backend)
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
@@ -166,16 +187,22 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_figures(args: argparse.Namespace) -> int:
+    from ..files import WRITE_ERRNOS, cannot_write
     from ..loop.results import RunResult, expand_run_dirs
     from .experiments import check_writable
-    from .figures import FigureSettings, parse_formats, write_figures
+    from .figures import FigureError, FigureSettings, parse_formats, write_figures
 
     dpi = {} if args.dpi is None else {"dpi": args.dpi}
     settings = FigureSettings(parse_formats(args.format), args.style, **dpi)
     out = Path(args.out)
     check_writable(out)
     results = [RunResult.load(d) for d in expand_run_dirs(args.run_dirs)]
-    paths = write_figures(results, out, settings)
+    try:
+        paths = write_figures(results, out, settings)
+    except OSError as exc:  # a disk full: every figure is complete or absent (write_figures)
+        if exc.errno not in WRITE_ERRNOS:
+            raise
+        raise FigureError(cannot_write(out, exc)) from None
     print(f"wrote {len(paths)} files to {out} ({', '.join(p.name for p in paths)})")
     return 0
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import os
 import shutil
 import sys
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from ..errors import DarError  # noqa: E402
+from ..files import WRITE_ERRNOS, release, temporary_folder  # noqa: E402
 from ..loop.results import RunResult  # noqa: E402
 from ..loop.uncertainty import Disturbance  # noqa: E402
 
@@ -559,10 +559,12 @@ def write_figures(
     parent = folder.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder if folder.is_dir() else parent))
+        tmp = temporary_folder(folder, folder if folder.is_dir() else parent)
     except OSError as exc:
         for fig in figures.values():
             plt.close(fig)
+        if exc.errno in WRITE_ERRNOS:  # a disk full: the caller names what it was writing
+            raise
         raise FigureError(f"{folder}: cannot write here ({exc.strerror})") from None
     names = []
     try:
@@ -575,7 +577,7 @@ def write_figures(
             for name in names:
                 os.replace(tmp / name, folder / name)
         else:
-            tmp.chmod(0o777 & ~_umask())
+            release(tmp)
             os.replace(tmp, folder)
     finally:
         for fig in figures.values():
@@ -587,12 +589,6 @@ def write_figures(
 def _metadata(fmt: str) -> dict | None:
     """No creation dates in vector files: the same runs give the same files."""
     return {"CreationDate": None} if fmt == "pdf" else {"Date": None} if fmt == "svg" else None
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def run_figures(result: RunResult, folder: Path, settings: FigureSettings | None = None) -> list[Path]:

@@ -53,7 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DarError
-from ..files import atomic
+from ..files import atomic, hidden_prefix, long_name
 from ..loop.results import compare_run_dirs, expand_run_dirs  # noqa: F401 (render's names too)
 from . import gl as _gl
 
@@ -218,6 +218,9 @@ def _check_output(out: Path) -> Path:
     out = Path(out)
     if out.suffix.lower() not in VIDEO_SUFFIXES:
         raise RenderError(f"--out {out}: expected a file ending in .mp4 or .gif")
+    problem = long_name(out)
+    if problem:
+        raise RenderError(f"--out {out}: cannot write here ({problem})")
     if not out.parent.is_dir():
         raise RenderError(f"--out {out}: the folder {out.parent} does not exist")
     if out.is_dir():
@@ -982,6 +985,9 @@ def _gif_palette(frames: Sequence[np.ndarray], path: Path) -> Path:
     return path
 
 
+_FIT_INFIX = ".fit"  # _fit_gif's trial beside the GIF: .NAME.fit.gif
+
+
 def _fit_gif(path: Path, palette: Path, fps: float, max_mb: float, stats: dict | None) -> None:
     """Re-encode the GIF at path in place at lower frame rates until it takes at most max_mb
     (10^6 bytes): each try keeps every k-th frame in time (GIF delays are whole centiseconds, so
@@ -991,7 +997,7 @@ def _fit_gif(path: Path, palette: Path, fps: float, max_mb: float, stats: dict |
     budget = max_mb * 1e6
     size = path.stat().st_size
     rate = fps
-    trial = path.with_name(path.stem + ".fit" + path.suffix)
+    trial = path.with_name(path.stem + _FIT_INFIX + path.suffix)
     try:
         slowest = math.floor(100.0 / GIF_MIN_FPS)  # cs: the longest delay tried
         while size > budget:
@@ -1225,7 +1231,8 @@ def render_compare(
     try:
         _open_replays(results, s, t_end, replays)
         # A hidden name beside the target, ending like it (ffmpeg picks the format by suffix).
-        tmp = out.with_name(f".{out.stem}.{os.getpid()}.{secrets.token_hex(4)}{out.suffix}")
+        tag = f"{os.getpid()}.{secrets.token_hex(4)}{out.suffix}"
+        tmp = out.with_name(hidden_prefix(out.stem, len(os.fsencode(tag)) + len(_FIT_INFIX)) + tag)
         tw = s.tile_width
         size = (tw * len(replays), s.size[1])
         palette = None

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DarError
-from ..files import atomic, write_text
+from ..files import WRITE_ERRNOS, atomic, cannot_write, long_name, write_text
 from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
 
 SPEC_KINDS = ("uniform", "normal", "loguniform", "grid", "choice")
@@ -252,6 +252,9 @@ def sweep(
 ) -> list[dict[str, Any]]:
     """Run (or continue) a sweep into out; returns the rows of results.csv. keep: --keep-logs."""
     out = Path(out)
+    problem = long_name(out)
+    if problem:
+        raise SweepError(f"--out {out}: cannot write here ({problem})")
     parse_keep(keep)  # bad input before any work
     if plan.chunk < 1:
         raise SweepError(f"--chunk: must be >= 1, got {plan.chunk}")
@@ -259,38 +262,43 @@ def sweep(
         raise SweepError(f"--engine: expected local or ray, got {engine!r}")
     ray = _ray() if engine == "ray" else None  # before anything is written
     samples = draw_samples(plan.base, plan.specs, plan.samples, plan.seed)
-    chunks_dir = _prepare(out, plan, force)
-    jobs = []
-    for controller in plan.controllers:
-        for start in range(0, plan.samples, plan.chunk):
-            path = chunks_dir / f"{controller}.{start:07d}.csv"
-            if not path.exists():
-                jobs.append((path, samples[start : start + plan.chunk], controller))
-    bar = _bar(
-        len(plan.controllers) * plan.samples,
-        plan.samples * len(plan.controllers) - sum(len(j[1]) for j in jobs),
-        progress,
-    )
     try:
-        if engine == "ray":
-            _run_ray(ray, jobs, threads, address, bar)
-        else:
-            for path, chunk, controller in jobs:
-                write_text(path, _csv_text(run_chunk(chunk, controller, threads)))
-                if bar is not None:
-                    bar.update(len(chunk))
-    finally:
-        if bar is not None:
-            bar.close()
-    rows = []
-    for controller in plan.controllers:
-        for start in range(0, plan.samples, plan.chunk):
-            rows += _read_csv(chunks_dir / f"{controller}.{start:07d}.csv")
-    write_text(out / "results.csv", _csv_text(rows))
-    _write_parquet(out, rows)
-    write_text(out / "summary.md", summary_markdown(rows, plan))
-    _figures(out, rows, plan)
-    keep_logs(plan, rows, out, keep)
+        chunks_dir = _prepare(out, plan, force)
+        jobs = []
+        for controller in plan.controllers:
+            for start in range(0, plan.samples, plan.chunk):
+                path = chunks_dir / f"{controller}.{start:07d}.csv"
+                if not path.exists():
+                    jobs.append((path, samples[start : start + plan.chunk], controller))
+        bar = _bar(
+            len(plan.controllers) * plan.samples,
+            plan.samples * len(plan.controllers) - sum(len(j[1]) for j in jobs),
+            progress,
+        )
+        try:
+            if engine == "ray":
+                _run_ray(ray, jobs, threads, address, bar)
+            else:
+                for path, chunk, controller in jobs:
+                    write_text(path, _csv_text(run_chunk(chunk, controller, threads)))
+                    if bar is not None:
+                        bar.update(len(chunk))
+        finally:
+            if bar is not None:
+                bar.close()
+        rows = []
+        for controller in plan.controllers:
+            for start in range(0, plan.samples, plan.chunk):
+                rows += _read_csv(chunks_dir / f"{controller}.{start:07d}.csv")
+        write_text(out / "results.csv", _csv_text(rows))
+        _write_parquet(out, rows)
+        write_text(out / "summary.md", summary_markdown(rows, plan))
+        _figures(out, rows, plan)
+        keep_logs(plan, rows, out, keep)
+    except OSError as exc:  # a disk full: one line, and every file complete or absent (atomic)
+        if exc.errno not in WRITE_ERRNOS:
+            raise
+        raise SweepError(cannot_write(out, exc)) from None
     return rows
 
 
@@ -514,8 +522,7 @@ def _drop_figures(folder: Path, rows: list[dict[str, str]], plan: SweepPlan, plt
         ax.grid(alpha=0.3)
         ax.legend()
         fig.tight_layout()
-        fig.savefig(folder / f"drop_probability_vs_{spec.field.replace('.', '_')}.png", dpi=100)
-        plt.close(fig)
+        _save(fig, folder / f"drop_probability_vs_{spec.field.replace('.', '_')}.png", plt)
 
 
 def summary_markdown(rows: list[dict[str, str]], plan: SweepPlan) -> str:
@@ -570,6 +577,18 @@ def summary_markdown(rows: list[dict[str, str]], plan: SweepPlan) -> str:
     return "\n".join(lines) + "\n"
 
 
+FIGURE_DPI = 100  # the sweep's PNG figures
+
+
+def _save(fig, path: Path, plt) -> None:
+    """fig as the PNG `path`, complete or absent (files.atomic); the figure is closed."""
+    try:
+        with atomic(path) as tmp:
+            fig.savefig(tmp, dpi=FIGURE_DPI, format="png")
+    finally:
+        plt.close(fig)
+
+
 def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
     """figures/: each metric's distribution per controller, and each metric against each field."""
     import matplotlib
@@ -597,8 +616,7 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
         ax.set_title(f"Distribution of {key} ({plan.samples} samples)")
         ax.legend()
         fig.tight_layout()
-        fig.savefig(folder / f"distribution_{key}.png", dpi=100)
-        plt.close(fig)
+        _save(fig, folder / f"distribution_{key}.png", plt)
         for spec in plan.specs:
             fig, ax = plt.subplots(figsize=(6, 4))
             for controller in plan.controllers:
@@ -610,7 +628,6 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
             ax.set_title(f"{key} against {spec.field}")
             ax.legend()
             fig.tight_layout()
-            fig.savefig(folder / f"{key}_vs_{spec.field.replace('.', '_')}.png", dpi=100)
-            plt.close(fig)
+            _save(fig, folder / f"{key}_vs_{spec.field.replace('.', '_')}.png", plt)
     if any("payload_dropped" in r for r in rows):
         _drop_figures(folder, rows, plan, plt)
