@@ -1184,7 +1184,8 @@ def hooked_dar(hook: str, *args, cwd, plugin_dir, signals="", race="", timeout=3
 
 
 WRITING = (
-    "dar: interrupted while writing: finishing r without figures (interrupt again to abort: then nothing"
+    "dar: interrupted while writing: finishing r, skipping the figures not drawn yet (interrupt again to "
+    "abort: then nothing"
 )
 
 
@@ -1212,6 +1213,16 @@ def test_an_interrupt_while_a_finished_run_is_written_keeps_it_without_figures(
         "scenario.toml",
         "summary.md",
     ]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
+
+
+def test_an_interrupt_once_the_figures_are_drawn_keeps_them(tmp_path, plugin_dir):
+    hook = "dar_mujoco.tools.experiments._commit"  # just before the run is renamed into place
+    out = hooked_dar(hook, *RUN, *SHORT, "--out", "r", cwd=tmp_path, plugin_dir=plugin_dir, signals="INT")
+    assert out.returncode == 130, out.stderr
+    assert out.stdout.endswith("wrote r (interrupted while writing, with its figures)\n")
+    assert RunResult.load(tmp_path / "r").status == "ok"
+    assert (tmp_path / "r" / "figures" / "errors.png").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
 
 

@@ -97,24 +97,28 @@ def _video(args: argparse.Namespace, results, out: Path, backend: str | None) ->
 # --- end video
 
 
-def _written(call) -> tuple[list, bool]:
-    """The runs that call() wrote, and whether an interrupt came while they were written (then
-    they are written without the figures not yet drawn: experiments.InterruptedWhileWriting)."""
+def _written(call) -> tuple[list, str]:
+    """The runs that call() wrote, and "" or, where an interrupt came while they were written
+    (experiments.InterruptedWhileWriting), what to say after `wrote DIR`."""
     from .experiments import InterruptedWhileWriting
 
     try:
         results = call()
     except InterruptedWhileWriting as exc:
-        return exc.results, True
-    return (results if isinstance(results, list) else [results]), False
+        return exc.results, WITHOUT_FIGURES if exc.figures_skipped else INTERRUPTED_AT_THE_END
+    return (results if isinstance(results, list) else [results]), ""
 
 
-def _report(args: argparse.Namespace, results, interrupted: bool, video: Path, backend) -> int:
+WITHOUT_FIGURES = " (without figures: interrupted while writing)"
+INTERRUPTED_AT_THE_END = " (interrupted while writing, with its figures)"
+
+
+def _report(args: argparse.Namespace, results, interrupted: str, video: Path, backend) -> int:
     from ..loop.results import summary_markdown
 
     print(summary_markdown(results), end="")
-    if interrupted:
-        print(f"wrote {args.out} (without figures: interrupted while writing)")
+    if interrupted:  # no video either
+        print(f"wrote {args.out}{interrupted}")
         _exit_code(results)
         return 130
     print(f"wrote {args.out}")

@@ -144,18 +144,19 @@ def _commit(tmp: Path, out: Path, replaces: tuple[int, int] | None = None) -> No
 EXISTS = "already exists (use --force to replace it)"
 LOST_RACE = "already exists (another run wrote it while this one ran; this one is not written)"
 INTERRUPTED_WRITING = (
-    "dar: interrupted while writing: finishing {out} without figures (interrupt again to abort: "
-    "then nothing is written)"
+    "dar: interrupted while writing: finishing {out}, skipping the figures not drawn yet (interrupt "
+    "again to abort: then nothing is written)"
 )
 
 
 class InterruptedWhileWriting(KeyboardInterrupt):
     """Ctrl-C (or SIGTERM) came while finished runs were written: they were written all the same,
-    without the figures not yet drawn. `results`: the runs, as run or compare return them."""
+    without the figures not yet drawn. `results`: the runs, as run or compare return them;
+    `figures_skipped`: whether a figure was left out."""
 
-    def __init__(self, results: list[RunResult], out: Path) -> None:
-        super().__init__(f"{out}: written without figures (interrupted while writing)")
-        self.results, self.out = results, out
+    def __init__(self, results: list[RunResult], out: Path, figures_skipped: bool) -> None:
+        super().__init__(f"{out}: written (interrupted while writing)")
+        self.results, self.out, self.figures_skipped = results, out, figures_skipped
 
 
 class _SkipFigures(BaseException):
@@ -168,7 +169,7 @@ class _Finishing:
     one being drawn), the second aborts (KeyboardInterrupt: nothing is written)."""
 
     def __init__(self, out: Path) -> None:
-        self.out, self.signals, self._drawing = out, 0, False
+        self.out, self.signals, self.skipped, self._drawing = out, 0, False, False
 
     def _handler(self, signum, frame) -> None:
         self.signals += 1
@@ -198,11 +199,13 @@ class _Finishing:
         """draw() (figures into folder/figures) unless interrupted already; an interrupt while
         it draws ends it, and what it had written there goes (a temporary folder of ours)."""
         if self.signals:
+            self.skipped = True
             return
         self._drawing = True
         try:
             draw()
         except _SkipFigures:
+            self.skipped = True
             for path in (folder / "figures", *folder.glob(hidden_prefix("figures", 0) + "*")):
                 shutil.rmtree(path, ignore_errors=True)
         finally:
@@ -210,7 +213,7 @@ class _Finishing:
 
     def done(self, results: list[RunResult]) -> None:
         if self.signals:
-            raise InterruptedWhileWriting(results, self.out)
+            raise InterruptedWhileWriting(results, self.out, self.skipped)
 
 
 @contextmanager
