@@ -1344,6 +1344,7 @@ def test_a_sweep_figure_that_fails_to_write_is_absent(tmp_path, monkeypatch):
     with pytest.raises(sw.SweepError, match=r": cannot write \(No space left on device; .* free\)$"):
         sw.sweep(plan, tmp_path / "s")
     assert list((tmp_path / "s" / "figures").iterdir()) == []  # no figure cut short
+    assert not [p.name for p in (tmp_path / "s").iterdir() if p.name.startswith(".")]  # no temporary
 
 
 def test_a_run_whose_log_fails_to_write_is_one_line_and_absent(tmp_path, monkeypatch):
@@ -1381,6 +1382,13 @@ def test_dar_render_refuses_a_name_too_long_in_one_line(good_run, tmp_path):
         == f"dar: error: --out {name}: cannot write here (a name of 260 bytes (at most 255): {'v' * 24}…)\n"
     )
     assert list(tmp_path.iterdir()) == []
+
+
+def test_dar_render_writes_a_video_of_a_name_near_the_longest(good_run, tmp_path):
+    name = "v" * 246 + ".gif"  # 250 bytes: its hidden temporary name (and --max-mb's trial) must fit
+    out = dar("render", str(good_run), "--size", "160x120", "--max-mb", "50", "--out", name, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert [p.name for p in tmp_path.iterdir()] == [name]
 
 
 def test_every_temporary_name_fits_beside_the_longest_name(tmp_path):

@@ -24,6 +24,8 @@ import hashlib
 import io
 import json
 import math
+import os
+import shutil
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DarError
-from ..files import WRITE_ERRNOS, atomic, cannot_write, long_name, write_text
+from ..files import WRITE_ERRNOS, atomic, cannot_write, long_name, temporary_folder, write_text
 from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
 
 SPEC_KINDS = ("uniform", "normal", "loguniform", "grid", "choice")
@@ -581,16 +583,28 @@ FIGURE_DPI = 100  # the sweep's PNG figures
 
 
 def _save(fig, path: Path, plt) -> None:
-    """fig as the PNG `path`, complete or absent (files.atomic); the figure is closed."""
+    """fig as the PNG `path` (in _figures' temporary folder); the figure is closed."""
     try:
-        with atomic(path) as tmp:
-            fig.savefig(tmp, dpi=FIGURE_DPI, format="png")
+        fig.savefig(path, dpi=FIGURE_DPI, format="png")
     finally:
         plt.close(fig)
 
 
 def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
-    """figures/: each metric's distribution per controller, and each metric against each field."""
+    """figures/: each metric's distribution per controller, and each metric against each field;
+    drawn into a temporary folder beside it, then each renamed in, so each is whole or absent."""
+    folder = out / "figures"
+    folder.mkdir(exist_ok=True)
+    tmp = temporary_folder(folder)
+    try:
+        _draw(tmp, rows, plan)
+        for path in sorted(tmp.glob("*.png")):
+            os.replace(path, folder / path.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _draw(folder: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -599,8 +613,6 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
     from ..loop.metrics import LABELS
     from ..loop.scenario import field_label
 
-    folder = out / "figures"
-    folder.mkdir(exist_ok=True)
     for key in SUMMARY_METRICS:
         fig, ax = plt.subplots(figsize=(6, 4))
         for controller in plan.controllers:
