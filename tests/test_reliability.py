@@ -1130,8 +1130,9 @@ def test_ctrl_c_while_replacing_a_run_directory_keeps_the_old_one(tmp_path, monk
 
 
 class _LateValue:
-    """An extras value that is finite when checked, and interrupts when it is written to the log
-    (its second conversion to an array: the runner checks extras before it logs them)."""
+    """An extras value that converts to an array once, and interrupts at its second conversion:
+    the runner converts and checks extras once a step and logs what it checked, so the interrupt
+    comes at the next step's check, never inside a log row."""
 
     def __init__(self):
         self.conversions = 0
@@ -1166,8 +1167,8 @@ def test_an_interrupt_inside_a_log_row_leaves_whole_rows():
         load_scenario("paper-consistent"), [*COARSE, "time.duration=0.1", "time.log_every=1"]
     )
     result = simulate(scenario, _InterruptsWhileLogging(), "mujoco")
-    assert result.status == "interrupted" and result.reason == "interrupted at t = 0.021 s"
-    assert {len(v) for v in result.log.values()} == {21}, {k: len(v) for k, v in result.log.items()}
+    assert result.status == "interrupted" and result.reason == "interrupted at t = 0.022 s"
+    assert {len(v) for v in result.log.values()} == {22}, {k: len(v) for k, v in result.log.items()}
 
 
 # ------------------------------------------------------------------------------------------
