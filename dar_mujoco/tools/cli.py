@@ -197,9 +197,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.threads < 1:
         raise SweepError(f"--threads: must be >= 1, got {args.threads}")
     plan = SweepPlan(scenario, specs, args.samples, names, args.seed, args.chunk)
+
+    def say_start(runs: int, done: int, chunks: int) -> None:
+        where = f"on Ray at {args.address}" if args.address else f"on {args.engine}"
+        print(f"dar: sweep: {runs} runs, {done} done, {chunks} chunks to run {where}", file=sys.stderr)
+
     rows = sweep(
         plan, Path(args.out), engine=args.engine, address=args.address, threads=args.threads,
-        force=args.force, progress=True, keep=args.keep_logs,
+        force=args.force, progress=True, keep=args.keep_logs, connect_timeout=args.connect_timeout,
+        on_start=say_start,
     )  # fmt: skip
     print((Path(args.out) / "summary.md").read_text(), end="")
     print(f"wrote {args.out} ({len(rows)} runs)")
@@ -282,6 +288,8 @@ class _OneLineParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .sweep import CONNECT_TIMEOUT_S  # imports neither mujoco nor numba: the parser stays quick
+
     parser = _OneLineParser(prog="dar", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"dar-mujoco {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
@@ -404,6 +412,13 @@ def build_parser() -> argparse.ArgumentParser:
     sweep_p.add_argument("--threads", type=int, default=1, help="threads of each batch (default 1)")
     sweep_p.add_argument("--engine", default="local", choices=("local", "ray"), help="local (default) or ray")
     sweep_p.add_argument("--address", help="Ray cluster address for --engine ray (default: start one here)")
+    sweep_p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=CONNECT_TIMEOUT_S,
+        metavar="S",
+        help=f"seconds to reach --address before giving up (default {CONNECT_TIMEOUT_S:g})",
+    )
     sweep_p.add_argument("--force", action="store_true", help="start afresh in an --out of another sweep")
     sweep_p.add_argument(
         "--keep-logs",

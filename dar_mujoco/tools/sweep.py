@@ -24,8 +24,9 @@ import hashlib
 import io
 import json
 import math
+import os
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +37,16 @@ from ..files import atomic, write_text
 from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
 
 SPEC_KINDS = ("uniform", "normal", "loguniform", "grid", "choice")
+# The most samples a sweep takes: its draws are held as arrays (8 bytes a sample and field) and
+# its table is assembled in memory at the end.
+MAX_SAMPLES = 10_000_000
+# Samples built before any work to find a valid one: none valid is bad input (an unknown field,
+# a distribution with no valid draw), refused before anything is written.
+CHECKED_SAMPLES = 1000
+# Seconds --engine ray waits to reach a cluster's --address before giving up (--connect-timeout).
+CONNECT_TIMEOUT_S = 30.0
+# The Ray Client's port, for an --address ray://HOST without one (Ray's default).
+RAY_CLIENT_PORT = 10001
 # The metrics of a row, with per-joint lists spread into one column per joint.
 # Windows and units: dar_mujoco.loop.metrics (e_max, e_rms after 0.5 s; *_carry, the grasp's keys
 # over the carry; grasp_margin_min over the whole grasp).
@@ -66,20 +77,36 @@ class Spec:
     kind: str
     args: tuple
 
-    def draw(self, rng: np.random.Generator, n: int) -> list[Any]:
-        """n values (floats, or the choice's values)."""
+    def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n draws as an array: the values (floats), or for choice the indexes of the values picked
+        (value(draws, i) gives sample i's value). A grid's values are computed for the n samples
+        alone, as np.linspace(a, b, n_grid) gives them, however many values the grid has."""
         a = self.args
         if self.kind == "uniform":
-            return rng.uniform(a[0], a[1], n).tolist()
+            return rng.uniform(a[0], a[1], n)
         if self.kind == "normal":
-            return rng.normal(a[0], a[1], n).tolist()
+            return rng.normal(a[0], a[1], n)
         if self.kind == "loguniform":
-            return np.exp(rng.uniform(math.log(a[0]), math.log(a[1]), n)).tolist()
+            return np.exp(rng.uniform(math.log(a[0]), math.log(a[1]), n))
         if self.kind == "grid":
-            values = np.linspace(a[0], a[1], int(a[2]))
-            return [float(values[i % values.size]) for i in range(n)]
-        picks = rng.integers(0, len(a), n)
-        return [a[int(i)] for i in picks]
+            return _grid(a[0], a[1], int(a[2]), n)
+        return rng.integers(0, len(a), n)
+
+    def value(self, draws: np.ndarray, i: int) -> Any:
+        """Sample i's value from draw()'s array."""
+        return self.args[int(draws[i])] if self.kind == "choice" else float(draws[i])
+
+
+def _grid(start: float, stop: float, count: int, n: int) -> np.ndarray:
+    """np.linspace(start, stop, count)[i % count] for i < n, bit for bit, without the count values."""
+    if count == 1:
+        return np.full(n, float(start))
+    k = np.arange(n) % count if count <= n else np.arange(n)  # count may be past int64
+    step = (stop - start) / (count - 1)
+    values = k.astype(float) * step + start if step != 0 else np.full(n, float(start))
+    if count <= n:
+        values[k == count - 1] = stop  # linspace ends exactly on stop
+    return values
 
 
 def parse_vary(text: str) -> Spec:
@@ -96,6 +123,8 @@ def parse_vary(text: str) -> Spec:
             values = tomllib.loads(f"v = [{rest}]")["v"]
         except tomllib.TOMLDecodeError as exc:
             raise SweepError(f"--vary {field}: cannot read choice:{rest} ({exc})") from None
+        except RecursionError:
+            raise SweepError(f"--vary {field}: choice value nested too deeply") from None
         if not values:
             raise SweepError(f"--vary {field}: choice needs at least one value")
         return Spec(field, kind, tuple(values))
@@ -110,6 +139,8 @@ def parse_vary(text: str) -> Spec:
         raise SweepError(f"--vary {field}: expected {shape} with finite numbers, got {spec!r}")
     if kind in ("uniform", "loguniform") and not numbers[0] < numbers[1]:
         raise SweepError(f"--vary {field}: {kind} needs a < b, got {spec!r}")
+    if kind == "uniform" and not math.isfinite(numbers[1] - numbers[0]):
+        raise SweepError(f"--vary {field}: uniform needs b - a finite (at most 1.8e308), got {spec!r}")
     if kind == "loguniform" and numbers[0] <= 0:
         raise SweepError(f"--vary {field}: loguniform needs a > 0, got {spec!r}")
     if kind == "normal" and numbers[1] < 0:
@@ -130,11 +161,59 @@ class Sample:
     error: str = ""
 
 
-def draw_samples(base: Scenario, specs: Sequence[Spec], samples: int, seed: int) -> list[Sample]:
-    """The sweep's samples: each field drawn in turn from one generator seeded by `seed`, and a
-    seed per sample spawned from it. The same arguments give the same samples."""
+class Samples(Sequence[Sample]):
+    """The sweep's samples, drawn but not built: the values of every sample are arrays drawn up
+    front (each field in turn from one generator seeded by `seed`, a few bytes a sample), and
+    sample i's seed and Scenario are made only when sample i is asked for, so a chunk costs its
+    own samples alone. samples[i] and samples[a:b] give Sample objects."""
+
+    def __init__(self, base: Scenario, specs: Sequence[Spec], count: int, seed: int):
+        self.base, self.specs, self.count, self.seed = base, list(specs), count, seed
+        rng = np.random.default_rng(seed)
+        self.columns = [s.draw(rng, count) for s in self.specs]
+
+    def __len__(self) -> int:
+        return self.count
+
+    def values(self, i: int) -> dict[str, Any]:
+        return {s.field: s.value(col, i) for s, col in zip(self.specs, self.columns, strict=True)}
+
+    def seed_of(self, i: int) -> int:
+        """Sample i's seed: the i-th child of SeedSequence(seed), as SeedSequence.spawn gives it."""
+        return int(np.random.SeedSequence(self.seed, spawn_key=(i,)).generate_state(1)[0])
+
+    def _sample(self, i: int) -> Sample:
+        values, seed = self.values(i), self.seed_of(i)
+        # robot.* perturbs the plant alone (the controllers keep their belief), as --set does
+        assignments = [f"{f}={json.dumps(v)}" for f, v in values.items()]
+        assignments.append(f"seed={seed}")
+        try:
+            return Sample(i, values, seed, with_overrides(self.base, assignments))
+        except ScenarioError as exc:
+            return Sample(i, values, seed, None, str(exc))
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self._sample(j) for j in range(*i.indices(self.count))]
+        if not -self.count <= i < self.count:
+            raise IndexError(i)
+        return self._sample(i % self.count)
+
+
+def draw_samples(base: Scenario, specs: Sequence[Spec], samples: int, seed: int) -> Samples:
+    """The sweep's samples (Samples: drawn now, each built when asked for): each field drawn in
+    turn from one generator seeded by `seed`, and a seed per sample spawned from it. The same
+    arguments give the same samples. SweepError for bad arguments, and when none of the first
+    CHECKED_SAMPLES samples makes a valid scenario (an unknown field, a distribution with no
+    valid draw)."""
     if samples < 1:
         raise SweepError(f"--samples: must be >= 1, got {samples}")
+    if samples > MAX_SAMPLES:
+        raise SweepError(
+            f"--samples: at most {MAX_SAMPLES:,} (a sweep's table is assembled in memory), got {samples:,}"
+        )
+    if seed < 0:
+        raise SweepError(f"--seed: must be >= 0, got {seed}")
     fields = [s.field for s in specs]
     if len(set(fields)) != len(fields):
         raise SweepError(f"--vary: a field is given twice ({', '.join(fields)})")
@@ -143,23 +222,17 @@ def draw_samples(base: Scenario, specs: Sequence[Spec], samples: int, seed: int)
             "--vary seed: cannot be varied; every sample gets its own seed spawned from --seed "
             "(results.csv's seed column), so give --seed to draw other seeds"
         )
-    rng = np.random.default_rng(seed)
-    columns = {s.field: s.draw(rng, samples) for s in specs}
-    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(samples)]
-    out = []
-    for i in range(samples):
-        values = {f: columns[f][i] for f in fields}
-        # robot.* perturbs the plant alone (the controllers keep their belief), as --set does
-        assignments = [f"{f}={json.dumps(v)}" for f, v in values.items()]
-        assignments.append(f"seed={seeds[i]}")
-        try:
-            scenario = with_overrides(base, assignments)
-            out.append(Sample(i, values, seeds[i], scenario))
-        except ScenarioError as exc:
-            out.append(Sample(i, values, seeds[i], None, str(exc)))
-    if all(s.scenario is None for s in out):  # an unknown field, or a distribution with no valid draw
-        raise SweepError(f"--vary: every sample is an invalid scenario, e.g. sample 0: {out[0].error}")
-    return out
+    out = Samples(base, specs, samples, seed)
+    first = None
+    for i in range(min(samples, CHECKED_SAMPLES)):
+        sample = out[i]
+        first = first or sample
+        if sample.scenario is not None:
+            return out
+    some = (
+        "every sample is" if samples <= CHECKED_SAMPLES else f"each of the first {CHECKED_SAMPLES} samples is"
+    )
+    raise SweepError(f"--vary: {some} an invalid scenario, e.g. sample 0: {first.error}")
 
 
 def run_chunk(samples: Sequence[Sample], controller: str, threads: int) -> list[dict[str, Any]]:
@@ -175,6 +248,8 @@ def run_chunk(samples: Sequence[Sample], controller: str, threads: int) -> list[
             groups.setdefault(shared_key(s.scenario), []).append(s)
     for group in groups.values():
         results = simulate_batch([s.scenario for s in group], controller, threads=threads, keep_logs=False)
+        if any(r.status == "interrupted" for r in results):  # Ctrl-C: the chunk is not done
+            raise KeyboardInterrupt
         for s, r in zip(group, results, strict=True):
             rows[s.index] = _row(s, controller, r.metrics)
     return [rows[s.index] for s in samples]
@@ -249,42 +324,58 @@ def sweep(
     force: bool = False,
     progress: bool = False,
     keep: str | None = None,
+    connect_timeout: float = CONNECT_TIMEOUT_S,
+    on_start: Callable[[int, int, int], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run (or continue) a sweep into out; returns the rows of results.csv. keep: --keep-logs."""
+    """Run (or continue) a sweep into out; returns the rows of results.csv. keep: --keep-logs.
+
+    Bad input is refused (SweepError) before any work, a Ray cluster is connected to (within
+    connect_timeout seconds) before anything is written, and on_start(runs, done, chunks) is
+    called once the work is known. A KeyboardInterrupt (Ctrl-C; SIGTERM in the CLI) ends the
+    sweep with the chunks finished so far on disk and none of the chunk it stopped."""
     out = Path(out)
-    parse_keep(keep)  # bad input before any work
+    check_keep(keep, plan.samples)  # bad input before any work
     if plan.chunk < 1:
         raise SweepError(f"--chunk: must be >= 1, got {plan.chunk}")
     if engine not in ("local", "ray"):
         raise SweepError(f"--engine: expected local or ray, got {engine!r}")
-    ray = _ray() if engine == "ray" else None  # before anything is written
+    if not (connect_timeout > 0 and math.isfinite(connect_timeout)):
+        raise SweepError(f"--connect-timeout: must be a finite number of seconds > 0, got {connect_timeout}")
     samples = draw_samples(plan.base, plan.specs, plan.samples, plan.seed)
+    _check_out(out, plan, force)
+    ray = _connect_ray(address, connect_timeout) if engine == "ray" else None  # before anything is written
     chunks_dir = _prepare(out, plan, force)
-    jobs = []
-    for controller in plan.controllers:
-        for start in range(0, plan.samples, plan.chunk):
-            path = chunks_dir / f"{controller}.{start:07d}.csv"
-            if not path.exists():
-                jobs.append((path, samples[start : start + plan.chunk], controller))
-    bar = _bar(
-        len(plan.controllers) * plan.samples,
-        plan.samples * len(plan.controllers) - sum(len(j[1]) for j in jobs),
-        progress,
-    )
+    starts = range(0, plan.samples, plan.chunk)
+    jobs = [
+        (
+            chunks_dir / f"{controller}.{start:07d}.csv",
+            start,
+            min(start + plan.chunk, plan.samples),
+            controller,
+        )
+        for controller in plan.controllers
+        for start in starts
+        if not (chunks_dir / f"{controller}.{start:07d}.csv").exists()
+    ]
+    total = len(plan.controllers) * plan.samples
+    done = total - sum(stop - start for _, start, stop, _ in jobs)
+    if on_start is not None:
+        on_start(total, done, len(jobs))
+    bar = _bar(total, done, progress)
     try:
         if engine == "ray":
-            _run_ray(ray, jobs, threads, address, bar)
+            _run_ray(ray, samples, jobs, threads, bar)
         else:
-            for path, chunk, controller in jobs:
-                write_text(path, _csv_text(run_chunk(chunk, controller, threads)))
+            for path, start, stop, controller in jobs:
+                write_text(path, _csv_text(run_chunk(samples[start:stop], controller, threads)))
                 if bar is not None:
-                    bar.update(len(chunk))
+                    bar.update(stop - start)
     finally:
         if bar is not None:
             bar.close()
     rows = []
     for controller in plan.controllers:
-        for start in range(0, plan.samples, plan.chunk):
+        for start in starts:
             rows += _read_csv(chunks_dir / f"{controller}.{start:07d}.csv")
     write_text(out / "results.csv", _csv_text(rows))
     _write_parquet(out, rows)
@@ -342,6 +433,15 @@ def parse_keep(text: str | None) -> tuple[int, int, list[int]]:
     return worst, best, ids
 
 
+def check_keep(text: str | None, samples: int) -> tuple[int, int, list[int]]:
+    """parse_keep, and the sample ids in 0..samples - 1 (SweepError otherwise)."""
+    worst, best, ids = parse_keep(text)
+    bad = [i for i in ids if not 0 <= i < samples]
+    if bad:
+        raise SweepError(f"--keep-logs: sample ids {bad} are not in 0..{samples - 1}")
+    return worst, best, ids
+
+
 def keep_logs(plan: SweepPlan, rows: list[dict[str, str]], out: Path, keep: str | None) -> list[Path]:
     """Full run directories (out/logs/CONTROLLER/sample-I) of the runs asked for: the worst and
     best by the worst joint's e_max, and given sample ids. Each is the sample run alone, which
@@ -349,12 +449,9 @@ def keep_logs(plan: SweepPlan, rows: list[dict[str, str]], out: Path, keep: str 
     from ..loop.runner import simulate
     from .experiments import write_run
 
-    worst, best, ids = parse_keep(keep)
+    worst, best, ids = check_keep(keep, plan.samples)
     if not (worst or best or ids):
         return []
-    bad = [i for i in ids if not 0 <= i < plan.samples]
-    if bad:
-        raise SweepError(f"--keep-logs: sample ids {bad} are not in 0..{plan.samples - 1}")
     samples = draw_samples(plan.base, plan.specs, plan.samples, plan.seed)
     written = []
     for controller in plan.controllers:
@@ -374,27 +471,35 @@ def keep_logs(plan: SweepPlan, rows: list[dict[str, str]], out: Path, keep: str 
     return written
 
 
-def _prepare(out: Path, plan: SweepPlan, force: bool) -> Path:
-    """out/ and out/chunks/ for this sweep: a new directory, this sweep's own (continued), or
-    another sweep's (refused unless force, which starts it afresh)."""
+def _check_out(out: Path, plan: SweepPlan, force: bool) -> bool:
+    """Whether out holds this sweep already (to be continued); SweepError when it cannot be this
+    sweep's: a file, another sweep's or another folder (unless force). Writes nothing."""
     marker = out / "sweep.json"
-    identity = plan.identity()
     if out.exists() and not out.is_dir():
         raise SweepError(f"--out {out}: exists and is not a directory")
     if marker.exists():
         try:
-            same = json.loads(marker.read_text()).get("identity") == identity
+            same = json.loads(marker.read_text()).get("identity") == plan.identity()
         except (OSError, ValueError, AttributeError):
             same = False
         if not same and not force:
             raise SweepError(
                 f"--out {out}: holds another sweep (other arguments); use --force to start afresh"
             )
-        if not same:
-            for old in (out / "chunks").glob("*.csv"):
-                old.unlink()
-    elif out.exists() and any(out.iterdir()) and not force:
+        return same
+    if out.exists() and any(out.iterdir()) and not force:
         raise SweepError(f"--out {out}: exists and is not a sweep directory; use --force or another --out")
+    return False
+
+
+def _prepare(out: Path, plan: SweepPlan, force: bool) -> Path:
+    """out/ and out/chunks/ for this sweep: a new directory, this sweep's own (continued), or
+    another sweep's (refused unless force, which starts it afresh)."""
+    marker = out / "sweep.json"
+    identity = plan.identity()
+    if marker.exists() and not _check_out(out, plan, force):
+        for old in (out / "chunks").glob("*.csv"):
+            old.unlink()
     (out / "chunks").mkdir(parents=True, exist_ok=True)
     from .. import __version__
 
@@ -436,19 +541,95 @@ def _ray():
     return ray
 
 
-def _run_ray(ray, jobs, threads: int, address: str | None, bar) -> None:
-    if not ray.is_initialized():
+def _address_endpoint(address: str) -> tuple[str, int] | None:
+    """(host, port) that --address names (ray://HOST[:PORT], HOST:PORT), None for auto/local."""
+    text = address.removeprefix("ray://")
+    if text in ("auto", "local") or not text:
+        return None
+    host, sep, port = text.rpartition(":")
+    if not sep:  # ray://HOST: the Ray Client's port
+        return text, RAY_CLIENT_PORT
+    try:
+        return host.strip("[]"), int(port)
+    except ValueError:
+        raise SweepError(f"--address {address}: expected ray://HOST:PORT, HOST:PORT or auto") from None
+
+
+def _connect_ray(address: str | None, timeout: float):
+    """Ray, initialised here (a local instance when address is None) or connected to address
+    within timeout seconds; SweepError in one line when it cannot be. SIGTERM keeps the handler
+    it had (ray.init installs its own, which exits without saying "interrupted")."""
+    import signal
+    import socket
+    import threading
+
+    ray = _ray()
+    if ray.is_initialized():
+        return ray
+    where = f"--address {address}" if address else "--engine ray"
+    endpoint = _address_endpoint(address) if address else None
+    if endpoint is not None:  # nothing listening: say so now (Ray itself retries for minutes)
+        try:
+            socket.create_connection(endpoint, timeout=timeout).close()
+        except OSError as exc:
+            why = "timed out" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+            raise SweepError(
+                f"{where}: cannot reach a Ray cluster at {endpoint[0]}:{endpoint[1]} within "
+                f"{timeout:g} s ({why}); is it started (ray start --head)?"
+            ) from None
+    main = threading.current_thread() is threading.main_thread()
+    sigterm = signal.getsignal(signal.SIGTERM) if main else None
+    wait = os.environ.get("RAY_gcs_server_port_wait_time_s")
+    os.environ["RAY_gcs_server_port_wait_time_s"] = wait or str(max(1, math.ceil(timeout)))
+    try:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    task = ray.remote(max_retries=3, retry_exceptions=False)(run_chunk)
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:
+        text = " ".join(str(exc).split())
+        short = text if len(text) <= 200 else text[:200] + "..."
+        raise SweepError(f"{where}: cannot connect to Ray ({type(exc).__name__}: {short})") from None
+    finally:
+        if wait is None:
+            os.environ.pop("RAY_gcs_server_port_wait_time_s", None)
+        if main and sigterm is not None:
+            signal.signal(signal.SIGTERM, sigterm)
+    return ray
+
+
+def _ray_chunk(samples: Samples, start: int, stop: int, controller: str, threads: int):
+    """A Ray task: run_chunk on samples[start:stop], built on the worker."""
+    return run_chunk(samples[start:stop], controller, threads)
+
+
+def _run_ray(ray, samples: Samples, jobs, threads: int, bar) -> None:
+    task = ray.remote(max_retries=3, retry_exceptions=False)(_ray_chunk)
+    shared = ray.put(samples)  # the draws once in the object store, not once a task
     pending = {
-        task.remote(chunk, controller, threads): (path, len(chunk)) for path, chunk, controller in jobs
+        task.remote(shared, start, stop, controller, threads): (path, stop - start)
+        for path, start, stop, controller in jobs
     }
-    while pending:
-        done, _ = ray.wait(list(pending), num_returns=1)
-        path, count = pending.pop(done[0])
-        write_text(path, _csv_text(ray.get(done[0])))
-        if bar is not None:
-            bar.update(count)
+    try:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            path, count = pending.pop(done[0])
+            try:
+                rows = ray.get(done[0])
+            except (ray.exceptions.TaskCancelledError, ray.exceptions.RayTaskError) as exc:
+                cause = getattr(exc, "cause", None)
+                if isinstance(exc, ray.exceptions.TaskCancelledError) or isinstance(cause, KeyboardInterrupt):
+                    raise KeyboardInterrupt from None  # interrupted on its worker: not done
+                raise
+            write_text(path, _csv_text(rows))
+            if bar is not None:
+                bar.update(count)
+    except KeyboardInterrupt:
+        for ref in pending:  # a cluster's workers stop too
+            try:
+                ray.cancel(ref, force=True)
+            except Exception:  # noqa: BLE001 - a task that ended meanwhile
+                pass
+        raise
 
 
 def _write_parquet(out: Path, rows: list[dict[str, Any]]) -> None:
