@@ -40,6 +40,7 @@ from dar_mujoco.tools.experiments import compare, run
 
 # A coarse physics step: runs of a few tenths of a second cost well under a second.
 COARSE = ["time.timestep=1e-3", "time.control_period=1e-3", "controller.filter_tau=1e-3"]
+SWEEP = ["sweep", "paper-consistent", "--controllers", "pd", "--out", "o"]
 
 PLUGINS = {
     # A module that fails while it is imported (two lines of message: only the first is shown).
@@ -386,6 +387,46 @@ BAD_INPUTS = {
     "--param nested too deeply": (
         ["check-model", "--param", "payload_mass=" + "[" * 3000 + "]" * 3000],
         ["--param payload_mass: cannot read value (nested too deeply)"],
+    ),
+    "--vary uniform wider than floats": (
+        [*SWEEP, "--vary", "robot.payload_mass=uniform:-1.7e308:1.7e308"],
+        ["--vary robot.payload_mass: uniform needs b - a finite (at most 1.8e308)"],
+    ),
+    "--vary choice nested too deeply": (
+        [*SWEEP, "--vary", "robot.link_mass=choice:" + "[" * 2000 + "]" * 2000],
+        ["--vary robot.link_mass: choice value nested too deeply"],
+    ),
+    "--samples past the limit": (
+        [*SWEEP, "--vary", "robot.payload_mass=uniform:1:3", "--samples", "1000000000000"],
+        ["--samples: at most 10,000,000 (a sweep's table is assembled in memory), got 1,000,000,000,000"],
+    ),
+    "--seed negative": (
+        [*SWEEP, "--vary", "robot.payload_mass=uniform:1:3", "--seed", "-1"],
+        ["--seed: must be >= 0, got -1"],
+    ),
+    "--keep-logs id not a sample": (
+        [*SWEEP, "--vary", "robot.payload_mass=uniform:1:3", "--samples", "4", "--keep-logs", "ids:99"],
+        ["--keep-logs: sample ids [99] are not in 0..3"],
+    ),
+    "--address where nothing listens": (
+        [*SWEEP, "--vary", "robot.payload_mass=uniform:1:3", "--engine", "ray", "--address", "127.0.0.1:1"],
+        ["--address 127.0.0.1:1: cannot reach a Ray cluster at 127.0.0.1:1 (Connection refused)"],
+    ),
+    "--address ray:// where nothing listens": (
+        [
+            *SWEEP,
+            "--vary",
+            "robot.payload_mass=uniform:1:3",
+            "--engine",
+            "ray",
+            "--address",
+            "ray://127.0.0.1",
+        ],
+        ["--address ray://127.0.0.1: cannot reach a Ray cluster at 127.0.0.1:10001 (Connection refused)"],
+    ),
+    "--connect-timeout not positive": (
+        [*SWEEP, "--vary", "robot.payload_mass=uniform:1:3", "--engine", "ray", "--connect-timeout", "0"],
+        ["--connect-timeout: must be a finite number of seconds > 0, got 0.0"],
     ),
 }
 if sys.platform.startswith("linux"):
@@ -883,6 +924,59 @@ def test_a_signal_keeps_what_was_simulated(sig, tmp_path, plugin_dir):
     assert {len(v) for v in loaded.log.values()} == {rows}
     assert json.loads((runs / "r" / "metrics.json").read_text())["status"] == "interrupted"
     assert sorted(p.name for p in runs.iterdir()) == ["r"]  # no temporary folder beside it
+
+
+# A sweep of 3 chunks, each a second or so: the signal is sent as soon as the first is on disk.
+SIGNAL_SWEEP = [
+    "sweep", "paper-consistent", "--vary", "robot.payload_mass=uniform:1:3", "--vary",
+    "disturbance.amplitude=choice:0,5,10", "--samples", "6", "--chunk", "2", "--controllers", "pd",
+    "--seed", "7", "--set", "time.duration=3", *[a for c in COARSE for a in ("--set", c)],
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_sweep(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sweep")
+    out = dar(*SIGNAL_SWEEP, "--out", "s", cwd=folder)
+    assert out.returncode == 0, out.stderr
+    return (folder / "s" / "results.csv").read_bytes()
+
+
+@pytest.mark.parametrize(
+    "sig, engine",
+    [(signal.SIGINT, "local"), (signal.SIGTERM, "local"), (signal.SIGINT, "ray")],
+    ids=["SIGINT", "SIGTERM", "SIGINT-ray"],
+)
+def test_a_signal_stops_a_sweep_without_its_chunk_and_the_rerun_gives_the_same_table(
+    sig, engine, tmp_path, uninterrupted_sweep
+):
+    if engine == "ray":
+        pytest.importorskip("ray")
+    command = [sys.executable, "-m", "dar_mujoco", *SIGNAL_SWEEP, "--out", "s", "--engine", engine]
+    proc = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    chunks = tmp_path / "s" / "chunks"
+    try:
+        deadline = time.monotonic() + 180
+        while not list(chunks.glob("*.csv")):  # one chunk done: the next ones are running
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the sweep never finished a chunk"
+            time.sleep(0.05)
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert stderr.endswith("dar: interrupted\n") and "Traceback" not in stderr, stderr
+    written = list(chunks.glob("*.csv"))
+    assert len(written) == 1 and not list(chunks.glob(".*"))  # the chunk stopped is not written
+    assert "interrupted" not in written[0].read_text()
+    assert not (tmp_path / "s" / "results.csv").exists()
+    again = dar(*SIGNAL_SWEEP, "--out", "s", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert "dar: sweep: 6 runs, 2 done, 2 chunks to run on local" in again.stderr
+    assert (tmp_path / "s" / "results.csv").read_bytes() == uninterrupted_sweep
 
 
 def test_ctrl_c_stops_a_comparison_and_keeps_the_runs_so_far(tmp_path, plugin_dir, monkeypatch):

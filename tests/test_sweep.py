@@ -74,6 +74,51 @@ def test_grid_values_go_to_the_samples_in_turn(base):
     assert [s.values["robot.payload_mass"] for s in samples] == [1.0, 2.0, 3.0, 1.0, 2.0, 3.0]
 
 
+@pytest.mark.parametrize("count", [1, 3, 4, 7, 10**6, 10**18, 10**30])
+def test_a_grid_gives_linspace_values_without_making_the_grid(base, count):
+    import numpy as np
+
+    samples = sw.draw_samples(base, [sw.parse_vary(f"robot.payload_mass=grid:1:3:{count}")], 6, 0)
+    if count <= 10**6:
+        made = np.linspace(1, 3, count)
+        expected = [float(made[i % count]) for i in range(6)]
+    else:  # linspace's formula for its first values (it cannot make 10^18 of them)
+        expected = [i * ((3 - 1) / (count - 1)) + 1 for i in range(6)]
+    assert [s.values["robot.payload_mass"] for s in samples] == expected
+
+
+def test_samples_are_the_draws_of_one_generator_and_spawned_seeds(base):
+    import numpy as np
+
+    specs = [*plan(base).specs, sw.parse_vary("robot.link_mass=loguniform:1:2")]
+    samples = sw.draw_samples(base, specs, 5, 3)
+    rng = np.random.default_rng(3)
+    mass, pick = rng.uniform(2, 4, 5).tolist(), rng.integers(0, 2, 5)
+    link = np.exp(rng.uniform(np.log(1), np.log(2), 5)).tolist()
+    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(3).spawn(5)]
+    assert [s.values for s in samples] == [
+        {"robot.payload_mass": mass[i], "disturbance.amplitude": (5, 20)[pick[i]], "robot.link_mass": link[i]}
+        for i in range(5)
+    ]
+    assert [s.seed for s in samples] == seeds
+
+
+def test_a_million_samples_are_drawn_without_building_their_scenarios(base, monkeypatch):
+    built = []
+    real = sw.with_overrides
+
+    def counting(*args):
+        built.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(sw, "with_overrides", counting)
+    samples = sw.draw_samples(base, plan(base).specs, 1_000_000, 7)
+    assert len(samples) == 1_000_000 and len(built) == 1  # sample 0, to know the draws make a scenario
+    last = samples[-1]
+    assert last.index == 999_999 and last.scenario.robot.payload_mass == last.values["robot.payload_mass"]
+    assert len(samples[10:14]) == 4 and len(built) == 6
+
+
 def test_invalid_draws_are_rows_and_all_invalid_is_bad_input(base, tmp_path):
     specs = [sw.parse_vary("robot.payload_mass=normal:0.02:1")]
     samples = sw.draw_samples(base, specs, 8, 1)

@@ -572,18 +572,23 @@ def _connect_ray(address: str | None, timeout: float):
         try:
             socket.create_connection(endpoint, timeout=timeout).close()
         except OSError as exc:
-            why = "timed out" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+            why = f"no answer in {timeout:g} s" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
             raise SweepError(
-                f"{where}: cannot reach a Ray cluster at {endpoint[0]}:{endpoint[1]} within "
-                f"{timeout:g} s ({why}); is it started (ray start --head)?"
+                f"{where}: cannot reach a Ray cluster at {endpoint[0]}:{endpoint[1]} ({why}); "
+                "is it started (ray start --head)?"
             ) from None
     main = threading.current_thread() is threading.main_thread()
     sigterm = signal.getsignal(signal.SIGTERM) if main else None
     wait = os.environ.get("RAY_gcs_server_port_wait_time_s")
     os.environ["RAY_gcs_server_port_wait_time_s"] = wait or str(max(1, math.ceil(timeout)))
     try:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        if address is None:  # a local instance: started here, however long that takes
+            ray.init(address=None, include_dashboard=False, log_to_driver=False)
+        else:
+            _init_within(ray, address, timeout, where)
     except KeyboardInterrupt:
+        raise
+    except SweepError:
         raise
     except Exception as exc:
         text = " ".join(str(exc).split())
@@ -595,6 +600,44 @@ def _connect_ray(address: str | None, timeout: float):
         if main and sigterm is not None:
             signal.signal(signal.SIGTERM, sigterm)
     return ray
+
+
+def _init_within(ray, address: str, timeout: float, where: str) -> None:
+    """ray.init(address) on a thread of its own, waited for timeout seconds: a port that answers
+    but is no Ray cluster's keeps Ray retrying for minutes. Ray's warnings while it tries are
+    kept back (the error says what failed)."""
+    import logging
+    import threading
+    import warnings
+
+    failure: list[BaseException] = []
+    client = address.startswith("ray://")
+
+    def connect() -> None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:  # Ray Client passes keyword arguments on to the server, saying so in a log line
+                options = {} if client else {"include_dashboard": False, "log_to_driver": False}
+                ray.init(address=address, **options)
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+                failure.append(exc)
+
+    quiet = logging.getLogger("ray._private.worker")  # "SIGTERM handler is not set ...": as wanted
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
+    thread = threading.Thread(target=connect, name="dar-ray-connect", daemon=True)
+    try:
+        thread.start()
+        thread.join(timeout)
+    finally:
+        quiet.setLevel(level)
+    if thread.is_alive():
+        raise SweepError(
+            f"{where}: no Ray cluster answered within {timeout:g} s (--connect-timeout); is the "
+            "address a Ray head's (ray://HEAD:10001 for Ray Client, HEAD:6379 on a node)?"
+        )
+    if failure:
+        raise failure[0]
 
 
 def _ray_chunk(samples: Samples, start: int, stop: int, controller: str, threads: int):
