@@ -970,12 +970,14 @@ def test_a_signal_stops_a_sweep_without_its_chunk_and_the_rerun_gives_the_same_t
     assert proc.returncode == 130, stderr
     assert stderr.endswith("dar: interrupted\n") and "Traceback" not in stderr, stderr
     written = list(chunks.glob("*.csv"))
-    assert len(written) == 1 and not list(chunks.glob(".*"))  # the chunk stopped is not written
-    assert "interrupted" not in written[0].read_text()
+    # the chunk stopped is not written (Ray runs two at once: the other may just have finished)
+    assert len(written) == 1 if engine == "local" else 1 <= len(written) < 3
+    assert not list(chunks.glob(".*")) and not any("interrupted" in p.read_text() for p in written)
     assert not (tmp_path / "s" / "results.csv").exists()
     again = dar(*SIGNAL_SWEEP, "--out", "s", cwd=tmp_path)
     assert again.returncode == 0, again.stderr
-    assert "dar: sweep: 6 runs, 2 done, 2 chunks to run on local" in again.stderr
+    todo = 3 - len(written)
+    assert f"dar: sweep: 6 runs, {6 - 2 * todo} done, {todo} chunks to run on local" in again.stderr
     assert (tmp_path / "s" / "results.csv").read_bytes() == uninterrupted_sweep
 
 

@@ -5,8 +5,10 @@
 scenario with those values and its own seed, and every controller runs on the same samples
 (paired). Samples are cut into chunks of --chunk; a chunk is one or more batches
 (dar_mujoco.loop.batch.simulate_batch) whose rows go to DIR/chunks/ atomically, so a sweep that was
-interrupted continues where it stopped when run again with the same --out, and ends with the
-table an uninterrupted run gives. The engine `local` runs chunks here; `ray` makes them Ray
+interrupted (Ctrl-C: no row of the chunk it stopped is written) continues where it stopped
+when run again with the same --out, and ends with the table an uninterrupted run gives. The
+samples' values are drawn up front as arrays; each sample's Scenario is built when its chunk
+runs (Samples). The engine `local` runs chunks here; `ray` makes them Ray
 tasks (retried on failure) on a cluster, with the same table.
 
 SPEC: uniform:a:b, normal:mu:sigma, loguniform:a:b (a, b > 0), grid:a:b:n (n values from a to
@@ -652,27 +654,21 @@ def _run_ray(ray, samples: Samples, jobs, threads: int, bar) -> None:
         task.remote(shared, start, stop, controller, threads): (path, stop - start)
         for path, start, stop, controller in jobs
     }
-    try:
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            path, count = pending.pop(done[0])
-            try:
-                rows = ray.get(done[0])
-            except (ray.exceptions.TaskCancelledError, ray.exceptions.RayTaskError) as exc:
-                cause = getattr(exc, "cause", None)
-                if isinstance(exc, ray.exceptions.TaskCancelledError) or isinstance(cause, KeyboardInterrupt):
-                    raise KeyboardInterrupt from None  # interrupted on its worker: not done
-                raise
-            write_text(path, _csv_text(rows))
-            if bar is not None:
-                bar.update(count)
-    except KeyboardInterrupt:
-        for ref in pending:  # a cluster's workers stop too
-            try:
-                ray.cancel(ref, force=True)
-            except Exception:  # noqa: BLE001 - a task that ended meanwhile
-                pass
-        raise
+    # On Ctrl-C the tasks left are not cancelled here (ray.cancel racing a task that just ended
+    # aborts Ray 2.61's core worker at exit): they end with this driver, as a Ray job's do.
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        path, count = pending.pop(done[0])
+        try:
+            rows = ray.get(done[0])
+        except (ray.exceptions.TaskCancelledError, ray.exceptions.RayTaskError) as exc:
+            cause = getattr(exc, "cause", None)
+            if isinstance(exc, ray.exceptions.TaskCancelledError) or isinstance(cause, KeyboardInterrupt):
+                raise KeyboardInterrupt from None  # interrupted on its worker: not done
+            raise
+        write_text(path, _csv_text(rows))
+        if bar is not None:
+            bar.update(count)
 
 
 def _write_parquet(out: Path, rows: list[dict[str, Any]]) -> None:
