@@ -570,6 +570,16 @@ def _connect_ray(address: str | None, timeout: float):
         return ray
     where = f"--address {address}" if address else "--engine ray"
     endpoint = _address_endpoint(address) if address else None
+    if address == "auto":  # the cluster `ray start` recorded here, if any: checked as the others
+        try:
+            from ray._private.services import canonicalize_bootstrap_address_or_die as find
+        except ImportError:  # another Ray: ray.init finds it (within the timeout all the same)
+            find = None
+        if find is not None:
+            try:
+                endpoint = _address_endpoint(find("auto"))
+            except (ConnectionError, ValueError) as exc:
+                raise SweepError(f"{where}: cannot connect to Ray ({type(exc).__name__}: {exc})") from None
     if endpoint is not None:  # nothing listening: say so now (Ray itself retries for minutes)
         try:
             socket.create_connection(endpoint, timeout=timeout).close()
@@ -635,8 +645,9 @@ def _init_within(ray, address: str, timeout: float, where: str) -> None:
         quiet.setLevel(level)
     if thread.is_alive():
         raise SweepError(
-            f"{where}: no Ray cluster answered within {timeout:g} s (--connect-timeout); is the "
-            "address a Ray head's (ray://HEAD:10001 for Ray Client, HEAD:6379 on a node)?"
+            f"{where}: Ray did not connect within {timeout:g} s; is it a Ray head's address "
+            "(ray://HEAD:10001 for Ray Client, HEAD:6379 on a node)? A slow cluster may need a "
+            "longer --connect-timeout"
         )
     if failure:
         raise failure[0]
