@@ -592,7 +592,8 @@ def _connect_ray(address: str | None, timeout: float):
     main = threading.current_thread() is threading.main_thread()
     sigterm = signal.getsignal(signal.SIGTERM) if main else None
     wait = os.environ.get("RAY_gcs_server_port_wait_time_s")
-    os.environ["RAY_gcs_server_port_wait_time_s"] = wait or str(max(1, math.ceil(timeout)))
+    if address is not None:  # Ray's own tries to reach the GCS end about when the wait does
+        os.environ["RAY_gcs_server_port_wait_time_s"] = wait or str(max(1, math.ceil(timeout)))
     try:
         if address is None:  # a local instance: started here, however long that takes
             ray.init(address=None, include_dashboard=False, log_to_driver=False)
