@@ -348,16 +348,12 @@ def sweep(
     ray = _connect_ray(address, connect_timeout) if engine == "ray" else None  # before anything is written
     chunks_dir = _prepare(out, plan, force)
     starts = range(0, plan.samples, plan.chunk)
+    finished = set(os.listdir(chunks_dir))  # one listing: a million-sample sweep has 10^5 chunks
     jobs = [
-        (
-            chunks_dir / f"{controller}.{start:07d}.csv",
-            start,
-            min(start + plan.chunk, plan.samples),
-            controller,
-        )
+        (name, start, min(start + plan.chunk, plan.samples), controller)
         for controller in plan.controllers
         for start in starts
-        if not (chunks_dir / f"{controller}.{start:07d}.csv").exists()
+        if (name := _chunk_name(controller, start)) not in finished
     ]
     total = len(plan.controllers) * plan.samples
     done = total - sum(stop - start for _, start, stop, _ in jobs)
@@ -366,10 +362,10 @@ def sweep(
     bar = _bar(total, done, progress)
     try:
         if engine == "ray":
-            _run_ray(ray, samples, jobs, threads, bar)
+            _run_ray(ray, samples, chunks_dir, jobs, threads, bar)
         else:
-            for path, start, stop, controller in jobs:
-                write_text(path, _csv_text(run_chunk(samples[start:stop], controller, threads)))
+            for name, start, stop, controller in jobs:
+                write_text(chunks_dir / name, _csv_text(run_chunk(samples[start:stop], controller, threads)))
                 if bar is not None:
                     bar.update(stop - start)
     finally:
@@ -378,13 +374,18 @@ def sweep(
     rows = []
     for controller in plan.controllers:
         for start in starts:
-            rows += _read_csv(chunks_dir / f"{controller}.{start:07d}.csv")
+            rows += _read_csv(chunks_dir / _chunk_name(controller, start))
     write_text(out / "results.csv", _csv_text(rows))
     _write_parquet(out, rows)
     write_text(out / "summary.md", summary_markdown(rows, plan))
     _figures(out, rows, plan)
     keep_logs(plan, rows, out, keep)
     return rows
+
+
+def _chunk_name(controller: str, start: int) -> str:
+    """The file in chunks/ of one controller's chunk that starts at sample `start`."""
+    return f"{controller}.{start:07d}.csv"
 
 
 def load_sweep(folder: Path | str):
@@ -659,12 +660,12 @@ def _ray_chunk(samples: Samples, start: int, stop: int, controller: str, threads
     return run_chunk(samples[start:stop], controller, threads)
 
 
-def _run_ray(ray, samples: Samples, jobs, threads: int, bar) -> None:
+def _run_ray(ray, samples: Samples, chunks_dir: Path, jobs, threads: int, bar) -> None:
     task = ray.remote(max_retries=3, retry_exceptions=False)(_ray_chunk)
     shared = ray.put(samples)  # the draws once in the object store, not once a task
     pending = {
-        task.remote(shared, start, stop, controller, threads): (path, stop - start)
-        for path, start, stop, controller in jobs
+        task.remote(shared, start, stop, controller, threads): (chunks_dir / name, stop - start)
+        for name, start, stop, controller in jobs
     }
     # On Ctrl-C the tasks left are not cancelled here (ray.cancel racing a task that just ended
     # aborts Ray 2.61's core worker at exit): they end with this driver, as a Ray job's do.
