@@ -206,6 +206,42 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 3 if any(r["status"] == "diverged" for r in rows) else 0
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from ..controllers import available
+    from .sweep import parse_spec, parse_vary
+    from .tune import (
+        DIRECTIONS,
+        NOT_SEARCH_SPACES,
+        SEARCH_KINDS,
+        TuneError,
+        TunePlan,
+        parse_aggregate,
+        parse_constraint,
+        parse_measure,
+        tune,
+    )
+
+    scenario = _scenario_from(args)
+    if args.controller not in available():
+        raise TuneError(f"--controller: unknown {args.controller!r}; available: {', '.join(available())}")
+    params = [parse_spec(p, "--param", SEARCH_KINDS, NOT_SEARCH_SPACES) for p in args.param]
+    objectives = [parse_measure(o, "--objective", args.phase) for o in args.objective or ["max(e_rms)"]]
+    bad = [d for d in args.direction or [] if d not in DIRECTIONS]
+    if bad:
+        raise TuneError(f"--direction: expected minimize or maximize, got {bad[0]!r}")
+    plan = TunePlan(
+        scenario, args.controller, params, objectives, args.direction or ["minimize"],
+        [parse_constraint(c) for c in args.constraint], parse_aggregate(args.aggregate),
+        [parse_vary(v) for v in args.vary], args.samples, args.seed, args.sampler, args.phase,
+    )  # fmt: skip
+    rows = tune(
+        plan, Path(args.out), trials=args.trials, storage=args.storage, threads=args.threads, progress=True
+    )
+    print((Path(args.out) / "summary.md").read_text(), end="")
+    print(f"wrote {args.out} ({sum(r['state'] == 'complete' for r in rows)} trials)")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     """python -m benchmarks, from a checkout of the repository (the benchmarks are not installed)."""
     import importlib.util
@@ -411,6 +447,46 @@ def build_parser() -> argparse.ArgumentParser:
         help="full run directories for worst:K,best:K,ids:I,J,... (per controller)",
     )
     sweep_p.set_defaults(func=_cmd_sweep)
+
+    tune_p = sub.add_parser(
+        "tune",
+        help="tune a controller's gains with Optuna over paired Monte Carlo samples",
+        description="Search --param fields for the best --objective over the same --samples draws "
+        "of the --vary fields in every trial, subject to --constraint; resumable (the same command "
+        "continues the study), several workers may share one --storage. Trial 0 is the scenario's own.",
+    )
+    scenario_source(tune_p)
+    tune_p.add_argument("--controller", required=True, help="a built-in controller (dar controllers)")
+    tune_p.add_argument(
+        "--param", action="append", default=[], metavar="FIELD=SPEC",
+        help="a field to search: uniform:a:b, loguniform:a:b, int:a:b, choice:x,y (repeatable)",
+    )  # fmt: skip
+    tune_p.add_argument(
+        "--objective", action="append", metavar="EXPR",
+        help="a results.csv column or max(KEY) / mean(KEY) over joints (default max(e_rms)); several: "
+        "a multi-objective study",
+    )  # fmt: skip
+    tune_p.add_argument("--phase", help="read the objectives over one phase: reach, carry or hold")
+    tune_p.add_argument(
+        "--aggregate", default="mean", help="over the samples: mean (default), max, quantile:q"
+    )
+    tune_p.add_argument(
+        "--direction", action="append", metavar="DIR",
+        help="minimize (default) or maximize: one for all objectives or one per --objective",
+    )  # fmt: skip
+    tune_p.add_argument(
+        "--constraint", action="append", default=[], metavar="EXPR>=x",
+        help="EXPR>=x or EXPR<=x on every sample, e.g. grasp_hold_fraction>=0.99 (repeatable)",
+    )  # fmt: skip
+    tune_p.add_argument("--vary", action="append", default=[], metavar="FIELD=SPEC", help="a field to draw")
+    tune_p.add_argument("--samples", type=int, default=16, help="paired draws per trial (default 16)")
+    tune_p.add_argument("--trials", type=int, default=100, help="complete trials in total (default 100)")
+    tune_p.add_argument("--sampler", default="tpe", help="tpe (default), cmaes or random")
+    tune_p.add_argument("--seed", type=int, default=0, help="the draws' and the sampler's seed (default 0)")
+    tune_p.add_argument("--storage", help="an Optuna storage URL (default sqlite:///DIR/study.db)")
+    tune_p.add_argument("--threads", type=int, default=1, help="threads of each trial's batch (default 1)")
+    tune_p.add_argument("--out", required=True, help="output directory (the same to continue a study)")
+    tune_p.set_defaults(func=_cmd_tune)
 
     bench_p = sub.add_parser("bench", help="run the benchmarks (python -m benchmarks) from a checkout")
     bench_p.add_argument("--quick", action="store_true", help="fewer states and repeats (under a minute)")

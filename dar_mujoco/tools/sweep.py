@@ -78,26 +78,41 @@ class Spec:
         if self.kind == "grid":
             values = np.linspace(a[0], a[1], int(a[2]))
             return [float(values[i % values.size]) for i in range(n)]
+        if self.kind == "int":
+            return rng.integers(a[0], a[1] + 1, n).tolist()
         picks = rng.integers(0, len(a), n)
         return [a[int(i)] for i in picks]
 
 
 def parse_vary(text: str) -> Spec:
     """FIELD=SPEC, e.g. robot.payload_mass=uniform:1:3; SweepError naming what is wrong."""
+    return parse_spec(text)
+
+
+def parse_spec(
+    text: str,
+    option: str = "--vary",
+    kinds: Sequence[str] = SPEC_KINDS,
+    refused: dict[str, str] | None = None,
+) -> Spec:
+    """FIELD=SPEC of one of `kinds` (`int:a:b` among them: whole a <= b), the errors naming
+    `option`; a kind in `refused` gets its line (why it is not accepted here)."""
     field, sep, spec = text.partition("=")
     field, spec = field.strip(), spec.strip()
     if not sep or not field or not spec:
-        raise SweepError(f"--vary {text!r}: expected FIELD=SPEC, e.g. robot.payload_mass=uniform:1.5:3")
+        raise SweepError(f"{option} {text!r}: expected FIELD=SPEC, e.g. robot.payload_mass=uniform:1.5:3")
     kind, _, rest = spec.partition(":")
-    if kind not in SPEC_KINDS:
-        raise SweepError(f"--vary {field}: unknown distribution {kind!r}; use one of {', '.join(SPEC_KINDS)}")
+    if refused and kind in refused:
+        raise SweepError(f"{option} {field}: {refused[kind]}; use one of {', '.join(kinds)}")
+    if kind not in kinds:
+        raise SweepError(f"{option} {field}: unknown distribution {kind!r}; use one of {', '.join(kinds)}")
     if kind == "choice":
         try:
             values = tomllib.loads(f"v = [{rest}]")["v"]
         except tomllib.TOMLDecodeError as exc:
-            raise SweepError(f"--vary {field}: cannot read choice:{rest} ({exc})") from None
+            raise SweepError(f"{option} {field}: cannot read choice:{rest} ({exc})") from None
         if not values:
-            raise SweepError(f"--vary {field}: choice needs at least one value")
+            raise SweepError(f"{option} {field}: choice needs at least one value")
         return Spec(field, kind, tuple(values))
     parts = rest.split(":")
     want = 3 if kind == "grid" else 2
@@ -107,15 +122,19 @@ def parse_vary(text: str) -> Spec:
         numbers = []
     if len(numbers) != want or not all(math.isfinite(x) for x in numbers):
         shape = {"grid": "grid:a:b:n", "normal": "normal:mu:sigma"}.get(kind, f"{kind}:a:b")
-        raise SweepError(f"--vary {field}: expected {shape} with finite numbers, got {spec!r}")
+        raise SweepError(f"{option} {field}: expected {shape} with finite numbers, got {spec!r}")
     if kind in ("uniform", "loguniform") and not numbers[0] < numbers[1]:
-        raise SweepError(f"--vary {field}: {kind} needs a < b, got {spec!r}")
+        raise SweepError(f"{option} {field}: {kind} needs a < b, got {spec!r}")
     if kind == "loguniform" and numbers[0] <= 0:
-        raise SweepError(f"--vary {field}: loguniform needs a > 0, got {spec!r}")
+        raise SweepError(f"{option} {field}: loguniform needs a > 0, got {spec!r}")
     if kind == "normal" and numbers[1] < 0:
-        raise SweepError(f"--vary {field}: normal needs sigma >= 0, got {spec!r}")
+        raise SweepError(f"{option} {field}: normal needs sigma >= 0, got {spec!r}")
     if kind == "grid" and (numbers[2] < 1 or numbers[2] != int(numbers[2])):
-        raise SweepError(f"--vary {field}: grid needs a whole n >= 1, got {spec!r}")
+        raise SweepError(f"{option} {field}: grid needs a whole n >= 1, got {spec!r}")
+    if kind == "int":
+        if not all(x == int(x) for x in numbers) or not numbers[0] <= numbers[1]:
+            raise SweepError(f"{option} {field}: int needs whole numbers a <= b, got {spec!r}")
+        return Spec(field, kind, tuple(int(x) for x in numbers))
     return Spec(field, kind, tuple(numbers))
 
 
@@ -164,20 +183,29 @@ def draw_samples(base: Scenario, specs: Sequence[Spec], samples: int, seed: int)
 
 def run_chunk(samples: Sequence[Sample], controller: str, threads: int) -> list[dict[str, Any]]:
     """The rows of one controller on some samples: batches of samples that can share one."""
+    return [
+        _row(s, controller, m)
+        for s, m in zip(samples, run_metrics(samples, controller, threads), strict=True)
+    ]
+
+
+def run_metrics(samples: Sequence[Sample], controller: str, threads: int) -> list[dict[str, Any]]:
+    """The metrics of one controller on each sample (an invalid one's: its status and reason),
+    as batches of the samples that can share one."""
     from ..loop.batch import shared_key, simulate_batch
 
-    rows: dict[int, dict[str, Any]] = {}
+    out: dict[int, dict[str, Any]] = {}
     groups: dict[tuple, list[Sample]] = {}
     for s in samples:
         if s.scenario is None:
-            rows[s.index] = _row(s, controller, {"status": "invalid", "reason": s.error})
+            out[s.index] = {"status": "invalid", "reason": s.error}
         else:
             groups.setdefault(shared_key(s.scenario), []).append(s)
     for group in groups.values():
         results = simulate_batch([s.scenario for s in group], controller, threads=threads, keep_logs=False)
         for s, r in zip(group, results, strict=True):
-            rows[s.index] = _row(s, controller, r.metrics)
-    return [rows[s.index] for s in samples]
+            out[s.index] = r.metrics
+    return [out[s.index] for s in samples]
 
 
 def _row(sample: Sample, controller: str, metrics: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,735 @@
+"""Gain tuning with Optuna over paired Monte Carlo samples: `dar tune`.
+
+`dar tune SCENARIO --controller NAME --param FIELD=SPEC ... --objective EXPR ... --trials N
+--out DIR`. Each trial is the scenario (with --set) and one value of every --param field; it
+runs the same --samples draws of the --vary fields, with the same seeds (dar_mujoco.tools.sweep:
+draw_samples, run_metrics: one batch per trial, since a batch shares the controller's
+settings), so trials differ only in their gains. Each objective is aggregated over the draws
+(--aggregate), each constraint is an Optuna constraint (Trial.set_constraint: infeasible
+trials are kept and marked), and a draw that diverged, dropped the payload or is an invalid
+scenario counts against the constraint `failed_draws`. Trial 0 is the scenario's own values of
+the --param fields (enqueued): the baseline.
+
+The study lives in --storage (default sqlite:///DIR/study.db), named after what is tuned, so
+the same command again continues it to --trials in total, and several processes given one
+storage share one study. DIR gets trials.csv, summary.md, best.toml (runnable by dar run and
+dar compare), figures/ and tune.json (what was tuned).
+
+SPEC: uniform:a:b, loguniform:a:b (a > 0), int:a:b (whole), choice:x,y,z (TOML values).
+EXPR: a results.csv column (e_rms_1, torque_peak, grasp_hold_fraction, ...) or max(KEY) /
+mean(KEY) over the joints of a per-joint metric; a constraint is EXPR>=x or EXPR<=x.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import re
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.layouts import PHASES
+from ..errors import DarError
+from ..files import write_text
+from ..loop.metrics import GRASP_KEYS
+from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
+from . import sweep as sw
+
+SEARCH_KINDS = ("uniform", "loguniform", "int", "choice")
+NOT_SEARCH_SPACES = {
+    "normal": "normal is a distribution to draw from, not a search space",
+    "grid": "grid is a sweep's design, not a search space",
+}
+AGGREGATES = ("mean", "max", "quantile")
+DIRECTIONS = ("minimize", "maximize")
+SAMPLERS = ("tpe", "cmaes", "random")
+JOINT_REDUCERS = {"max": np.max, "mean": np.mean}
+# The per-joint metrics of a results.csv row (KEY_1 .. KEY_4) and of a phase (metrics["phases"]).
+JOINT_METRICS = ("e_max", "e_rms", "e_max_carry", "e_rms_carry")
+JOINTS = 4
+PHASE_KEYS = ("e_max", "e_rms", *GRASP_KEYS, "grasp_margin_min")
+FAILED_DRAWS = "failed_draws"  # the constraint every study has: draws diverged, dropped or invalid
+STUDY_PREFIX = "dar-tune-"
+HEARTBEAT_S = 10  # a worker's heartbeat; a trial silent for GRACE_S is stale, failed and retried
+GRACE_S = 60
+RETRIES = 3  # times a stale trial is retried
+TOP = 10  # summary.md's table of the best trials
+COLUMNS = tuple(
+    c
+    for key in sw.ROW_METRICS[2:] + sw.CONTACT_METRICS
+    for c in ([f"{key}_{j}" for j in range(1, JOINTS + 1)] if key in JOINT_METRICS else [key])
+)
+
+
+class TuneError(DarError):
+    """A study that cannot be set up: a bad --param, --objective, --constraint, or output."""
+
+
+# -- what is measured ------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Measure:
+    """One number per draw: a results.csv column, or max/mean over the joints of a per-joint
+    metric; read from the phase `phase` where the metric has per-phase values."""
+
+    text: str
+    key: str
+    reduce: str | None = None
+    phase: str | None = None
+
+    def label(self) -> str:
+        return f"{self.text} [{self.phase}]" if self.phase else self.text
+
+    def of(self, metrics: dict[str, Any]) -> float:
+        """Its value in one run's metrics (NaN where missing)."""
+        source, key = metrics, self.key
+        if self.phase:
+            source = (metrics.get("phases") or {}).get(self.phase) or {}
+        if self.reduce:
+            values = source.get(key)
+            if not isinstance(values, list) or any(_float(v) != _float(v) for v in values):
+                return float("nan")
+            return float(JOINT_REDUCERS[self.reduce]([_float(v) for v in values]))
+        base, _, joint = key.rpartition("_")
+        if base in JOINT_METRICS and joint.isdigit():
+            values = source.get(base)
+            return _float(values[int(joint) - 1]) if isinstance(values, list) else float("nan")
+        return _float(source.get(key))
+
+
+def _float(value: Any) -> float:
+    if value is None or isinstance(value, str):
+        return float("nan")
+    return float(value)
+
+
+def parse_measure(text: str, option: str, phase: str | None = None) -> Measure:
+    """EXPR: a column of results.csv (COLUMNS) or max(KEY) / mean(KEY) of a per-joint KEY."""
+    text = text.strip()
+    match = re.fullmatch(r"(\w+)\((\w+)\)", text)
+    if match:
+        reduce, key = match.groups()
+        if reduce not in JOINT_REDUCERS:
+            raise TuneError(f"{option} {text!r}: unknown aggregate {reduce!r} over joints; use max or mean")
+        if key not in JOINT_METRICS:
+            raise TuneError(
+                f"{option} {text!r}: {key!r} is not a per-joint metric ({', '.join(JOINT_METRICS)})"
+            )
+    elif text in JOINT_METRICS:
+        raise TuneError(
+            f"{option} {text!r}: a per-joint metric; use max({text}), mean({text}) or "
+            f"{text}_1 .. {text}_{JOINTS}"
+        )
+    elif text in COLUMNS:
+        reduce, key = None, text
+    else:
+        raise TuneError(
+            f"{option} {text!r}: not a column of results.csv; use one of {', '.join(COLUMNS)}, "
+            f"or max(KEY) / mean(KEY) over joints"
+        )
+    base = key.rpartition("_")[0] if key not in PHASE_KEYS and key[-1:].isdigit() else key
+    return Measure(text, key, reduce, phase if phase and base in PHASE_KEYS else None)
+
+
+@dataclasses.dataclass(frozen=True)
+class Constraint:
+    """EXPR>=bound or EXPR<=bound, on every draw (its worst draw decides)."""
+
+    text: str
+    measure: Measure
+    op: str
+    bound: float
+
+    def violation(self, values: np.ndarray) -> tuple[float, float]:
+        """(the worst draw's value, how far it is past the bound: > 0 infeasible)."""
+        finite = values[np.isfinite(values)]
+        if finite.size < values.size or not finite.size:
+            return float("nan"), math.inf
+        worst = float(finite.min() if self.op == ">=" else finite.max())
+        return worst, (self.bound - worst) if self.op == ">=" else (worst - self.bound)
+
+
+def parse_constraint(text: str) -> Constraint:
+    match = re.fullmatch(r"\s*([\w()]+)\s*(>=|<=)\s*(\S+)\s*", text)
+    try:
+        bound = float(match.group(3)) if match else float("nan")
+    except ValueError:
+        bound = float("nan")
+    if not match or not math.isfinite(bound):
+        raise TuneError(
+            f"--constraint {text!r}: expected METRIC>=x or METRIC<=x, e.g. grasp_hold_fraction>=0.99"
+        )
+    return Constraint(text.strip(), parse_measure(match.group(1), "--constraint"), match.group(2), bound)
+
+
+def parse_aggregate(text: str) -> tuple[str, float | None]:
+    kind, _, q = text.partition(":")
+    if kind not in AGGREGATES or (kind == "quantile") != bool(q):
+        raise TuneError(f"--aggregate {text!r}: expected mean, max or quantile:q (0 <= q <= 1)")
+    if kind != "quantile":
+        return kind, None
+    try:
+        value = float(q)
+    except ValueError:
+        value = float("nan")
+    if not 0 <= value <= 1:
+        raise TuneError(f"--aggregate {text!r}: expected mean, max or quantile:q (0 <= q <= 1)")
+    return kind, value
+
+
+def aggregate(values: np.ndarray, how: tuple[str, float | None]) -> float:
+    """The draws' values (the finite ones) in one number; NaN when none is finite."""
+    finite = values[np.isfinite(values)]
+    if not finite.size:
+        return float("nan")
+    kind, q = how
+    return float(
+        finite.mean() if kind == "mean" else finite.max() if kind == "max" else np.quantile(finite, q)
+    )
+
+
+# -- the plan -----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class TunePlan:
+    """What a study is: its identity names the study in the storage and marks DIR."""
+
+    base: Scenario
+    controller: str
+    params: list[sw.Spec]
+    objectives: list[Measure]
+    directions: list[str]
+    constraints: list[Constraint]
+    aggregate: tuple[str, float | None]
+    specs: list[sw.Spec]
+    samples: int
+    seed: int
+    sampler: str
+    phase: str | None = None
+
+    def identity(self) -> str:
+        text = json.dumps(
+            {
+                "base": to_toml(self.base),
+                "controller": self.controller,
+                "params": [[s.field, s.kind, list(s.args)] for s in self.params],
+                "objectives": [m.label() for m in self.objectives],
+                "directions": self.directions,
+                "constraints": [c.text for c in self.constraints],
+                "aggregate": list(self.aggregate),
+                "vary": [[s.field, s.kind, list(s.args)] for s in self.specs],
+                "samples": self.samples,
+                "seed": self.seed,
+                "sampler": self.sampler,
+            },
+            sort_keys=True,
+        )
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    @property
+    def study_name(self) -> str:
+        return STUDY_PREFIX + self.identity()[:16]
+
+    def baseline(self) -> dict[str, Any]:
+        """The scenario's own value of each --param field (trial 0); TuneError where it is not
+        one value inside the search space."""
+        doc = self.base.to_dict()
+        out = {}
+        for spec in self.params:
+            table: Any = doc
+            for part in spec.field.split("."):
+                table = table.get(part) if isinstance(table, dict) else None
+            value = table
+            if isinstance(value, list) and value and all(v == value[0] for v in value):
+                value = value[0]
+            if isinstance(value, list):
+                raise TuneError(
+                    f"--param {spec.field}: the scenario's value {value} differs per joint, and a search "
+                    "space sets one value for all; --set it to one number so trial 0 is the scenario's own"
+                )
+            if not _inside(spec, value):
+                raise TuneError(
+                    f"--param {spec.field}: the scenario's own value {value!r} is outside "
+                    f"{spec.kind}{list(spec.args)}; trial 0 runs the scenario's own values, so widen "
+                    "the space or --set it"
+                )
+            out[spec.field] = value
+        return out
+
+
+def _inside(spec: sw.Spec, value: Any) -> bool:
+    if spec.kind == "choice":
+        return value in spec.args
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    if spec.kind == "int" and value != int(value):
+        return False
+    return spec.args[0] <= value <= spec.args[1]
+
+
+def check_plan(plan: TunePlan) -> None:
+    """Bad input before anything is written: the fields, the baseline, the sampler's reach."""
+    fields = [s.field for s in plan.params]
+    if not fields:
+        raise TuneError("dar tune: give at least one --param FIELD=SPEC")
+    if len(set(fields)) != len(fields):
+        raise TuneError(f"--param: a field is given twice ({', '.join(fields)})")
+    both = set(fields) & {s.field for s in plan.specs}
+    if both:
+        raise TuneError(f"--param and --vary both name {', '.join(sorted(both))}: a field is tuned or drawn")
+    if "seed" in fields:
+        raise TuneError("--param seed: the draws' seeds come from --seed; seed is not a gain")
+    for spec in plan.params:
+        low = spec.args[0]
+        try:
+            with_overrides(plan.base, [f"{spec.field}={json.dumps(low)}"])
+        except ScenarioError as exc:
+            raise TuneError(f"--param {spec.field}: {exc}") from None
+    plan.baseline()
+    from ..loop.reference import Reference
+
+    Reference(plan.base.reference, plan.base.nominal)  # the scenario's own reference is valid
+    if len(plan.directions) not in (1, len(plan.objectives)):
+        raise TuneError(
+            f"--direction: give one (for every objective) or one per --objective ({len(plan.objectives)})"
+        )
+    if plan.sampler not in SAMPLERS:
+        raise TuneError(f"--sampler: expected one of {', '.join(SAMPLERS)}, got {plan.sampler!r}")
+    if plan.sampler == "cmaes" and len(plan.objectives) > 1:
+        raise TuneError("--sampler cmaes: CMA-ES optimises one objective; use tpe or random for several")
+    if plan.phase is not None and plan.phase not in PHASES:
+        raise TuneError(f"--phase: expected one of {', '.join(PHASES)}, got {plan.phase!r}")
+    sw.draw_samples(plan.base, plan.specs, plan.samples, plan.seed)  # --vary and --samples
+
+
+# -- one trial ------------------------------------------------------------------------------
+
+
+def evaluate(plan: TunePlan, params: dict[str, Any], threads: int) -> dict[str, Any]:
+    """One trial's gains on every draw: {"values": objectives, "constraints": {name: (worst
+    draw's value, violation)}, "failed": draws diverged/dropped/invalid, "statuses": counts}."""
+    n = plan.samples
+    try:
+        scenario = with_overrides(plan.base, [f"{f}={json.dumps(v)}" for f, v in params.items()])
+        samples = sw.draw_samples(scenario, plan.specs, n, plan.seed)
+        runs = sw.run_metrics(samples, plan.controller, threads)
+    except DarError as exc:  # gains that make an invalid scenario: every draw fails, the study goes on
+        runs = [{"status": "invalid", "reason": str(exc)}] * n
+    ok = [r.get("status") == "ok" and not r.get("payload_dropped", False) for r in runs]
+    values = []
+    for m in plan.objectives:
+        column = np.array([m.of(r) if good else np.nan for r, good in zip(runs, ok, strict=True)])
+        values.append(aggregate(column, plan.aggregate))
+    constraints = {
+        c.text: c.violation(np.array([c.measure.of(r) for r, good in zip(runs, ok, strict=True) if good]))
+        for c in plan.constraints
+    }
+    statuses: dict[str, int] = {}
+    for r in runs:
+        statuses[r.get("status", "?")] = statuses.get(r.get("status", "?"), 0) + 1
+    dropped = sum(bool(r.get("payload_dropped", False)) for r in runs)
+    if dropped:
+        statuses["payload_dropped"] = dropped
+    return {"values": values, "constraints": constraints, "failed": n - sum(ok), "statuses": statuses}
+
+
+# -- the study ------------------------------------------------------------------------------
+
+
+def _optuna():
+    try:
+        import optuna
+    except ImportError:
+        raise TuneError("dar tune: Optuna is not installed; pip install 'dar-mujoco[tune]'") from None
+    optuna.logging.set_verbosity(optuna.logging.ERROR)  # trials.csv says what failed
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    return optuna
+
+
+def _storage(optuna, url: str):
+    """An RDB URL (sqlite:///, postgresql://, mysql://) with heartbeats, so the trial of a
+    worker that died is retried, or journal:PATH (a journal file, for a shared file system)."""
+    retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=RETRIES)
+    try:
+        if url.startswith("journal:"):
+            from optuna.storages.journal import JournalFileBackend
+
+            return optuna.storages.JournalStorage(JournalFileBackend(url[len("journal:") :]))
+        return optuna.storages.RDBStorage(
+            url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S, heartbeat_stale_trial_callback=retry
+        )
+    except Exception as exc:  # the driver's or SQLAlchemy's own: one line naming the URL
+        raise TuneError(f"--storage {url}: cannot open it ({type(exc).__name__}: {exc})") from None
+
+
+def _sampler(optuna, plan: TunePlan):
+    if plan.sampler == "cmaes":
+        try:
+            import cmaes  # noqa: F401
+        except ImportError:
+            raise TuneError(
+                "--sampler cmaes: the cmaes package is missing; pip install 'dar-mujoco[tune]'"
+            ) from None
+        return optuna.samplers.CmaEsSampler(seed=plan.seed, warn_independent_sampling=False)
+    if plan.sampler == "random":
+        return optuna.samplers.RandomSampler(seed=plan.seed)
+    return optuna.samplers.TPESampler(seed=plan.seed)
+
+
+def _suggest(trial, spec: sw.Spec) -> Any:
+    a = spec.args
+    if spec.kind == "choice":
+        return trial.suggest_categorical(spec.field, list(a))
+    if spec.kind == "int":
+        return trial.suggest_int(spec.field, a[0], a[1])
+    return trial.suggest_float(spec.field, a[0], a[1], log=spec.kind == "loguniform")
+
+
+def _prepare(out: Path, plan: TunePlan, storage: str) -> None:
+    """DIR for this study: new, or this study's own (continued); another study's is refused."""
+    marker = out / "tune.json"
+    if out.exists() and not out.is_dir():
+        raise TuneError(f"--out {out}: exists and is not a directory")
+    if marker.exists():
+        try:
+            same = json.loads(marker.read_text()).get("identity") == plan.identity()
+        except (OSError, ValueError, AttributeError):
+            same = False
+        if not same:
+            raise TuneError(f"--out {out}: holds another study (other arguments); use another --out")
+    elif out.exists() and any(p.name != "study.db" for p in out.iterdir()):
+        raise TuneError(f"--out {out}: exists and is not a study directory; use another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    from .. import __version__
+
+    record = {
+        "identity": plan.identity(),
+        "study": plan.study_name,
+        "storage": storage,
+        "dar_mujoco": __version__,
+        "controller": plan.controller,
+        "params": [[s.field, s.kind, list(s.args)] for s in plan.params],
+        "objectives": [m.label() for m in plan.objectives],
+        "directions": plan.directions,
+        "constraints": [c.text for c in plan.constraints],
+        "aggregate": list(plan.aggregate),
+        "vary": [[s.field, s.kind, list(s.args)] for s in plan.specs],
+        "samples": plan.samples,
+        "seed": plan.seed,
+        "sampler": plan.sampler,
+    }
+    write_text(marker, json.dumps(record, indent=2) + "\n")
+    write_text(out / "base_scenario.toml", to_toml(plan.base))
+
+
+def tune(
+    plan: TunePlan,
+    out: Path,
+    *,
+    trials: int,
+    storage: str | None = None,
+    threads: int = 1,
+    progress: bool = False,
+) -> list[dict[str, Any]]:
+    """Run (or continue) the study to `trials` complete trials; returns the rows of trials.csv."""
+    out = Path(out)
+    if trials < 1:
+        raise TuneError(f"--trials: must be >= 1, got {trials}")
+    if threads < 1:
+        raise TuneError(f"--threads: must be >= 1, got {threads}")
+    check_plan(plan)
+    optuna = _optuna()
+    url = storage or f"sqlite:///{out / 'study.db'}"
+    _prepare(out, plan, url)
+    directions = plan.directions * (len(plan.objectives) if len(plan.directions) == 1 else 1)
+    study = optuna.create_study(
+        storage=_storage(optuna, url),
+        study_name=plan.study_name,
+        sampler=_sampler(optuna, plan),
+        directions=directions,
+        load_if_exists=True,
+    )
+    complete = (optuna.trial.TrialState.COMPLETE,)
+    if not any(t.user_attrs.get("baseline") for t in study.get_trials(deepcopy=False)):
+        study.enqueue_trial(plan.baseline(), user_attrs={"baseline": True}, skip_if_exists=True)
+
+    current: list[int] = []  # the trial this process runs (retried if Ctrl-C stops it)
+
+    def objective(trial):
+        current[:] = [trial.number]
+        params = {spec.field: _suggest(trial, spec) for spec in plan.params}
+        start = time.perf_counter()
+        result = evaluate(plan, params, threads)
+        trial.set_user_attr("wall_time_s", time.perf_counter() - start)
+        trial.set_user_attr(FAILED_DRAWS, result["failed"])
+        trial.set_user_attr("statuses", result["statuses"])
+        trial.set_constraint(FAILED_DRAWS, float(result["failed"]))
+        for name, (worst, violation) in result["constraints"].items():
+            trial.set_user_attr(f"constraint:{name}", None if math.isnan(worst) else worst)
+            trial.set_constraint(name, violation)
+        worst = [math.inf if d == "minimize" else -math.inf for d in directions]
+        values = [w if math.isnan(v) else v for v, w in zip(result["values"], worst, strict=True)]
+        return values[0] if len(values) == 1 else values
+
+    done = len(study.get_trials(deepcopy=False, states=complete))
+    bar = _bar(trials, done, progress)
+
+    def tick(study, trial):
+        if bar is not None:
+            bar.n = len(study.get_trials(deepcopy=False, states=complete))
+            best = _best(_rows(study, plan), plan)
+            if best:
+                bar.set_postfix_str(
+                    f"best {best[0]['number']}: " + ", ".join(f"{v:.4g}" for v in _values(best[0], plan))
+                )
+            bar.refresh()
+
+    try:
+        if trials > done:
+            study.optimize(
+                objective,
+                n_trials=trials - done,
+                callbacks=[optuna.study.MaxTrialsCallback(trials, states=complete), tick],
+                gc_after_trial=False,
+            )
+    except KeyboardInterrupt:
+        _retry_interrupted(study, current)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        rows = _rows(study, plan)
+        report(plan, rows, out, study)
+    return rows
+
+
+def _retry_interrupted(study, current: list[int]) -> None:
+    """The trial a Ctrl-C stopped (Optuna marks it failed) queued again with its parameters, so
+    the next run of the command does it first."""
+    for t in study.get_trials(deepcopy=False):
+        if t.number in current and not t.values:
+            attrs = {k: v for k, v in t.user_attrs.items() if k == "baseline"} | {"retry_of": t.number}
+            study.enqueue_trial(t.params, user_attrs=attrs)
+
+
+def _bar(total: int, done: int, progress: bool):
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total, initial=done, desc="tune", unit="trial", disable=None, leave=False, file=sys.stderr
+    )
+
+
+# -- the report -----------------------------------------------------------------------------
+
+
+def _rows(study, plan: TunePlan) -> list[dict[str, Any]]:
+    """trials.csv: every trial in number order."""
+    rows = []
+    names = [m.label() for m in plan.objectives]
+    for t in study.get_trials(deepcopy=False):
+        constraints = t.constraints
+        row: dict[str, Any] = {
+            "number": t.number,
+            "state": t.state.name.lower(),
+            "baseline": bool(t.user_attrs.get("baseline", False)),
+            "feasible": bool(constraints) and all(v <= 0 for v in constraints.values()),
+        }
+        row.update({spec.field: t.params.get(spec.field, "") for spec in plan.params})
+        values = t.values or [""] * len(names)
+        row.update(dict(zip(names, values, strict=True)))
+        row[FAILED_DRAWS] = t.user_attrs.get(FAILED_DRAWS, "")
+        for c in plan.constraints:
+            row[c.text] = t.user_attrs.get(f"constraint:{c.text}", "")
+            row[f"violation:{c.text}"] = constraints.get(c.text, "")
+        row["retry_of"] = t.user_attrs.get("retry_of", "")
+        row["wall_time_s"] = t.user_attrs.get("wall_time_s", "")
+        rows.append(row)
+    return rows
+
+
+def _values(row: dict[str, Any], plan: TunePlan) -> list[float]:
+    return [float(row[m.label()]) for m in plan.objectives]
+
+
+def _signs(plan: TunePlan) -> list[float]:
+    directions = plan.directions * (len(plan.objectives) if len(plan.directions) == 1 else 1)
+    return [1.0 if d == "minimize" else -1.0 for d in directions]
+
+
+def _best(rows: list[dict[str, Any]], plan: TunePlan) -> list[dict[str, Any]]:
+    """The feasible complete trials, best first (one objective), or the Pareto front ordered by
+    the first objective (several)."""
+    signs = _signs(plan)
+    feasible = [r for r in rows if r["state"] == "complete" and r["feasible"]]
+    keyed = [(np.array(_values(r, plan)) * signs, r) for r in feasible]
+    if len(signs) > 1:
+        keyed = [(k, r) for k, r in keyed if not any(np.all(o <= k) and np.any(o < k) for o, _ in keyed)]
+    keyed.sort(key=lambda kr: (tuple(kr[0]), kr[1]["number"]))
+    return [r for _, r in keyed]
+
+
+def _scenario_of(plan: TunePlan, row: dict[str, Any], name: str) -> Scenario:
+    assignments = [f"{s.field}={json.dumps(row[s.field])}" for s in plan.params]
+    assignments += [f"name={json.dumps(name)}"]
+    return with_overrides(plan.base, assignments)
+
+
+def report(plan: TunePlan, rows: list[dict[str, Any]], out: Path, study) -> None:
+    """trials.csv, summary.md, best.toml (and pareto/TRIAL.toml for several objectives), figures/."""
+    write_text(out / "trials.csv", _csv_text(rows))
+    best = _best(rows, plan)
+    if best:
+        scenario = _scenario_of(plan, best[0], f"{plan.base.name}-tuned")
+        header = (
+            f"# dar tune: trial {best[0]['number']} of {plan.study_name}; "
+            f"dar run best.toml --controller {plan.controller}\n"
+        )
+        write_text(out / "best.toml", header + to_toml(scenario))
+        if len(plan.objectives) > 1:
+            (out / "pareto").mkdir(exist_ok=True)
+            for r in best:
+                sc = _scenario_of(plan, r, f"{plan.base.name}-trial-{r['number']}")
+                write_text(out / "pareto" / f"trial-{r['number']}.toml", to_toml(sc))
+    write_text(out / "summary.md", summary_markdown(plan, rows, out))
+    _figures(study, plan, out)
+
+
+def _csv_text(rows: list[dict[str, Any]]) -> str:
+    buffer = io.StringIO()
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def summary_markdown(plan: TunePlan, rows: list[dict[str, Any]], out: Path) -> str:
+    """Baseline against best, the top TOP (or the Pareto front), the states."""
+    names = [m.label() for m in plan.objectives]
+    constraints = [FAILED_DRAWS] + [c.text for c in plan.constraints]
+    head = ["trial", *[s.field for s in plan.params], *names, *constraints, "feasible"]
+
+    def line(r):
+        cells = [r["number"], *[r[s.field] for s in plan.params], *[r[n] for n in names]]
+        cells += [r[c] for c in constraints] + ["yes" if r["feasible"] else "no"]
+        return "| " + " | ".join(_cell(c) for c in cells) + " |"
+
+    table = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    how = plan.aggregate[0] + (f" {plan.aggregate[1]:g}" if plan.aggregate[1] is not None else "")
+    directions = plan.directions * (len(names) if len(plan.directions) == 1 else 1)
+    complete = [r for r in rows if r["state"] == "complete"]
+    lines = [
+        f"# Tune {plan.controller} on {plan.base.name}: {len(complete)} trials, "
+        f"{plan.samples} paired samples, seed {plan.seed}, sampler {plan.sampler}",
+        "",
+        "Objectives ("
+        + how
+        + " over the samples): "
+        + ", ".join(f"{n} ({d})" for n, d in zip(names, directions, strict=True)),
+        "Constraints (every sample): "
+        + ", ".join(
+            [f"{FAILED_DRAWS} == 0 (diverged, dropped or invalid)"] + [c.text for c in plan.constraints]
+        ),
+    ]
+    if plan.specs:
+        lines.append("Varied: " + ", ".join(f"`{s.field}` {s.kind}{list(s.args)}" for s in plan.specs))
+    baseline = [r for r in rows if r["baseline"] and r["state"] == "complete"]
+    best = _best(rows, plan)
+    lines += ["", "## Baseline and best", "", *table]
+    lines += [line(r).replace("| ", "| baseline ", 1) for r in baseline[:1]]
+    if best:
+        lines += [line(best[0]).replace("| ", "| best ", 1)]
+        lines += ["", f"`dar run {out / 'best.toml'} --controller {plan.controller}` runs the best."]
+    else:
+        lines += ["", "No feasible trial yet: no best.toml."]
+    if len(names) == 1:
+        lines += ["", f"## Top {TOP} feasible", "", *table, *[line(r) for r in best[:TOP]]]
+    else:
+        lines += [
+            "",
+            f"## Pareto front ({len(best)} trials, pareto/trial-N.toml)",
+            "",
+            *table,
+            *[line(r) for r in best],
+        ]
+    states: dict[str, int] = {}
+    for r in rows:
+        states[r["state"]] = states.get(r["state"], 0) + 1
+    infeasible = sum(r["state"] == "complete" and not r["feasible"] for r in rows)
+    lines += [
+        "",
+        "Trials by state: "
+        + ", ".join(f"{k} {v}" for k, v in sorted(states.items()))
+        + f"; infeasible {infeasible}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _figures(study, plan: TunePlan, out: Path) -> None:
+    """figures/: optimisation history, parameter importances, objective against each parameter
+    (slice), and for several objectives the Pareto front; each objective its own, from Optuna's
+    matplotlib visualisations. A figure Optuna cannot draw yet (too few trials) is skipped."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    optuna = _optuna()
+    vis = optuna.visualization.matplotlib
+    folder = out / "figures"
+    folder.mkdir(exist_ok=True)
+    if not study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
+        return
+    names = [m.label() for m in plan.objectives]
+    several = len(names) > 1
+    jobs = []
+    for i, name in enumerate(names):
+        target = (
+            {"target": (lambda t, i=i: t.values[i]), "target_name": name}
+            if several
+            else {"target_name": name}
+        )
+        suffix = f"_{i + 1}" if several else ""
+        jobs += [
+            (
+                f"optimization_history{suffix}",
+                lambda target=target: vis.plot_optimization_history(study, **target),
+            ),
+            (f"param_importances{suffix}", lambda target=target: vis.plot_param_importances(study, **target)),
+            (f"slice{suffix}", lambda target=target: vis.plot_slice(study, **target)),
+        ]
+    if several and len(names) <= 3:
+        jobs.append(("pareto_front", lambda: vis.plot_pareto_front(study, target_names=names)))
+    for name, draw in jobs:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                ax = draw()
+        except (ValueError, RuntimeError, ZeroDivisionError):
+            continue
+            axes = np.atleast_1d(ax)
+            fig = axes.flat[0].figure
+            fig.set_size_inches(max(6, 3 * axes.size), 4)
+            fig.tight_layout()
+            fig.savefig(folder / f"{name}.png", dpi=100)
+        plt.close(fig)
