@@ -28,7 +28,9 @@ import hashlib
 import io
 import json
 import math
+import os
 import re
+import socket
 import sys
 import time
 import warnings
@@ -63,6 +65,7 @@ HEARTBEAT_S = 10  # a worker's heartbeat; a trial silent for GRACE_S is stale, f
 GRACE_S = 60
 RETRIES = 3  # times a stale trial is retried
 TOP = 10  # summary.md's table of the best trials
+WORKER = f"{socket.gethostname()}:{os.getpid()}"  # who ran a trial (trials.csv's worker)
 COLUMNS = tuple(
     c
     for key in sw.ROW_METRICS[2:] + sw.CONTACT_METRICS
@@ -373,7 +376,7 @@ def _storage(optuna, url: str):
         raise TuneError(f"--storage {url}: cannot open it ({type(exc).__name__}: {exc})") from None
 
 
-def _sampler(optuna, plan: TunePlan):
+def _sampler(optuna, plan: TunePlan, seed: int):
     if plan.sampler == "cmaes":
         try:
             import cmaes  # noqa: F401
@@ -381,10 +384,10 @@ def _sampler(optuna, plan: TunePlan):
             raise TuneError(
                 "--sampler cmaes: the cmaes package is missing; pip install 'dar-mujoco[tune]'"
             ) from None
-        return optuna.samplers.CmaEsSampler(seed=plan.seed, warn_independent_sampling=False)
+        return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
     if plan.sampler == "random":
-        return optuna.samplers.RandomSampler(seed=plan.seed)
-    return optuna.samplers.TPESampler(seed=plan.seed)
+        return optuna.samplers.RandomSampler(seed=seed)
+    return optuna.samplers.TPESampler(seed=seed)
 
 
 def _suggest(trial, spec: sw.Spec) -> Any:
@@ -453,15 +456,22 @@ def tune(
     url = storage or f"sqlite:///{out / 'study.db'}"
     _prepare(out, plan, url)
     directions = plan.directions * (len(plan.objectives) if len(plan.directions) == 1 else 1)
-    study = optuna.create_study(
-        storage=_storage(optuna, url),
-        study_name=plan.study_name,
-        sampler=_sampler(optuna, plan),
-        directions=directions,
-        load_if_exists=True,
-    )
+    store = _storage(optuna, url)
+    try:  # the worker that creates the study seeds its sampler with --seed and enqueues trial 0
+        study = optuna.create_study(
+            storage=store, study_name=plan.study_name, sampler=_sampler(optuna, plan, plan.seed),
+            directions=directions,
+        )  # fmt: skip
+        created = True
+    except optuna.exceptions.DuplicatedStudyError:  # one continuing or joining it: its own seed
+        existing = len(store.get_all_trials(store.get_study_id_from_name(plan.study_name), deepcopy=False))
+        seed = int(np.random.SeedSequence([plan.seed, existing, os.getpid()]).generate_state(1)[0])
+        study = optuna.load_study(
+            study_name=plan.study_name, storage=store, sampler=_sampler(optuna, plan, seed)
+        )
+        created = False
     complete = (optuna.trial.TrialState.COMPLETE,)
-    if not any(t.user_attrs.get("baseline") for t in study.get_trials(deepcopy=False)):
+    if created or not any(t.user_attrs.get("baseline") for t in study.get_trials(deepcopy=False)):
         study.enqueue_trial(plan.baseline(), user_attrs={"baseline": True}, skip_if_exists=True)
 
     current: list[int] = []  # the trial this process runs (retried if Ctrl-C stops it)
@@ -472,6 +482,7 @@ def tune(
         start = time.perf_counter()
         result = evaluate(plan, params, threads)
         trial.set_user_attr("wall_time_s", time.perf_counter() - start)
+        trial.set_user_attr("worker", WORKER)
         trial.set_user_attr(FAILED_DRAWS, result["failed"])
         trial.set_user_attr("statuses", result["statuses"])
         trial.set_constraint(FAILED_DRAWS, float(result["failed"]))
@@ -553,7 +564,7 @@ def _rows(study, plan: TunePlan) -> list[dict[str, Any]]:
         row.update(dict(zip(names, values, strict=True)))
         row[FAILED_DRAWS] = t.user_attrs.get(FAILED_DRAWS, "")
         for c in plan.constraints:
-            row[c.text] = t.user_attrs.get(f"constraint:{c.text}", "")
+            row[f"worst:{c.text}"] = t.user_attrs.get(f"constraint:{c.text}", "")
             row[f"violation:{c.text}"] = constraints.get(c.text, "")
         row["retry_of"] = t.user_attrs.get("retry_of", "")
         row["wall_time_s"] = t.user_attrs.get("wall_time_s", "")
@@ -626,7 +637,7 @@ def _cell(value: Any) -> str:
 def summary_markdown(plan: TunePlan, rows: list[dict[str, Any]], out: Path) -> str:
     """Baseline against best, the top TOP (or the Pareto front), the states."""
     names = [m.label() for m in plan.objectives]
-    constraints = [FAILED_DRAWS] + [c.text for c in plan.constraints]
+    constraints = [FAILED_DRAWS] + [f"worst:{c.text}" for c in plan.constraints]
     head = ["trial", *[s.field for s in plan.params], *names, *constraints, "feasible"]
 
     def line(r):
@@ -721,15 +732,15 @@ def _figures(study, plan: TunePlan, out: Path) -> None:
     if several and len(names) <= 3:
         jobs.append(("pareto_front", lambda: vis.plot_pareto_front(study, target_names=names)))
     for name, draw in jobs:
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
                 ax = draw()
-        except (ValueError, RuntimeError, ZeroDivisionError):
-            continue
+            except (ValueError, RuntimeError, ZeroDivisionError):
+                continue
             axes = np.atleast_1d(ax)
             fig = axes.flat[0].figure
             fig.set_size_inches(max(6, 3 * axes.size), 4)
             fig.tight_layout()
             fig.savefig(folder / f"{name}.png", dpi=100)
-        plt.close(fig)
+            plt.close(fig)

@@ -1,0 +1,198 @@
+"""dar tune: Optuna studies over paired Monte Carlo samples, through the real command line."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+optuna = pytest.importorskip("optuna")
+
+from dar_mujoco.loop.scenario import load_scenario, with_overrides  # noqa: E402
+from dar_mujoco.tools import sweep as sw  # noqa: E402
+from dar_mujoco.tools.cli import main  # noqa: E402
+
+# A 1 s coarse scenario whose grasp (0.6 s), carry (0.3 s) and hold all happen.
+COARSE = [
+    "time.timestep=1e-3", "time.control_period=1e-3", "controller.filter_tau=1e-3", "time.duration=1.0",
+    "reference.grasp_time=0.6", "reference.reach_rate=60", "reference.carry_duration=0.3",
+    "reference.final_hold=0.1",
+]  # fmt: skip
+VARY = ["--vary", "robot.payload_mass=uniform:2:4"]
+STUDY = [
+    "uncertain", "--controller", "dsc", *[a for s in COARSE for a in ("--set", s)],
+    "--param", "controller.c2=loguniform:10:300",
+    "--param", 'controller.switching=choice:"sign","sat","tanh"',
+    "--objective", "max(e_rms)", "--phase", "carry", *VARY, "--samples", "2", "--seed", "1",
+]  # fmt: skip
+
+
+def dar(*args):
+    return main([str(a) for a in args])
+
+
+def read(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def without_wall_time(rows):
+    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tune") / "s"
+    assert dar("tune", *STUDY, "--trials", 3, "--out", out) == 0
+    return out
+
+
+def test_trial_0_is_the_baseline_on_the_paired_draws(study):
+    rows = read(study / "trials.csv")
+    assert [r["state"] for r in rows] == ["complete"] * 3
+    assert [r["baseline"] for r in rows] == ["True", "False", "False"]
+    assert (float(rows[0]["controller.c2"]), rows[0]["controller.switching"]) == (122.0, "sign")
+    # its objective is the scenario itself on the sweep's draws: the carry's worst joint, mean of 2
+    base = with_overrides(load_scenario("uncertain"), COARSE)
+    samples = sw.draw_samples(base, [sw.parse_vary(VARY[1])], 2, 1)
+    runs = sw.run_metrics(samples, "dsc", 1)
+    expected = np.mean([max(r["phases"]["carry"]["e_rms"]) for r in runs])
+    assert float(rows[0]["max(e_rms) [carry]"]) == pytest.approx(expected, rel=1e-12)
+    assert len({(r["controller.c2"], r["controller.switching"]) for r in rows}) == 3
+
+
+def test_the_report_shows_baseline_and_best_and_best_toml_runs(study, tmp_path):
+    rows = read(study / "trials.csv")
+    best = min(rows, key=lambda r: float(r["max(e_rms) [carry]"]))
+    summary = (study / "summary.md").read_text()
+    assert "| baseline 0 |" in summary and f"| best {best['number']} |" in summary
+    scenario = load_scenario(str(study / "best.toml"))
+    assert scenario.controller.c2 == (float(best["controller.c2"]),) * 4
+    assert scenario.controller.switching == best["controller.switching"]
+    assert scenario.robot == with_overrides(load_scenario("uncertain"), COARSE).robot
+    names = {p.name for p in (study / "figures").iterdir()}
+    assert {"optimization_history.png", "param_importances.png", "slice.png"} <= names
+    assert dar("run", study / "best.toml", "--controller", "dsc", "--out", tmp_path / "r") == 0
+
+
+def test_the_same_command_continues_the_study_and_the_same_seed_gives_the_same_study(study, tmp_path):
+    first = read(study / "trials.csv")
+    again = tmp_path / "again"
+    assert dar("tune", *STUDY, "--trials", 3, "--out", again) == 0
+    assert without_wall_time(read(again / "trials.csv")) == without_wall_time(first)
+    assert dar("tune", *STUDY, "--trials", 5, "--out", again) == 0
+    more = read(again / "trials.csv")
+    assert [r["number"] for r in more] == ["0", "1", "2", "3", "4"] and more[:3] == read(
+        again / "trials.csv"
+    )[:3]
+    assert without_wall_time(more[:3]) == without_wall_time(first)
+    assert sum(r["baseline"] == "True" for r in more) == 1
+    assert dar("tune", *STUDY, "--trials", 5, "--out", again) == 0  # done: nothing more
+    assert len(read(again / "trials.csv")) == 5
+
+
+def test_constraints_mark_infeasible_trials_and_failed_draws_count_against_them(tmp_path):
+    out = tmp_path / "c"
+    args = [*STUDY, "--constraint", "grasp_hold_fraction>=0.99", "--constraint", "torque_peak<=1e9"]
+    assert dar("tune", *args, "--trials", 3, "--sampler", "random", "--out", out) == 0
+    rows = read(out / "trials.csv")
+    for r in rows:
+        worst = float(r["worst:grasp_hold_fraction>=0.99"])
+        assert float(r["violation:grasp_hold_fraction>=0.99"]) == pytest.approx(0.99 - worst)
+        assert r["feasible"] == str(worst >= 0.99 and r["failed_draws"] == "0")
+    assert any(r["feasible"] == "False" for r in rows)  # Table 1's gains lose the grasp here
+    # a draw that is an invalid scenario (-1 kg) fails the constraint every study has; no crash
+    bad = tmp_path / "bad"
+    grid = [a for a in STUDY if a not in VARY] + ["--vary", "robot.payload_mass=grid:-1:3:2"]
+    assert dar("tune", *grid, "--trials", 2, "--out", bad) == 0
+    rows = read(bad / "trials.csv")
+    assert [r["failed_draws"] for r in rows] == ["1", "1"] and {r["feasible"] for r in rows} == {"False"}
+    assert "No feasible trial" in (bad / "summary.md").read_text() and not (bad / "best.toml").exists()
+
+
+def test_several_objectives_report_the_pareto_front(tmp_path):
+    out = tmp_path / "m"
+    args = [*STUDY, "--objective", "chattering_index", "--sampler", "random", "--trials", 3]
+    assert dar("tune", *args, "--out", out) == 0
+    rows = read(out / "trials.csv")
+    points = {r["number"]: (float(r["max(e_rms) [carry]"]), float(r["chattering_index"])) for r in rows}
+    front = {
+        n
+        for n, p in points.items()
+        if not any(q[0] <= p[0] and q[1] <= p[1] and q != p for q in points.values())
+    }
+    assert {p.stem.removeprefix("trial-") for p in (out / "pareto").iterdir()} == front
+    assert "## Pareto front" in (out / "summary.md").read_text()
+    assert (out / "figures" / "pareto_front.png").is_file()
+
+
+@pytest.mark.parametrize(
+    "extra, fragment",
+    [
+        (
+            ["--param", "controller.c1=normal:100:10"],
+            "normal is a distribution to draw from, not a search space",
+        ),
+        (["--objective", "e_nope"], "'e_nope': not a column of results.csv"),
+        (["--objective", "e_rms"], "a per-joint metric; use max(e_rms)"),
+        (["--param", "controller.nope=uniform:1:2"], "--param controller.nope:"),
+        (["--param", "controller.lam=uniform:20:30"], "outside uniform[20.0, 30.0]"),
+        (["--constraint", "grasp_hold_fraction>0.99"], "expected METRIC>=x or METRIC<=x"),
+        (["--aggregate", "quantile:2"], "quantile:q"),
+        (["--sampler", "cmaes", "--objective", "torque_peak"], "CMA-ES optimises one objective"),
+        (["--param", "robot.payload_mass=uniform:1:4"], "both name robot.payload_mass"),
+    ],
+)
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, extra, fragment):
+    out = tmp_path / "x"
+    assert dar("tune", *STUDY, *extra, "--trials", 2, "--out", out) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dar: error: ") and err.count("\n") == 1 and fragment in err, err
+    assert not out.exists()
+
+
+def test_another_study_in_the_same_output_is_refused(study, capsys):
+    before = (study / "trials.csv").read_text()
+    assert dar("tune", *STUDY, "--seed", 2, "--trials", 3, "--out", study) == 2
+    assert "holds another study" in capsys.readouterr().err
+    assert (study / "trials.csv").read_text() == before
+
+
+def test_an_interrupted_trial_is_retried_by_the_same_command(tmp_path, monkeypatch):
+    out, calls, original = tmp_path / "i", [], sw.run_metrics
+
+    def interrupt_second(*args):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return original(*args)
+
+    monkeypatch.setattr(sw, "run_metrics", interrupt_second)
+    assert dar("tune", *STUDY, "--trials", 3, "--out", out) == 130
+    stopped = read(out / "trials.csv")
+    assert [r["state"] for r in stopped] == ["complete", "fail", "waiting"]
+    assert dar("tune", *STUDY, "--trials", 3, "--out", out) == 0
+    rows = read(out / "trials.csv")
+    assert [r["state"] for r in rows].count("complete") == 3
+    retry = next(r for r in rows if r["retry_of"] == "1")
+    assert retry["state"] == "complete" and retry["controller.c2"] == stopped[1]["controller.c2"]
+
+
+def test_two_workers_share_one_study_and_lose_or_repeat_no_trial(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'shared.db'}"
+    args = [sys.executable, "-m", "dar_mujoco", "tune", *STUDY, "--trials", "10", "--storage", storage]
+    workers = [subprocess.Popen([*args, "--out", str(tmp_path / f"w{i}")], stderr=subprocess.PIPE, text=True)
+               for i in range(2)]  # fmt: skip
+    for w in workers:
+        assert w.wait(timeout=300) == 0, w.stderr.read()
+    name = json.loads((tmp_path / "w0" / "tune.json").read_text())["study"]
+    trials = optuna.load_study(study_name=name, storage=storage).get_trials()
+    complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert 10 <= len(complete) <= 11  # a worker may start one trial as the other finishes the 10th
+    assert len(trials) == len(complete) and [t.number for t in trials] == list(range(len(trials)))
+    assert sum(bool(t.user_attrs.get("baseline")) for t in trials) == 1
+    assert len({tuple(sorted(t.params.items())) for t in trials}) == len(trials)
+    pids = {str(w.pid) for w in workers}
+    assert {t.user_attrs["worker"].rpartition(":")[2] for t in trials} <= pids  # each run by one of them
