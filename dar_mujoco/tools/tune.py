@@ -65,6 +65,7 @@ HEARTBEAT_S = 10  # a worker's heartbeat; a trial silent for GRACE_S is stale, f
 GRACE_S = 60
 RETRIES = 3  # times a stale trial is retried
 TOP = 10  # summary.md's table of the best trials
+HOLDOUT = 200  # fresh draws of the held-out sweep summary.md suggests
 WORKER = f"{socket.gethostname()}:{os.getpid()}"  # who ran a trial (trials.csv's worker)
 COLUMNS = tuple(
     c
@@ -154,11 +155,12 @@ class Constraint:
     bound: float
 
     def violation(self, values: np.ndarray) -> tuple[float, float]:
-        """(the worst draw's value, how far it is past the bound: > 0 infeasible)."""
+        """(the worst draw's value, how far it is past the bound: > 0 infeasible); a draw
+        without a value (an invalid scenario, a grasp never on) violates it without bound."""
         finite = values[np.isfinite(values)]
+        worst = float("nan") if not finite.size else float(finite.min() if self.op == ">=" else finite.max())
         if finite.size < values.size or not finite.size:
-            return float("nan"), math.inf
-        worst = float(finite.min() if self.op == ">=" else finite.max())
+            return worst, math.inf
         return worst, (self.bound - worst) if self.op == ">=" else (worst - self.bound)
 
 
@@ -329,15 +331,14 @@ def evaluate(plan: TunePlan, params: dict[str, Any], threads: int) -> dict[str, 
         runs = sw.run_metrics(samples, plan.controller, threads)
     except DarError as exc:  # gains that make an invalid scenario: every draw fails, the study goes on
         runs = [{"status": "invalid", "reason": str(exc)}] * n
+    if any(r.get("status") == "interrupted" for r in runs):  # the batch kept what it ran: not a result
+        raise KeyboardInterrupt
     ok = [r.get("status") == "ok" and not r.get("payload_dropped", False) for r in runs]
     values = []
     for m in plan.objectives:
         column = np.array([m.of(r) if good else np.nan for r, good in zip(runs, ok, strict=True)])
         values.append(aggregate(column, plan.aggregate))
-    constraints = {
-        c.text: c.violation(np.array([c.measure.of(r) for r, good in zip(runs, ok, strict=True) if good]))
-        for c in plan.constraints
-    }
+    constraints = {c.text: c.violation(np.array([c.measure.of(r) for r in runs])) for c in plan.constraints}
     statuses: dict[str, int] = {}
     for r in runs:
         statuses[r.get("status", "?")] = statuses.get(r.get("status", "?"), 0) + 1
@@ -628,7 +629,16 @@ def _csv_text(rows: list[dict[str, Any]]) -> str:
     return buffer.getvalue()
 
 
+def _spec_text(spec: sw.Spec) -> str:
+    """FIELD=SPEC as --vary reads it back."""
+    if spec.kind == "choice":
+        return f"{spec.field}=choice:{','.join(json.dumps(v) for v in spec.args)}"
+    return f"{spec.field}={spec.kind}:{':'.join(str(a) for a in spec.args)}"
+
+
 def _cell(value: Any) -> str:
+    if value is None or value == "":
+        return "-"
     if isinstance(value, float):
         return f"{value:.4g}"
     return str(value)
@@ -671,6 +681,14 @@ def summary_markdown(plan: TunePlan, rows: list[dict[str, Any]], out: Path) -> s
     if best:
         lines += [line(best[0]).replace("| ", "| best ", 1)]
         lines += ["", f"`dar run {out / 'best.toml'} --controller {plan.controller}` runs the best."]
+        if plan.specs:
+            vary = " ".join(f"--vary '{_spec_text(s)}'" for s in plan.specs)
+            lines += ["", "Held out on fresh draws (another seed), the best and the baseline:", ""]
+            lines += [
+                f"    dar sweep {out / name}.toml --controllers {plan.controller} {vary} --samples {HOLDOUT} "
+                f"--seed {plan.seed + 1} --out {out / 'holdout'}-{name}"
+                for name in ("best", "base_scenario")
+            ]
     else:
         lines += ["", "No feasible trial yet: no best.toml."]
     if len(names) == 1:
