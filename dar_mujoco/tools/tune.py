@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..core.layouts import PHASES
-from ..errors import DarError
+from ..errors import DarError, short_error
 from ..files import write_text
 from ..loop.metrics import GRASP_KEYS
 from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
@@ -717,7 +717,7 @@ def summary_markdown(plan: TunePlan, rows: list[dict[str, Any]], out: Path) -> s
 def _figures(study, plan: TunePlan, out: Path) -> None:
     """figures/: optimisation history, parameter importances, objective against each parameter
     (slice), and for several objectives the Pareto front; each objective its own, from Optuna's
-    matplotlib visualisations. A figure Optuna cannot draw yet (too few trials) is skipped."""
+    matplotlib visualisations. A figure Optuna cannot draw (too few trials) is skipped with a note."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -754,7 +754,8 @@ def _figures(study, plan: TunePlan, out: Path) -> None:
             warnings.simplefilter("ignore")
             try:
                 ax = draw()
-            except (ValueError, RuntimeError, ZeroDivisionError):
+            except Exception as exc:  # Optuna's (too few trials, an infinite objective): the study stands
+                print(f"dar: note: figures/{name}.png not drawn ({short_error(exc)})", file=sys.stderr)
                 continue
             axes = np.atleast_1d(ax)
             fig = axes.flat[0].figure
