@@ -128,6 +128,19 @@ def test_several_objectives_report_the_pareto_front(tmp_path):
     assert (out / "figures" / "pareto_front.png").is_file()
 
 
+def test_cmaes_maximises_and_the_best_is_the_largest(tmp_path):
+    out = tmp_path / "x"
+    args = ["uncertain", "--controller", "dsc", *[a for s in COARSE for a in ("--set", s)], *VARY]
+    args += ["--param", "controller.c2=loguniform:10:300", "--param", "controller.lam=uniform:5:40"]
+    args += ["--objective", "grasp_hold_fraction", "--direction", "maximize", "--phase", "carry"]
+    args += ["--sampler", "cmaes", "--samples", 2, "--seed", 1, "--trials", 3, "--out", out]
+    assert dar("tune", *args) == 0
+    rows = read(out / "trials.csv")
+    assert rows[0]["baseline"] == "True" and [r["state"] for r in rows] == ["complete"] * 3
+    best = max(rows, key=lambda r: (float(r["grasp_hold_fraction [carry]"]), -int(r["number"])))
+    assert f"| best {best['number']} |" in (out / "summary.md").read_text()
+
+
 @pytest.mark.parametrize(
     "extra, fragment",
     [

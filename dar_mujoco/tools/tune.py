@@ -358,6 +358,8 @@ def _optuna():
         raise TuneError("dar tune: Optuna is not installed; pip install 'dar-mujoco[tune]'") from None
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # trials.csv says what failed
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    # said once in the README (CMA-ES searches without the constraints; trials are still marked)
+    warnings.filterwarnings("ignore", message="Constraints have been set, but CmaEsSampler")
     return optuna
 
 
