@@ -156,6 +156,7 @@ def test_cmaes_maximises_and_the_best_is_the_largest(tmp_path):
         (["--aggregate", "quantile:2"], "quantile:q"),
         (["--sampler", "cmaes", "--objective", "torque_peak"], "CMA-ES optimises one objective"),
         (["--param", "robot.payload_mass=uniform:1:4"], "both name robot.payload_mass"),
+        (["--storage", "nosuch://x"], "--storage nosuch://x: cannot open it"),
     ],
 )
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, extra, fragment):

@@ -376,7 +376,7 @@ def _storage(optuna, url: str):
             url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S, heartbeat_stale_trial_callback=retry
         )
     except Exception as exc:  # the driver's or SQLAlchemy's own: one line naming the URL
-        raise TuneError(f"--storage {url}: cannot open it ({type(exc).__name__}: {exc})") from None
+        raise TuneError(f"--storage {url}: cannot open it ({short_error(exc)})") from None
 
 
 def _sampler(optuna, plan: TunePlan, seed: int):
@@ -457,9 +457,10 @@ def tune(
     check_plan(plan)
     optuna = _optuna()
     url = storage or f"sqlite:///{out / 'study.db'}"
+    store = _storage(optuna, url) if storage else None  # a bad URL before DIR is made
     _prepare(out, plan, url)
+    store = store or _storage(optuna, url)
     directions = plan.directions * (len(plan.objectives) if len(plan.directions) == 1 else 1)
-    store = _storage(optuna, url)
     try:  # the worker that creates the study seeds its sampler with --seed and enqueues trial 0
         study = optuna.create_study(
             storage=store, study_name=plan.study_name, sampler=_sampler(optuna, plan, plan.seed),
