@@ -285,6 +285,11 @@ def _inside(spec: sw.Spec, value: Any) -> bool:
 
 def check_plan(plan: TunePlan) -> None:
     """Bad input before anything is written: the fields, the baseline, the sampler's reach."""
+    from ..controllers import create
+    from ..controllers.base import ControllerBase
+
+    if not isinstance(create(plan.controller), ControllerBase):
+        raise TuneError(f"--controller {plan.controller}: the batch engine runs the built-in laws only")
     fields = [s.field for s in plan.params]
     if not fields:
         raise TuneError("dar tune: give at least one --param FIELD=SPEC")
