@@ -602,6 +602,20 @@ def _best(rows: list[dict[str, Any]], plan: TunePlan) -> list[dict[str, Any]]:
     return [r for _, r in keyed]
 
 
+def _excess(row: dict[str, Any], plan: TunePlan) -> float:
+    """How far a trial is from feasible: its failed draws plus its positive violations (as
+    Optuna's TPE ranks infeasible trials)."""
+    violations = [_number(row.get(f"violation:{c.text}", "")) for c in plan.constraints]
+    return _number(row[FAILED_DRAWS]) + sum(v for v in violations if v > 0)
+
+
+def _number(value: Any) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.inf
+
+
 def _scenario_of(plan: TunePlan, row: dict[str, Any], name: str) -> Scenario:
     assignments = [f"{s.field}={json.dumps(row[s.field])}" for s in plan.params]
     assignments += [f"name={json.dumps(name)}"]
@@ -698,7 +712,9 @@ def summary_markdown(plan: TunePlan, rows: list[dict[str, Any]], out: Path) -> s
                 for name in ("best", "base_scenario")
             ]
     else:
-        lines += ["", "No feasible trial yet: no best.toml."]
+        closest = sorted(complete, key=lambda r: (_excess(r, plan), r["number"]))[:1]
+        lines += [line(r).replace("| ", "| closest ", 1) for r in closest]
+        lines += ["", "No feasible trial yet: no best.toml (closest: the smallest sum of violations)."]
     if len(names) == 1:
         lines += ["", f"## Top {TOP} feasible", "", *table, *[line(r) for r in best[:TOP]]]
     else:
