@@ -572,6 +572,7 @@ def _rows(study, plan: TunePlan) -> list[dict[str, Any]]:
         values = t.values or [""] * len(names)
         row.update(dict(zip(names, values, strict=True)))
         row[FAILED_DRAWS] = t.user_attrs.get(FAILED_DRAWS, "")
+        row["draws"] = " ".join(f"{k}:{v}" for k, v in sorted(t.user_attrs.get("statuses", {}).items()))
         for c in plan.constraints:
             row[f"worst:{c.text}"] = t.user_attrs.get(f"constraint:{c.text}", "")
             row[f"violation:{c.text}"] = constraints.get(c.text, "")
