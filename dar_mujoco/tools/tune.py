@@ -64,6 +64,7 @@ STUDY_PREFIX = "dar-tune-"
 HEARTBEAT_S = 10  # a worker's heartbeat; a trial silent for GRACE_S is stale, failed and retried
 GRACE_S = 60
 RETRIES = 3  # times a stale trial is retried
+STORAGE_TRIES, STORAGE_RETRY_S = 5, 0.5  # opening a storage another worker is creating
 TOP = 10  # summary.md's table of the best trials
 HOLDOUT = 200  # fresh draws of the held-out sweep summary.md suggests
 WORKER = f"{socket.gethostname()}:{os.getpid()}"  # who ran a trial (trials.csv's worker)
@@ -370,18 +371,29 @@ def _optuna():
 
 def _storage(optuna, url: str):
     """An RDB URL (sqlite:///, postgresql://, mysql://) with heartbeats, so the trial of a
-    worker that died is retried, or journal:PATH (a journal file, for a shared file system)."""
+    worker that died is retried, or journal:PATH (a journal file, for a shared file system).
+    Workers that open a new database at once race to create its tables: the loser tries again."""
     retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=RETRIES)
-    try:
-        if url.startswith("journal:"):
-            from optuna.storages.journal import JournalFileBackend
+    for attempt in range(STORAGE_TRIES):
+        try:
+            if url.startswith("journal:"):
+                from optuna.storages.journal import JournalFileBackend
 
-            return optuna.storages.JournalStorage(JournalFileBackend(url[len("journal:") :]))
-        return optuna.storages.RDBStorage(
-            url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S, heartbeat_stale_trial_callback=retry
-        )
-    except Exception as exc:  # the driver's or SQLAlchemy's own: one line naming the URL
-        raise TuneError(f"--storage {url}: cannot open it ({short_error(exc)})") from None
+                return optuna.storages.JournalStorage(JournalFileBackend(url[len("journal:") :]))
+            return optuna.storages.RDBStorage(
+                url,
+                heartbeat_interval=HEARTBEAT_S,
+                grace_period=GRACE_S,
+                heartbeat_stale_trial_callback=retry,
+            )
+        except Exception as exc:  # the driver's or SQLAlchemy's own: one line naming the URL
+            import sqlalchemy.exc
+
+            racing = isinstance(exc, sqlalchemy.exc.IntegrityError | sqlalchemy.exc.OperationalError)
+            if not racing or attempt == STORAGE_TRIES - 1:
+                raise TuneError(f"--storage {url}: cannot open it ({short_error(exc)})") from None
+            time.sleep(STORAGE_RETRY_S)
+    raise AssertionError("unreachable")
 
 
 def _sampler(optuna, plan: TunePlan, seed: int):
@@ -480,8 +492,8 @@ def tune(
         )
         created = False
     complete = (optuna.trial.TrialState.COMPLETE,)
-    if created or not any(t.user_attrs.get("baseline") for t in study.get_trials(deepcopy=False)):
-        study.enqueue_trial(plan.baseline(), user_attrs={"baseline": True}, skip_if_exists=True)
+    if created:  # only the creator: a joiner's check and enqueue could race the creator's
+        study.enqueue_trial(plan.baseline(), user_attrs={"baseline": True})
 
     current: list[int] = []  # the trial this process runs (retried if Ctrl-C stops it)
 
