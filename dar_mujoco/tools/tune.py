@@ -797,6 +797,5 @@ def _figures(study, plan: TunePlan, out: Path) -> None:
             axes = np.atleast_1d(ax)
             fig = axes.flat[0].figure
             fig.set_size_inches(max(6, 3 * axes.size), 4)
-            fig.tight_layout()
-            fig.savefig(folder / f"{name}.png", dpi=100)
+            fig.savefig(folder / f"{name}.png", dpi=100, bbox_inches="tight")
             plt.close(fig)
