@@ -141,6 +141,17 @@ def test_cmaes_maximises_and_the_best_is_the_largest(tmp_path):
     assert f"| best {best['number']} |" in (out / "summary.md").read_text()
 
 
+def test_a_robot_param_changes_the_plant_alone(tmp_path):
+    out = tmp_path / "p"
+    args = ["uncertain", "--controller", "dsc", *[a for s in COARSE for a in ("--set", s)]]
+    args += ["--param", "robot.payload_mass=uniform:2:4", "--objective", "torque_peak", "--sampler", "random"]
+    assert dar("tune", *args, "--samples", 1, "--trials", 2, "--out", out) == 0
+    rows = read(out / "trials.csv")
+    best = load_scenario(str(out / "best.toml"))
+    chosen = min(rows, key=lambda r: float(r["torque_peak"]))
+    assert best.robot.payload_mass == float(chosen["robot.payload_mass"]) and best.nominal.payload_mass == 1.5
+
+
 @pytest.mark.parametrize(
     "extra, fragment",
     [
