@@ -93,11 +93,15 @@ class Spec:
             return np.exp(rng.uniform(math.log(a[0]), math.log(a[1]), n))
         if self.kind == "grid":
             return _grid(a[0], a[1], int(a[2]), n)
+        if self.kind == "int":  # dar tune's integer ranges (a sweep refuses int: specs)
+            return rng.integers(a[0], a[1] + 1, n)
         return rng.integers(0, len(a), n)
 
     def value(self, draws: np.ndarray, i: int) -> Any:
         """Sample i's value from draw()'s array."""
-        return self.args[int(draws[i])] if self.kind == "choice" else float(draws[i])
+        if self.kind == "choice":
+            return self.args[int(draws[i])]
+        return int(draws[i]) if self.kind == "int" else float(draws[i])
 
 
 def _grid(start: float, stop: float, count: int, n: int) -> np.ndarray:
@@ -114,22 +118,35 @@ def _grid(start: float, stop: float, count: int, n: int) -> np.ndarray:
 
 def parse_vary(text: str) -> Spec:
     """FIELD=SPEC, e.g. robot.payload_mass=uniform:1:3; SweepError naming what is wrong."""
+    return parse_spec(text)
+
+
+def parse_spec(
+    text: str,
+    option: str = "--vary",
+    kinds: Sequence[str] = SPEC_KINDS,
+    refused: dict[str, str] | None = None,
+) -> Spec:
+    """FIELD=SPEC of one of `kinds` (`int:a:b` among them: whole a <= b), the errors naming
+    `option`; a kind in `refused` gets its line (why it is not accepted here)."""
     field, sep, spec = text.partition("=")
     field, spec = field.strip(), spec.strip()
     if not sep or not field or not spec:
-        raise SweepError(f"--vary {text!r}: expected FIELD=SPEC, e.g. robot.payload_mass=uniform:1.5:3")
+        raise SweepError(f"{option} {text!r}: expected FIELD=SPEC, e.g. robot.payload_mass=uniform:1.5:3")
     kind, _, rest = spec.partition(":")
-    if kind not in SPEC_KINDS:
-        raise SweepError(f"--vary {field}: unknown distribution {kind!r}; use one of {', '.join(SPEC_KINDS)}")
+    if refused and kind in refused:
+        raise SweepError(f"{option} {field}: {refused[kind]}; use one of {', '.join(kinds)}")
+    if kind not in kinds:
+        raise SweepError(f"{option} {field}: unknown distribution {kind!r}; use one of {', '.join(kinds)}")
     if kind == "choice":
         try:
             values = tomllib.loads(f"v = [{rest}]")["v"]
         except tomllib.TOMLDecodeError as exc:
-            raise SweepError(f"--vary {field}: cannot read choice:{rest} ({exc})") from None
+            raise SweepError(f"{option} {field}: cannot read choice:{rest} ({exc})") from None
         except RecursionError:
-            raise SweepError(f"--vary {field}: choice value nested too deeply") from None
+            raise SweepError(f"{option} {field}: choice value nested too deeply") from None
         if not values:
-            raise SweepError(f"--vary {field}: choice needs at least one value")
+            raise SweepError(f"{option} {field}: choice needs at least one value")
         return Spec(field, kind, tuple(values))
     parts = rest.split(":")
     want = 3 if kind == "grid" else 2
@@ -139,17 +156,21 @@ def parse_vary(text: str) -> Spec:
         numbers = []
     if len(numbers) != want or not all(math.isfinite(x) for x in numbers):
         shape = {"grid": "grid:a:b:n", "normal": "normal:mu:sigma"}.get(kind, f"{kind}:a:b")
-        raise SweepError(f"--vary {field}: expected {shape} with finite numbers, got {spec!r}")
+        raise SweepError(f"{option} {field}: expected {shape} with finite numbers, got {spec!r}")
     if kind in ("uniform", "loguniform") and not numbers[0] < numbers[1]:
-        raise SweepError(f"--vary {field}: {kind} needs a < b, got {spec!r}")
+        raise SweepError(f"{option} {field}: {kind} needs a < b, got {spec!r}")
     if kind == "uniform" and not math.isfinite(numbers[1] - numbers[0]):
-        raise SweepError(f"--vary {field}: uniform needs b - a finite (at most 1.8e308), got {spec!r}")
+        raise SweepError(f"{option} {field}: uniform needs b - a finite (at most 1.8e308), got {spec!r}")
     if kind == "loguniform" and numbers[0] <= 0:
-        raise SweepError(f"--vary {field}: loguniform needs a > 0, got {spec!r}")
+        raise SweepError(f"{option} {field}: loguniform needs a > 0, got {spec!r}")
     if kind == "normal" and numbers[1] < 0:
-        raise SweepError(f"--vary {field}: normal needs sigma >= 0, got {spec!r}")
+        raise SweepError(f"{option} {field}: normal needs sigma >= 0, got {spec!r}")
     if kind == "grid" and (numbers[2] < 1 or numbers[2] != int(numbers[2])):
-        raise SweepError(f"--vary {field}: grid needs a whole n >= 1, got {spec!r}")
+        raise SweepError(f"{option} {field}: grid needs a whole n >= 1, got {spec!r}")
+    if kind == "int":
+        if not all(x == int(x) for x in numbers) or not numbers[0] <= numbers[1]:
+            raise SweepError(f"{option} {field}: int needs whole numbers a <= b, got {spec!r}")
+        return Spec(field, kind, tuple(int(x) for x in numbers))
     return Spec(field, kind, tuple(numbers))
 
 
@@ -240,13 +261,22 @@ def draw_samples(base: Scenario, specs: Sequence[Spec], samples: int, seed: int)
 
 def run_chunk(samples: Sequence[Sample], controller: str, threads: int) -> list[dict[str, Any]]:
     """The rows of one controller on some samples: batches of samples that can share one."""
+    return [
+        _row(s, controller, m)
+        for s, m in zip(samples, run_metrics(samples, controller, threads), strict=True)
+    ]
+
+
+def run_metrics(samples: Sequence[Sample], controller: str, threads: int) -> list[dict[str, Any]]:
+    """The metrics of one controller on each sample (an invalid one's: its status and reason),
+    as batches of the samples that can share one."""
     from ..loop.batch import shared_key, simulate_batch
 
-    rows: dict[int, dict[str, Any]] = {}
+    out: dict[int, dict[str, Any]] = {}
     groups: dict[tuple, list[Sample]] = {}
     for s in samples:
         if s.scenario is None:
-            rows[s.index] = _row(s, controller, {"status": "invalid", "reason": s.error})
+            out[s.index] = {"status": "invalid", "reason": s.error}
         else:
             groups.setdefault(shared_key(s.scenario), []).append(s)
     for group in groups.values():
@@ -254,8 +284,8 @@ def run_chunk(samples: Sequence[Sample], controller: str, threads: int) -> list[
         if any(r.status == "interrupted" for r in results):  # Ctrl-C: the chunk is not done
             raise KeyboardInterrupt
         for s, r in zip(group, results, strict=True):
-            rows[s.index] = _row(s, controller, r.metrics)
-    return [rows[s.index] for s in samples]
+            out[s.index] = r.metrics
+    return [out[s.index] for s in samples]
 
 
 def _row(sample: Sample, controller: str, metrics: dict[str, Any]) -> dict[str, Any]:
