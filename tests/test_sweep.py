@@ -278,8 +278,9 @@ def test_the_ray_engine_without_ray_says_how_to_install_it(base, tmp_path, monke
     assert not (tmp_path / "r").exists()
 
 
-def test_a_sweep_that_ends_before_the_grasp_says_nothing_on_stderr(tmp_path):
-    # every carry metric is empty: its figures say so, with no legend and no matplotlib warning
+def test_a_sweep_that_ends_before_the_grasp_says_nothing_else_on_stderr(tmp_path):
+    # every carry metric is empty: its figures say so, with no legend and no matplotlib warning;
+    # stderr holds the sweep's start line alone
     short = [
         "time.timestep=1e-3",
         "time.control_period=1e-3",
@@ -289,5 +290,6 @@ def test_a_sweep_that_ends_before_the_grasp_says_nothing_on_stderr(tmp_path):
     sets = [a for s in short for a in ("--set", s)]
     args = ["--vary", "robot.payload_mass=uniform:1:2", "--samples", "2", "--controllers", "pd"]
     out = dar("sweep", "paper-consistent", *sets, *args, "--out", "s", cwd=tmp_path)
-    assert out.returncode == 0 and out.stderr == "", out.stderr
+    assert out.returncode == 0, out.stderr
+    assert out.stderr == "dar: sweep: 2 runs, 0 done, 1 chunks to run on local\n", out.stderr
     assert (tmp_path / "s" / "figures" / "distribution_e_max_carry.png").is_file()
