@@ -8,7 +8,7 @@ The package's layers, each importing only those below it (tests/test_layers.py):
 - robot: the robot's model (analytic, chain, printed, model = the MJCF, check);
 - controllers: the control laws' classes;
 - loop: scenario, reference, plants, the driver, runner, batch, metrics, results;
-- tools: experiments, figures, sweep, render, gl, cli.
+- tools: experiments, figures, sweep, tune, render, gl, cli.
 
 The modules that sat at the top level before the layers (dar_mujoco.analytic, .model, .runner,
 .batch, .render, ...) import under their old names too: `_MOVED` maps each to its layer.
