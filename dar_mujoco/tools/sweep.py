@@ -80,6 +80,10 @@ class Spec:
     kind: str
     args: tuple
 
+    def describe(self) -> list:
+        """[field, kind, [args]]: the spec as a sweep's or study's identity and marker record it."""
+        return [self.field, self.kind, list(self.args)]
+
     def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """n draws as an array: the values (floats), or for choice the indexes of the values picked
         (value(draws, i) gives sample i's value). A grid's values are computed for the n samples
@@ -272,6 +276,7 @@ def run_metrics(samples: Sequence[Sample], controller: str, threads: int) -> lis
     as batches of the samples that can share one."""
     from ..loop.batch import shared_key, simulate_batch
 
+    samples = list(samples)  # a Samples view builds each sample when asked: build each once
     out: dict[int, dict[str, Any]] = {}
     groups: dict[tuple, list[Sample]] = {}
     for s in samples:
@@ -336,7 +341,7 @@ class SweepPlan:
         text = json.dumps(
             {
                 "base": to_toml(self.base),
-                "vary": [[s.field, s.kind, list(s.args)] for s in self.specs],
+                "vary": [s.describe() for s in self.specs],
                 "samples": self.samples,
                 "controllers": self.controllers,
                 "seed": self.seed,
@@ -515,6 +520,15 @@ def keep_logs(plan: SweepPlan, rows: list[dict[str, str]], out: Path, keep: str 
     return written
 
 
+def marks(marker: Path, identity: str) -> bool:
+    """Whether the marker file (a sweep's sweep.json, a study's tune.json) records this identity;
+    False for an unreadable or malformed one."""
+    try:
+        return json.loads(marker.read_text()).get("identity") == identity
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def _check_out(out: Path, plan: SweepPlan, force: bool) -> bool:
     """Whether out holds this sweep already (to be continued); SweepError when it cannot be this
     sweep's: a file, another sweep's or another folder (unless force). Writes nothing."""
@@ -522,10 +536,7 @@ def _check_out(out: Path, plan: SweepPlan, force: bool) -> bool:
     if out.exists() and not out.is_dir():
         raise SweepError(f"--out {out}: exists and is not a directory")
     if marker.exists():
-        try:
-            same = json.loads(marker.read_text()).get("identity") == plan.identity()
-        except (OSError, ValueError, AttributeError):
-            same = False
+        same = marks(marker, plan.identity())
         if not same and not force:
             raise SweepError(
                 f"--out {out}: holds another sweep (other arguments); use --force to start afresh"
@@ -557,7 +568,7 @@ def _prepare(out: Path, plan: SweepPlan, force: bool) -> Path:
                 "controllers": plan.controllers,
                 "seed": plan.seed,
                 "chunk": plan.chunk,
-                "vary": [[s.field, s.kind, list(s.args)] for s in plan.specs],
+                "vary": [s.describe() for s in plan.specs],
             },
             indent=2,
         )

@@ -224,23 +224,24 @@ class TunePlan:
     sampler: str
     phase: str | None = None
 
+    def describe(self) -> dict[str, Any]:
+        """What the study searches and how, as tune.json records it (with the base scenario, its
+        identity)."""
+        return {
+            "controller": self.controller,
+            "params": [s.describe() for s in self.params],
+            "objectives": [m.label() for m in self.objectives],
+            "directions": self.directions,
+            "constraints": [c.text for c in self.constraints],
+            "aggregate": list(self.aggregate),
+            "vary": [s.describe() for s in self.specs],
+            "samples": self.samples,
+            "seed": self.seed,
+            "sampler": self.sampler,
+        }
+
     def identity(self) -> str:
-        text = json.dumps(
-            {
-                "base": to_toml(self.base),
-                "controller": self.controller,
-                "params": [[s.field, s.kind, list(s.args)] for s in self.params],
-                "objectives": [m.label() for m in self.objectives],
-                "directions": self.directions,
-                "constraints": [c.text for c in self.constraints],
-                "aggregate": list(self.aggregate),
-                "vary": [[s.field, s.kind, list(s.args)] for s in self.specs],
-                "samples": self.samples,
-                "seed": self.seed,
-                "sampler": self.sampler,
-            },
-            sort_keys=True,
-        )
+        text = json.dumps({"base": to_toml(self.base), **self.describe()}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()
 
     @property
@@ -425,11 +426,7 @@ def _prepare(out: Path, plan: TunePlan, storage: str) -> None:
     if out.exists() and not out.is_dir():
         raise TuneError(f"--out {out}: exists and is not a directory")
     if marker.exists():
-        try:
-            same = json.loads(marker.read_text()).get("identity") == plan.identity()
-        except (OSError, ValueError, AttributeError):
-            same = False
-        if not same:
+        if not sw.marks(marker, plan.identity()):
             raise TuneError(f"--out {out}: holds another study (other arguments); use another --out")
     elif out.exists() and any(p.name != "study.db" for p in out.iterdir()):
         raise TuneError(f"--out {out}: exists and is not a study directory; use another --out")
@@ -441,16 +438,7 @@ def _prepare(out: Path, plan: TunePlan, storage: str) -> None:
         "study": plan.study_name,
         "storage": storage,
         "dar_mujoco": __version__,
-        "controller": plan.controller,
-        "params": [[s.field, s.kind, list(s.args)] for s in plan.params],
-        "objectives": [m.label() for m in plan.objectives],
-        "directions": plan.directions,
-        "constraints": [c.text for c in plan.constraints],
-        "aggregate": list(plan.aggregate),
-        "vary": [[s.field, s.kind, list(s.args)] for s in plan.specs],
-        "samples": plan.samples,
-        "seed": plan.seed,
-        "sampler": plan.sampler,
+        **plan.describe(),
     }
     write_text(marker, json.dumps(record, indent=2) + "\n")
     write_text(out / "base_scenario.toml", to_toml(plan.base))
