@@ -215,3 +215,76 @@ def test_a_mujoco_build_whose_layout_does_not_match_steps_from_python(monkeypatc
     assert calls == [] and stepwise.status == "ok"
     for key, value in dsc_run.log.items():
         np.testing.assert_array_equal(value, stepwise.log[key], err_msg=key)
+
+
+def _stepped(scenario, controller, chunks, residual=None):
+    """The run through driver.Stepper, advanced by the chunk sizes in turn, with a residual
+    torque (4,) N m held throughout (None: none)."""
+    import itertools
+
+    from dar_mujoco.core.layouts import IO
+    from dar_mujoco.loop.driver import Loop, Stepper, outcomes
+    from dar_mujoco.loop.plants import create_plant
+    from dar_mujoco.loop.reference import Reference
+
+    reference = Reference(scenario.reference, scenario.nominal)
+    loop = Loop([scenario], controller, reference)
+    stepper = Stepper(loop, create_plant("mujoco", scenario, reference))
+    if residual is not None:
+        loop.io[:, IO.slice("residual")] = residual
+    sizes = itertools.cycle(chunks)
+    while not stepper.finished:
+        stepper.advance(next(sizes))
+    return outcomes(loop, "mujoco")[0]
+
+
+TIMINGS = ("wall_time_s", "load_time_s", "real_time_factor")
+
+
+def test_a_run_stepped_a_few_steps_at_a_time_is_the_run_bit_for_bit(dsc_run):
+    stepped = _stepped(fast(), "dsc", [1, 7, 333])  # calls that end anywhere, the grasp step among them
+    assert stepped.status == dsc_run.status == "ok"
+    assert stepped.log.keys() == dsc_run.log.keys()
+    for key, value in dsc_run.log.items():
+        np.testing.assert_array_equal(value, stepped.log[key], err_msg=key)
+    assert {k: v for k, v in stepped.metrics.items() if k not in TIMINGS} == {
+        k: v for k, v in dsc_run.metrics.items() if k not in TIMINGS
+    }
+
+
+class _Constant:
+    """A plugin commanding a constant torque (N m)."""
+
+    name = "constant"
+
+    def __init__(self, torque):
+        self.torque = np.asarray(torque, dtype=float)
+
+    def reset(self, *, n, **rest):
+        self.n = n
+
+    def compute(self, t, q, dq, ref):
+        return np.tile(self.torque, (self.n, 1))
+
+    def extras(self):
+        return {}
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_residual_torque_is_added_to_the_laws_command_before_the_actuator(monkeypatch, compiled):
+    """pd with zero gains commands zero: with a residual r its command is r, as a plugin's r
+    (stepped from Python), through the same actuator model."""
+    from dar_mujoco.core import native
+
+    scenario = fast("paper-consistent", "time.duration=0.2", "actuator.saturation=6", "actuator.deadzone=0.5")
+    r = np.array([8.0, -3.0, 0.25, 0.0])
+    plugin = simulate(scenario, _Constant(r), "mujoco")
+    if not compiled:
+        monkeypatch.setattr(native, "MJ_STEP", None)
+    zero = with_overrides(scenario, ["controller.kp=0", "controller.kd=0"])
+    residual = _stepped(zero, "pd", [50], residual=r)
+    np.testing.assert_array_equal(residual.log["u_cmd"], np.tile(r, (len(residual.log["t"]), 1)))
+    # the dead zone (0.25 -> 0, -3 -> -2.5), then the saturation (8 - 0.5 -> 6)
+    np.testing.assert_array_equal(np.abs(residual.log["u_applied"][-1]), [6.0, 2.5, 0.0, 0.0])
+    for key in ("q", "dq", "u_applied", "payload"):
+        np.testing.assert_array_equal(residual.log[key], plugin.log[key], err_msg=key)

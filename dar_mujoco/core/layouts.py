@@ -113,12 +113,14 @@ GAINS = Layout(
 # The closed loop's own slots, one row per simulation: the previous command (N m), the
 # chattering sum and the count of commands, the actuator's dead zone and saturation (N m, 0 =
 # off), the simulation's status (a Stop; OK until it fails), the actuator's first-order lag
-# over one control period, 1 - exp(-2 pi f T) (1: ideal, no lag), and its torque state (N m).
+# over one control period, 1 - exp(-2 pi f T) (1: ideal, no lag), its torque state (N m), and
+# an external residual torque (N m) added to the law's command before the actuator (zero but for
+# the Gymnasium environment's actions, dar_mujoco.gym; a zero entry leaves the command untouched).
 IO = Layout(
     "io",
     {
         "prev": (4,), "chatter": (), "count": (), "deadzone": (), "saturation": (), "status": (),
-        "lag": (), "torque": (4,),
+        "lag": (), "torque": (4,), "residual": (4,),
     },
 )  # fmt: skip
 

@@ -87,17 +87,23 @@ def skip(i, q, dq, u, io):
 
 @inline
 def finish(u, io, ctrl, before):
-    """The loop's part of a step, simulation by simulation: a non-finite command fails it
-    (BAD_COMMAND); for the others, the motors' output for u into ctrl (n, 4) (the plant's
-    actuator input, e.g. MjData.ctrl): the first-order lag's torque, tau += lag (u - tau)
-    (tau = u when ideal), through the dead zone and saturation; the chattering sum (mean
+    """The loop's part of a step, simulation by simulation: the external residual torque (io's
+    residual, N m; zero but in the Gymnasium environment) is added to the command u, and a
+    non-finite command fails it (BAD_COMMAND); for the others, the motors' output for u into
+    ctrl (n, 4) (the plant's actuator input, e.g. MjData.ctrl): the first-order lag's torque,
+    tau += lag (u - tau) (tau = u when ideal), through the dead zone and saturation; the chattering sum (mean
     |u - u_prev| of the command over the joints, from the second step on), u_prev = u. A failed
     simulation gets ctrl 0. Returns OK, or a failed simulation's code when more than `before`
     (those failed earlier) have failed."""
     code = OK
     for i in range(u.shape[0]):
-        if io[i, IO_AT.status] == OK and not all_finite(u[i]):
-            io[i, IO_AT.status] = BAD_COMMAND
+        if io[i, IO_AT.status] == OK:
+            for j in range(4):
+                extra = io[i, IO_AT.residual + j]
+                if extra != 0.0:  # the external residual torque; zero leaves u bit for bit (even -0.0)
+                    u[i, j] += extra
+            if not all_finite(u[i]):
+                io[i, IO_AT.status] = BAD_COMMAND
         if io[i, IO_AT.status] != OK:
             ctrl[i, :] = 0.0
             continue

@@ -450,13 +450,7 @@ def drive(loop: Loop, plant, *, bar=None) -> None:
                 later = n_block + 1 < len(edges)
                 upcoming = pool.submit(loop.block, *edges[n_block + 1]) if later else None
             for s0, s1 in segments(b0, b1, loop.grasp_k, plant.segment_steps):
-                if s0 == loop.grasp_k:
-                    plant.grasp()
-                alive = np.flatnonzero(loop.active)
-                loop.results[alive], loop.reached = 0.0, s0
-                done, stops = plant.run_segment(loop, block, s0 - b0, s1 - s0, alive)
-                loop.settle(s0, alive, done, stops, plant)
-                loop.reached = s1
+                run_steps(loop, plant, block, s0, s1)
                 if bar is not None:
                     bar.update(s1 - bar.n)
                 if not loop.active.any():
@@ -469,12 +463,76 @@ def drive(loop: Loop, plant, *, bar=None) -> None:
         loop.wall = time.perf_counter() - start
 
 
-def outcomes(loop: Loop, plant_name: str, *, keep_logs: bool = True) -> list[RunResult]:
-    """The RunResult of each simulation: its log up to where it stopped, and its metrics."""
+def run_steps(loop: Loop, plant, block: Block, s0: int, s1: int) -> None:
+    """Control steps s0 .. s1 - 1 of the block on the simulations alive, as one segment of the
+    plant (the grasp switched on first where s0 is the grasp step)."""
+    if s0 == loop.grasp_k:
+        plant.grasp()
+    alive = np.flatnonzero(loop.active)
+    loop.results[alive], loop.reached = 0.0, s0
+    done, stops = plant.run_segment(loop, block, s0 - block.k0, s1 - s0, alive)
+    loop.settle(s0, alive, done, stops, plant)
+    loop.reached = s1
+
+
+class Stepper:
+    """`drive`, a given number of control steps at a time, resumable: the same blocks, the same
+    segments (cut also where a call ends, which changes nothing: a segment's state lives in the
+    plant and the loop), so a run stepped to its end is the run `drive` gives, bit for bit. The
+    Gymnasium environment (dar_mujoco.gym) steps its episodes with it. Ctrl-C is not caught."""
+
+    def __init__(self, loop: Loop, plant) -> None:
+        self.loop, self.plant = loop, plant
+        start = time.perf_counter()
+        if loop.law is not None:
+            loop.law.load()
+        plant.reset(loop.q0, loop.dq0)
+        plant.prepare(loop)
+        loop.load_time = time.perf_counter() - start
+        loop.wall = 0.0
+        self.k = 0  # the control steps run (every simulation still active stands here)
+        self._block: Block | None = None
+
+    @property
+    def finished(self) -> bool:
+        """True once every step ran or no simulation is active."""
+        return self.k >= self.loop.steps or not self.loop.active.any()
+
+    def advance(self, count: int) -> None:
+        """Run the next `count` control steps (fewer at the run's end), until every simulation
+        stopped."""
+        loop, plant = self.loop, self.plant
+        target = min(self.k + count, loop.steps)
+        start = time.perf_counter()
+        try:
+            while self.k < target and loop.active.any():
+                b0 = self.k - self.k % BLOCK_STEPS
+                b1 = min(b0 + BLOCK_STEPS, loop.steps)
+                if self._block is None or self._block.k0 != b0:
+                    self._block = loop.block(b0, b1)
+                for s0, s1 in segments(b0, b1, loop.grasp_k, plant.segment_steps):
+                    a, b = max(s0, self.k), min(s1, target)
+                    if a >= b:
+                        continue
+                    # the grasp where its segment starts, once (a == s0 there: k never passes it twice)
+                    run_steps(loop, plant, self._block, a, b)
+                    self.k = b
+                    if not loop.active.any():
+                        break
+        finally:
+            loop.wall += time.perf_counter() - start
+
+
+def outcomes(
+    loop: Loop, plant_name: str, *, keep_logs: bool = True, sims: list[int] | None = None
+) -> list[RunResult]:
+    """The RunResult of each simulation (of those in `sims`, in that order, when given): its log
+    up to where it stopped, and its metrics."""
     from .metrics import compute_metrics
 
     tm, results, full_ref = loop.time, [], None  # full_ref: the reference at every log row
-    for i, sc in enumerate(loop.scenarios):
+    for i in range(loop.n) if sims is None else sims:
+        sc = loop.scenarios[i]
         arrays = loop.log.arrays(i, int(loop.logged[i]))
         if arrays and len(arrays["t"]):
             whole = len(arrays["t"]) == loop.log.rows
