@@ -491,7 +491,7 @@ class Stepper:
         loop.load_time = time.perf_counter() - start
         loop.wall = 0.0
         self.k = 0  # the control steps run (every simulation still active stands here)
-        self._block: Block | None = None
+        self.block: Block | None = None  # the tables of the block last run
 
     @property
     def finished(self) -> bool:
@@ -508,14 +508,14 @@ class Stepper:
             while self.k < target and loop.active.any():
                 b0 = self.k - self.k % BLOCK_STEPS
                 b1 = min(b0 + BLOCK_STEPS, loop.steps)
-                if self._block is None or self._block.k0 != b0:
-                    self._block = loop.block(b0, b1)
+                if self.block is None or self.block.k0 != b0:
+                    self.block = loop.block(b0, b1)
                 for s0, s1 in segments(b0, b1, loop.grasp_k, plant.segment_steps):
                     a, b = max(s0, self.k), min(s1, target)
                     if a >= b:
                         continue
                     # the grasp where its segment starts, once (a == s0 there: k never passes it twice)
-                    run_steps(loop, plant, self._block, a, b)
+                    run_steps(loop, plant, self.block, a, b)
                     self.k = b
                     if not loop.active.any():
                         break

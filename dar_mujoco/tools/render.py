@@ -1311,6 +1311,16 @@ def render_run(
     return render_compare([run_dir], out, gl=gl, stats=stats, on_start=on_start, max_mb=max_mb, **video)
 
 
+def open_replay(result, t_end: float | None = None, **video) -> _Replay:
+    """The renderer of one run (a RunResult, or an object with its scenario, controller, plant,
+    status, metrics and log fields), for frames of its state at any time: `replay.render(t, out)`
+    into out (H, W, 3) bottom row first; `replay.close()` frees it. Its log arrays (t, q, payload,
+    tips, e, phase) may be replaced between frames (the Gymnasium environment draws its live
+    state so). Needs mujoco imported with an off-screen backend (tools.gl)."""
+    t_log = result.log["t"]
+    return _Replay(result, video_settings(video), float(t_log[-1]) if t_end is None else t_end)
+
+
 def render_still(
     run_dir: Path | str | Sequence[Path | str],
     t: float,
