@@ -13,7 +13,7 @@ from dar_mujoco.files import write_text
 
 # Imported lazily: the render benchmark must choose MuJoCo's GL backend before anything imports
 # mujoco (benchmarks.common and every benchmark module do), see dar_mujoco/gl.py.
-BENCHMARKS = ("agreement", "speed", "trajectories", "reproduction", "batch", "render")
+BENCHMARKS = ("agreement", "speed", "trajectories", "reproduction", "batch", "render", "gym")
 
 
 def main() -> int:

@@ -228,9 +228,8 @@ class Loop:
     def settle(self, s0: int, alive: np.ndarray, done: np.ndarray, stops: np.ndarray, plant) -> None:
         """The segment from s0 that the simulations alive ran, as the plant answered (steps done,
         Stop code, each): a stop ends a simulation."""
-        for i, count, stop in zip(alive, done, stops, strict=True):
-            if stop == Stop.OK:
-                continue
+        stopped = np.flatnonzero(stops != Stop.OK)  # the others go on (no Python work for them)
+        for i, count, stop in zip(alive[stopped], done[stopped], stops[stopped], strict=True):
             code, done_i = Stop(int(stop)), int(count)
             ran = code in AFTER_PHYSICS  # that step ran; its physics went wrong
             k = s0 + done_i - int(ran)
