@@ -24,6 +24,7 @@ COARSE = {
     "reference.grasp_time": 0.25, "reference.reach_rate": 400.0, "time.duration": 0.4,
 }  # fmt: skip
 TIMINGS = ("wall_time_s", "load_time_s", "real_time_factor")
+VECTOR = "vector_entry_point"
 
 
 def _sets(overrides):
@@ -313,6 +314,14 @@ def test_the_vector_env_refuses_bad_input_in_one_line():
         env.step(np.zeros(4))
     with pytest.raises(GymError, match="reset seed: expected an int >= 0 or 2 of them"):
         env.reset(seed=[1, 2, 3])
+    with pytest.raises(GymError, match="the vector environment does not render"):
+        gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode=VECTOR, render_mode="rgb_array")
+    many = gymnasium.make_vec(
+        ENV_ID, num_envs=1024, vectorization_mode="vector_entry_point",
+        overrides={"time.duration": 7.0, "time.log_every": 1},
+    )  # fmt: skip
+    with pytest.raises(DarError, match="the logs of a batch of 1024 simulations would take 30.4 GB"):
+        many.reset(seed=0)  # before anything is allocated
 
 
 # -- rendering, in a fresh process ---------------------------------------------------------------
@@ -353,3 +362,17 @@ def test_check_env_with_its_render_check_and_frames_of_the_live_state():
     out = json.loads(done.stdout.strip().splitlines()[-1])
     assert out["warnings"] == [] and out["backend"] in ("egl", "osmesa")
     assert out["shape"] == [120, 160, 3] and out["dtype"] == "uint8" and out["moved"]
+
+
+def test_the_readme_section_runs_as_written(capsys):
+    """The Python block of README.md's "Gymnasium environments", as written."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    start = text.index("## Gymnasium environments")
+    section = text[start : text.index("\n## ", start + 1)]
+    blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
+    assert len(blocks) == 1
+    exec(compile(blocks[0], "README.md, Gymnasium environments", "exec"), {"__name__": "__readme__"})
+    assert capsys.readouterr().out.strip() == "(8, 20) (8,)"

@@ -127,8 +127,10 @@ class DualArmCarryVectorEnv(VectorEnv):
     def _start(self, members: np.ndarray, seeds: list[int], spare: _Cohort | None = None) -> None:
         """A new cohort of the envs `members` with these episode seeds, its observations in."""
         from ..loop.batch import shared_key
+        from ..loop.scenario import check_batch_log
 
         s = self.settings
+        check_batch_log(s.base.time, len(members))  # the logs' size, before anything is built
         scenarios = [s.scenario(seed) for seed in seeds]
         key = shared_key(scenarios[0])
         if any(shared_key(sc) != key for sc in scenarios[1:]):
