@@ -238,7 +238,10 @@ def test_the_vector_env_is_gymnasiums_sync_vector_env_bit_for_bit():
 
     # the same log_every (the vector env's default is a row per step): the same geometric metrics
     overrides = {**COARSE, "time.log_every": 40}
-    native, sync = _both(3, residual="dsc", control_steps_per_action=40, overrides=overrides)
+    with warnings.catch_warnings(record=True) as caught:  # make_vec's checks of a vector env's metadata
+        warnings.simplefilter("always")
+        native, sync = _both(3, residual="dsc", control_steps_per_action=40, overrides=overrides)
+    assert [str(w.message) for w in caught] == []
     assert isinstance(native, VectorEnv) and native.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     assert native.single_observation_space == sync.single_observation_space
     assert native.action_space == sync.action_space and native.observation_space == sync.observation_space
