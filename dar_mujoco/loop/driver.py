@@ -425,15 +425,21 @@ def stop_reason(
     return f"non-finite torque or controller state at t = {t:.6g} s"
 
 
-def drive(loop: Loop, plant, *, bar=None) -> None:
-    """Run the loop's simulations on the plant to the end (see the module docstring); the
-    outcome stays in the loop (status, reason, stop, logged, wall)."""
+def load(loop: Loop, plant) -> None:
+    """Before a run's first step: the law loaded, the plant at the initial state and ready (its
+    compiled segment loaded, if it has one); loop.load_time the seconds that took."""
     start = time.perf_counter()
     if loop.law is not None:
         loop.law.load()
     plant.reset(loop.q0, loop.dq0)
     plant.prepare(loop)  # loads its compiled segment, if it has one
     loop.load_time = time.perf_counter() - start
+
+
+def drive(loop: Loop, plant, *, bar=None) -> None:
+    """Run the loop's simulations on the plant to the end (see the module docstring); the
+    outcome stays in the loop (status, reason, stop, logged, wall)."""
+    load(loop, plant)
     start = time.perf_counter()
     edges = [(b0, min(b0 + BLOCK_STEPS, loop.steps)) for b0 in range(0, loop.steps, BLOCK_STEPS)]
     # Where the plant's segments release the GIL, the next block's tables are computed on a
@@ -482,12 +488,7 @@ class Stepper:
 
     def __init__(self, loop: Loop, plant) -> None:
         self.loop, self.plant = loop, plant
-        start = time.perf_counter()
-        if loop.law is not None:
-            loop.law.load()
-        plant.reset(loop.q0, loop.dq0)
-        plant.prepare(loop)
-        loop.load_time = time.perf_counter() - start
+        load(loop, plant)
         loop.wall = 0.0
         self.k = 0  # the control steps run (every simulation still active stands here)
         self.block: Block | None = None  # the tables of the block last run
