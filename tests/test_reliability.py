@@ -990,6 +990,37 @@ def test_a_mujoco_warning_stops_the_run_at_that_step(tmp_path, monkeypatch):
     assert result.log["t"][-1] <= 0.1 + 1e-9
 
 
+ABSURD_MASS = "robot.payload_mass=1e308"  # MuJoCo warns while compiling: the inertia is singular
+SINGULAR = "MuJoCo warning BADQACC at t = 0 s: Inertia matrix is too close to singular"
+
+
+def test_a_mass_that_mujoco_warns_of_while_compiling_is_one_line(tmp_path):
+    # MuJoCo's compile-time warning (a Python UserWarning) is not printed above the line: its
+    # words are the run's reason, once
+    sets = [a for s in [*COARSE, "time.duration=0.05", ABSURD_MASS] for a in ("--set", s)]
+    out = dar(*RUN, "--out", "d", *sets, cwd=tmp_path)
+    loaded = _check_diverged(out, tmp_path / "d", SINGULAR)
+    assert out.stderr.splitlines() == [f"dar: dsc on mujoco diverged: {loaded.reason}"], out.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
+
+
+def test_a_sweep_sample_that_mujoco_warns_of_while_compiling_is_a_row(tmp_path):
+    sets = [a for s in [*COARSE, "time.duration=0.05"] for a in ("--set", s)]
+    vary = ["--vary", "robot.payload_mass=choice:1.5,1e308", "--samples", "4", "--seed", "1"]
+    out = dar(*SWEEP, *sets, *vary, cwd=tmp_path)
+    assert out.returncode in (0, 3) and "Traceback" not in out.stderr, out.stderr
+    assert out.stderr == "dar: sweep: 4 runs, 0 done, 1 chunks to run on local\n", out.stderr
+    lines = (tmp_path / "o" / "results.csv").read_text().splitlines()
+    rows = [dict(zip(lines[0].split(","), line.split(","), strict=False)) for line in lines[1:]]
+    assert len(rows) == 4
+    assert {r["robot.payload_mass"] for r in rows} == {"1.5", "1e+308"}  # seed 1 draws both
+    for r in rows:
+        absurd = r["robot.payload_mass"] == "1e+308"
+        assert (r["status"], r["reason"].startswith("MuJoCo warning BADQACC")) == (
+            ("diverged", True) if absurd else ("ok", False)
+        ), r
+
+
 @pytest.mark.parametrize("plant", ["analytic", "paper"])
 def test_the_other_plants_diverge_too(plant, tmp_path):
     out, folder = _diverged(tmp_path, "d", *RUN, "--controller", "pd", "--plant", plant)

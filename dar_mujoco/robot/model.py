@@ -7,6 +7,8 @@ package (dar_mujoco/models/dual_arm.xml in the wheel, models/ at the repository'
 from __future__ import annotations
 
 import importlib.resources
+import logging
+import warnings
 from pathlib import Path
 
 import mujoco
@@ -233,11 +235,23 @@ def compile_raw(path: Path | str | None = None) -> mujoco.MjModel:
     return _compile(_spec_from(path if path is not None else default_model_path()))
 
 
+_LOG = logging.getLogger("dar_mujoco.mujoco")  # MuJoCo's words, as the plants log them while running
+
+
 def _compile(spec: mujoco.MjSpec) -> mujoco.MjModel:
-    try:
-        return spec.compile()
-    except ValueError as exc:
-        raise ModelError(f"cannot compile model: {short_error(exc, named=False, limit=None)}") from exc
+    """spec compiled; ModelError with MuJoCo's message where it does not compile. A warning
+    MuJoCo raises while compiling (an absurd mass makes the inertia matrix singular at qpos0)
+    goes to the logger, as its warnings while running do, not to stderr: the run then trips the
+    same warning at its first step, and its reason (status diverged) says it in MuJoCo's words."""
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        try:
+            model = spec.compile()
+        except ValueError as exc:
+            raise ModelError(f"cannot compile model: {short_error(exc, named=False, limit=None)}") from exc
+    for warning in said:
+        _LOG.debug("while compiling the model: %s", warning.message)
+    return model
 
 
 class Indices:
