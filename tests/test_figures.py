@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import warnings
 import xml.etree.ElementTree as ET
 
 import matplotlib.pyplot as plt
@@ -44,6 +45,35 @@ def two_runs(tmp_path_factory):
 
 def _results(root):
     return [RunResult.load(root / "c" / "dsc"), RunResult.load(root / "r2")]
+
+
+LONG_ROWS = 20_000  # logged rows of a long run (a 2e4 s run at the defaults logs 2e7)
+BEST = 0  # matplotlib's code of loc="best": placed by searching the data, slow (and it warns) on many points
+
+
+def _long(result: RunResult, rows: int) -> RunResult:
+    """result's log repeated to `rows` rows on a clock that goes on at its logging period."""
+    reps = -(-rows // len(result.log["t"]))
+    log = {key: np.concatenate([value] * reps)[:rows] for key, value in result.log.items()}
+    log["t"] = np.arange(rows) * float(np.diff(result.log["t"][:2])[0])
+    return RunResult(result.scenario, result.controller, result.plant, log, result.metrics, result.status)
+
+
+def test_the_figures_of_a_long_run_put_legends_at_fixed_places_and_warn_of_nothing(two_runs, tmp_path):
+    runs = [_long(r, LONG_ROWS) for r in _results(two_runs)]
+    assert runs[0].log["t"][-1] > 100  # minutes of log: well past the grasp and the carry
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning (loc="best" is slow, no labelled artists) fails
+        figures = F.draw_figures(runs)
+        try:
+            for name, fig in figures.items():
+                fig.savefig(tmp_path / f"{name}.png", dpi=40)
+                legends = [*fig.legends, *(ax.get_legend() for ax in fig.axes if ax.get_legend())]
+                assert legends, name
+                assert all(legend._get_loc() != BEST for legend in legends), name
+        finally:
+            for fig in figures.values():
+                plt.close(fig)
 
 
 def test_dar_figures_overlays_runs_into_valid_png_pdf_and_svg(two_runs):

@@ -178,6 +178,35 @@ def test_the_sweep_figures_have_titles_and_units(base, finished, tmp_path, monke
     assert all(title for title, _, _ in seen.values())
 
 
+MANY_ROWS = 2_000  # a large sweep's table: where matplotlib's loc="best" is slow and warns
+BEST = 0  # matplotlib's code of loc="best"
+
+
+def test_the_sweep_figures_of_many_rows_put_legends_at_fixed_places_and_warn_of_nothing(
+    base, finished, tmp_path, monkeypatch
+):
+    import warnings
+
+    from matplotlib.figure import Figure
+
+    out, _ = finished
+    rows = sw._read_csv(out / "results.csv")
+    many = [dict(r, sample=str(n)) for n, r in enumerate(rows * (MANY_ROWS // len(rows)))]
+    places, real = {}, Figure.savefig
+
+    def record(fig, path, **kwargs):
+        (ax,) = fig.get_axes()
+        places[path.name] = ax.get_legend() and ax.get_legend()._get_loc()
+        real(fig, path, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", record)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning fails
+        sw._figures(tmp_path, many, plan(base))
+    assert places["e_max_vs_robot_payload_mass.png"] is not None  # the two controllers' legend
+    assert all(loc != BEST for loc in places.values()), places
+
+
 def test_an_interrupted_sweep_continues_to_the_same_table(base, finished, tmp_path, monkeypatch):
     out, _ = finished
     calls, original = [], sw.run_chunk
