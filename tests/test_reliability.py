@@ -25,6 +25,7 @@ from hypothesis import strategies as st
 
 import dar_mujoco
 from dar_mujoco import DarError, ModelError
+from dar_mujoco.loop.driver import LOG_COLUMNS
 from dar_mujoco.loop.results import RunDirError, load_run
 from dar_mujoco.loop.runner import RunResult, simulate
 from dar_mujoco.loop.scenario import (
@@ -162,6 +163,11 @@ PLUGINS = {
         class ExtrasGainAKey(Recorded):
             def extras(self):
                 return {"a": np.zeros((1, 2)), **({"b": np.zeros((1, 1))} if self.t > 0.02 else {})}
+
+
+        class ExtrasNamedLikeALogColumn(Zero):
+            def extras(self):
+                return {"q": np.ones((1, 4))}
 
 
         class ComplexTorque(Zero):
@@ -1084,6 +1090,11 @@ RUNNING_FAULTS = {
     ),
     "ExtrasGainAKey": (
         "the controller's extras() keys changed from ['a'] to ['a', 'b'] at t = 0.021 s",
+        False,
+    ),
+    "ExtrasNamedLikeALogColumn": (
+        "the controller's extras() has a key 'q', which names a column of the log "
+        f"({', '.join(LOG_COLUMNS)}) and would replace it; give it another name at t = 0 s",
         False,
     ),
     "ComplexTorque": (

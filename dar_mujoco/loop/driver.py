@@ -31,7 +31,7 @@ from ..core.tally import fresh_tally, tally_contact, tally_grasp, tally_state, t
 from ..errors import DarError, short_error, user_traceback
 from ..robot import analytic
 from .reference import Reference, RefSample
-from .results import RunResult
+from .results import LOG_UNITS, RunResult
 from .scenario import Scenario, TimeSettings, check_batch_log
 from .uncertainty import Disturbance, Sensor
 
@@ -322,17 +322,27 @@ def _real_array(value: Any, what: str, expected: str) -> tuple[np.ndarray, str |
     return arr, f"{what} is {kind}, expected real numbers of shape {expected}"
 
 
+# The names a plugin's extras may not take: the log's own columns (results.LOG_UNITS), less the
+# built-in laws' extras (s, w_norm, network_output), which a plugin logs as its own.
+LOG_COLUMNS = tuple(key for key in LOG_UNITS if key not in LOG_EXTRAS)
+
+
 def _checked_extras(extras: Any, n: int, layout: dict | None) -> tuple[dict[str, np.ndarray], str | None]:
     """A plugin's extras() as arrays, and what is wrong with them (None when nothing is): a dict
-    of real arrays with the leading axis n, the same keys and shapes at every step (layout: the
-    first step's keys and shapes; None at the first step), since each step's values are a row
-    of the log."""
+    of real arrays with the leading axis n, none named like a column of the log (LOG_COLUMNS),
+    the same keys and shapes at every step (layout: the first step's keys and shapes; None at
+    the first step), since each step's values are a row of the log."""
     if not isinstance(extras, dict):
         return {}, f"the controller's extras() returned {type(extras).__name__}, expected a dict of arrays"
     out = {}
     for key, value in extras.items():
         if not isinstance(key, str):
             return {}, f"the controller's extras() has a key {key!r}, expected names (strings)"
+        if layout is None and key in LOG_COLUMNS:  # the first step's keys are the run's
+            return {}, (
+                f"the controller's extras() has a key {key!r}, which names a column of the log "
+                f"({', '.join(LOG_COLUMNS)}) and would replace it; give it another name"
+            )
         what = f"the controller's extras()[{key!r}]"
         arr, wrong = _real_array(value, what, f"({n}, ...)")
         if wrong is not None:
