@@ -72,22 +72,25 @@ def cannot_write(path: Path, exc: OSError) -> str:
     return f"{path}: cannot write ({exc.strerror or exc}; {free_space(path)})"
 
 
+TEMP_RANDOM = 8  # tempfile's random characters in a temporary name, .NAME.xxxxxxxx
+
+
 @contextmanager
 def atomic(path: Path) -> Iterator[Path]:
-    """A temporary name beside `path` (hidden: .NAME.tmp, hidden_name) to write a file or a
-    folder to; when the block ends without an exception it takes `path`'s place in one rename,
-    otherwise (an error, Ctrl-C) it is removed and `path` is left as it was."""
+    """A temporary name to write a file or a folder to, NAME inside a new hidden folder beside
+    `path` (.NAME.xxxxxxxx, made by tempfile.mkdtemp: no other writer, in this process or
+    another, gets the same one); when the block ends without an exception it takes `path`'s
+    place in one rename and the hidden folder goes, otherwise (an error, Ctrl-C) the hidden
+    folder goes with what was written and `path` is left as it was. What is written there keeps
+    its name's suffix and gets the mode a plain open or mkdir gives."""
     path = Path(path)
-    tmp = hidden_name(path, "tmp")
+    holder = Path(tempfile.mkdtemp(prefix=hidden_prefix(path.name, TEMP_RANDOM), dir=path.parent))
+    tmp = holder / path.name
     try:
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
-        if tmp.is_dir() and not tmp.is_symlink():
-            shutil.rmtree(tmp, ignore_errors=True)
-        else:
-            tmp.unlink(missing_ok=True)
-        raise
+    finally:
+        shutil.rmtree(holder, ignore_errors=True)
 
 
 def write_text(path: Path, text: str) -> None:
@@ -174,8 +177,7 @@ def temporary_folder(target: Path, where: Path | None = None) -> Path:
     target = Path(target)
     where = Path(where) if where is not None else target.parent
     clean_stale(target, where)
-    rand = 8  # tempfile's random characters
-    tmp = Path(tempfile.mkdtemp(prefix=hidden_prefix(target.name, rand), dir=where))
+    tmp = Path(tempfile.mkdtemp(prefix=hidden_prefix(target.name, TEMP_RANDOM), dir=where))
     # mkdtemp makes the folder private (0700); a run directory gets a plain mkdir's mode.
     umask = os.umask(0)
     os.umask(umask)

@@ -1698,6 +1698,72 @@ def test_every_temporary_name_fits_beside_the_longest_name(tmp_path):
     )
 
 
+def test_two_writers_of_one_file_get_their_own_temporaries(tmp_path):
+    from dar_mujoco import files
+
+    target = tmp_path / "results.csv"
+    with files.atomic(target) as outer:
+        outer.write_text("outer, half")
+        with files.atomic(target) as inner:  # another writer of the same file meanwhile
+            assert inner != outer and inner.name == outer.name == "results.csv"  # the suffix kept
+            inner.write_text("inner, whole\n")
+        assert target.read_text() == "inner, whole\n" and outer.read_text() == "outer, half"
+        outer.write_text("outer, whole\n")
+    assert target.read_text() == "outer, whole\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["results.csv"]
+    mode = 0o666 & ~_umask()
+    assert (target.stat().st_mode & 0o777) == mode  # a plain open's mode
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_two_processes_writing_one_file_do_not_collide(tmp_path):
+    from dar_mujoco import files
+
+    # the other process starts its write, waits while this one writes the same file, then ends its own
+    script = (
+        "import sys; from dar_mujoco import files\n"
+        "with files.atomic(sys.argv[1]) as tmp, open(tmp, 'w') as f:\n"
+        "    f.write('other: '); f.flush()\n"
+        "    print('writing', flush=True); sys.stdin.readline()\n"
+        "    f.write('done\\n')\n"
+    )
+    target = tmp_path / "chunk.csv"
+    other = subprocess.Popen([sys.executable, "-c", script, str(target)], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    assert other.stdout.readline() == "writing\n"
+    files.write_text(target, "this one, whole\n")
+    assert target.read_text() == "this one, whole\n"
+    _, err = other.communicate("go\n", timeout=60)
+    assert other.returncode == 0, err
+    assert target.read_text() == "other: done\n"  # the last to finish wins, whole
+    assert [p.name for p in tmp_path.iterdir()] == ["chunk.csv"]
+
+
+@pytest.mark.parametrize("kind", ["file", "folder"])
+def test_a_write_that_fails_leaves_the_old_file_and_no_temporary(kind, tmp_path):
+    from dar_mujoco import files
+
+    target = tmp_path / "t"
+    target.mkdir() if kind == "folder" else target.write_text("old\n")
+    before = snapshot(tmp_path)
+    with pytest.raises(OSError, match="disk full"), files.atomic(target) as tmp:
+        if kind == "folder":
+            tmp.mkdir()
+            (tmp / "part.npz").write_bytes(b"half")
+        else:
+            tmp.write_text("half")
+        raise OSError("disk full")
+    with pytest.raises(KeyboardInterrupt), files.atomic(target) as tmp:
+        tmp.write_text("half")
+        raise KeyboardInterrupt
+    assert snapshot(tmp_path) == before
+
+
 def test_a_killed_runs_temporary_folder_is_removed_by_the_next_run_and_nothing_else(tmp_path):
     """Only a folder that proves it is a dead dar process's, for the same --out, goes."""
     from dar_mujoco import files
