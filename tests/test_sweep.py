@@ -260,7 +260,18 @@ def dar(*args, cwd):
         (["--vary", "robot.payload_mass=gauss:1:2"], "unknown distribution"),
         ([], "at least one --vary"),
         (["--vary", "robot.nope=uniform:1:2"], "every sample is an invalid scenario"),
-        (["--vary", "robot.payload_mass=uniform:1:2", "--controllers", "dsc,nope"], "unknown nope"),
+        (
+            ["--vary", "robot.payload_mass=uniform:1:2", "--controllers", "dsc,nope"],
+            "--controllers: 'nope' is not a controller; sweeps and dar tune run the built-in compiled "
+            "controllers only: computed-torque, dsc, pd, rbfn-dsc (a plugin runs with dar run or "
+            "dar compare)",
+        ),
+        (
+            ["--vary", "robot.payload_mass=uniform:1:2", "--controllers", "dsc,my_laws:Mine"],
+            "--controllers: 'my_laws:Mine' names a plugin controller; sweeps and dar tune run the built-in "
+            "compiled controllers only: computed-torque, dsc, pd, rbfn-dsc (a plugin runs with dar run or "
+            "dar compare)",
+        ),
         (["--vary", "robot.payload_mass=uniform:1:2", "--samples", "0"], "--samples: must be >= 1"),
         (["--vary", "seed=choice:1,2"], "--vary seed: cannot be varied"),
     ],

@@ -168,6 +168,12 @@ def test_a_robot_param_changes_the_plant_alone(tmp_path):
         (["--sampler", "cmaes", "--objective", "torque_peak"], "CMA-ES optimises one objective"),
         (["--param", "robot.payload_mass=uniform:1:4"], "both name robot.payload_mass"),
         (["--storage", "nosuch://x"], "--storage nosuch://x: cannot open it"),
+        (
+            ["--controller", "my_laws:Mine"],
+            "--controller: 'my_laws:Mine' names a plugin controller; sweeps and dar tune run the built-in "
+            "compiled controllers only: computed-torque, dsc, pd, rbfn-dsc (a plugin runs with dar run or "
+            "dar compare)",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, extra, fragment):

@@ -212,19 +212,16 @@ def _cmd_figures(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from ..controllers import available
-    from .sweep import SweepError, SweepPlan, parse_vary, sweep
+    from .sweep import SweepError, SweepPlan, batch_controller_problem, parse_vary, sweep
 
     scenario = _scenario_from(args)
     specs = [parse_vary(v) for v in args.vary]
     if not specs:
         raise SweepError("dar sweep: give at least one --vary FIELD=SPEC")
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    unknown = [c for c in names if c not in available()]
-    if unknown or not names:
-        raise SweepError(
-            f"--controllers: unknown {', '.join(unknown) or '(none)'}; available: {', '.join(available())}"
-        )
+    problem = next(filter(None, (batch_controller_problem(c, "--controllers") for c in names)), None)
+    if problem or not names:
+        raise SweepError(problem or batch_controller_problem("", "--controllers"))
     if args.threads < 1:
         raise SweepError(f"--threads: must be >= 1, got {args.threads}")
     plan = SweepPlan(scenario, specs, args.samples, names, args.seed, args.chunk)
@@ -244,8 +241,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from ..controllers import available
-    from .sweep import parse_spec, parse_vary
+    from .sweep import batch_controller_problem, parse_spec, parse_vary
     from .tune import (
         DIRECTIONS,
         NOT_SEARCH_SPACES,
@@ -259,8 +255,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     )
 
     scenario = _scenario_from(args)
-    if args.controller not in available():
-        raise TuneError(f"--controller: unknown {args.controller!r}; available: {', '.join(available())}")
+    problem = batch_controller_problem(args.controller, "--controller")
+    if problem:
+        raise TuneError(problem)
     params = [parse_spec(p, "--param", SEARCH_KINDS, NOT_SEARCH_SPACES) for p in args.param]
     objectives = [parse_measure(o, "--objective", args.phase) for o in args.objective or ["max(e_rms)"]]
     bad = [d for d in args.direction or [] if d not in DIRECTIONS]

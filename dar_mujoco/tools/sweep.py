@@ -72,6 +72,22 @@ class SweepError(DarError):
     """A sweep that cannot be set up: a bad --vary, an output that belongs to another sweep."""
 
 
+def batch_controller_problem(name: str, option: str) -> str | None:
+    """Why a sweep (or dar tune) cannot run controller `name` (None when it can): the batch
+    engine runs the built-in compiled laws (and registered plugins built on them), not a
+    plugin MODULE:CLASS, which runs with dar run or dar compare."""
+    from ..controllers import available
+    from ..controllers.registry import BUILTINS
+
+    if name in available():
+        return None
+    what = f"{name!r} names a plugin controller" if ":" in name else f"{name!r} is not a controller"
+    return (
+        f"{option}: {what if name else 'none given'}; sweeps and dar tune run the built-in compiled "
+        f"controllers only: {', '.join(sorted(BUILTINS))} (a plugin runs with dar run or dar compare)"
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class Spec:
     """How one field is drawn."""
