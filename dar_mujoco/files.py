@@ -118,9 +118,10 @@ def _start_time(pid: int) -> str | None:
     return stat[stat.rindex(")") + 2 :].split()[19]
 
 
-def _owner(target: Path) -> dict:
+def process_record() -> dict:
+    """This process, as a later process can tell whether it is still alive: the host, the boot,
+    the pid and the process's start time (a pid is reused; a pid with its start time is not)."""
     return {
-        "temporary_for": target.name,
         "host": socket.gethostname(),
         "boot_id": _boot_id(),
         "pid": os.getpid(),
@@ -128,20 +129,33 @@ def _owner(target: Path) -> dict:
     }
 
 
-def _is_dead(owner: dict, target: Path) -> bool:
-    """True only when `owner` (an OWNER_FILE's content) is provably a dead process of this
-    machine that made a temporary folder for `target`."""
-    mine = _owner(target)
-    if not isinstance(owner, dict) or owner.get("temporary_for") != target.name:
+def process_is_dead(record: dict) -> bool:
+    """True only when `record` (a process_record) is provably a process of this machine that
+    has ended: same host, and another boot, or no process with that pid and start time now.
+    False where it cannot be told (another host, no /proc)."""
+    mine = process_record()
+    if not isinstance(record, dict) or record.get("host") != mine["host"]:
         return False
-    if owner.get("host") != mine["host"] or mine["boot_id"] is None or mine["start_time"] is None:
+    if mine["boot_id"] is None or mine["start_time"] is None:
         return False
-    if owner.get("boot_id") != mine["boot_id"]:
-        return isinstance(owner.get("boot_id"), str)  # made before this machine last booted
-    pid, started = owner.get("pid"), owner.get("start_time")
+    if record.get("boot_id") != mine["boot_id"]:
+        return isinstance(record.get("boot_id"), str)  # made before this machine last booted
+    pid, started = record.get("pid"), record.get("start_time")
     if not isinstance(pid, int) or not isinstance(started, str):
         return False
     return _start_time(pid) != started  # no such process now, or another one under its pid
+
+
+def _owner(target: Path) -> dict:
+    return {"temporary_for": target.name, **process_record()}
+
+
+def _is_dead(owner: dict, target: Path) -> bool:
+    """True only when `owner` (an OWNER_FILE's content) is provably a dead process of this
+    machine that made a temporary folder for `target`."""
+    if not isinstance(owner, dict) or owner.get("temporary_for") != target.name:
+        return False
+    return process_is_dead(owner)
 
 
 def clean_stale(target: Path, where: Path | None = None) -> list[Path]:

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import signal
 import subprocess
 import sys
 
@@ -211,6 +212,65 @@ def test_an_interrupted_trial_is_retried_by_the_same_command(tmp_path, monkeypat
     assert retry["state"] == "complete" and retry["controller.c2"] == stopped[1]["controller.c2"]
 
 
+# The real `dar` (cli.main) that SIGKILLs itself as the second trial starts its draws
+KILLED_IN_THE_SECOND_TRIAL = """
+import os, signal, sys
+from dar_mujoco.tools import sweep
+from dar_mujoco.tools.cli import main
+
+real, calls = sweep.run_metrics, []
+
+def run_metrics(*args):
+    calls.append(1)
+    if len(calls) == 2:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return real(*args)
+
+sweep.run_metrics = run_metrics
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _trials(out):
+    name = json.loads((out / "tune.json").read_text())["study"]
+    return optuna.load_study(study_name=name, storage=f"sqlite:///{out / 'study.db'}").get_trials()
+
+
+def test_a_worker_killed_in_a_trial_has_that_trial_retried_by_the_same_command(tmp_path):
+    out = tmp_path / "k"
+    args = ["tune", *map(str, STUDY), "--trials", "3", "--out", str(out)]
+    killed = subprocess.run([sys.executable, "-c", KILLED_IN_THE_SECOND_TRIAL, *args],
+                            capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    before = _trials(out)
+    assert [t.state.name for t in before] == ["COMPLETE", "RUNNING"]  # trial 1 stopped in its draws
+    again = subprocess.run([sys.executable, "-m", "dar_mujoco", *args], capture_output=True, text=True,
+                           timeout=300)  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    trials = _trials(out)
+    assert sum(t.state == optuna.trial.TrialState.COMPLETE for t in trials) == 3
+    assert trials[1].state == optuna.trial.TrialState.FAIL  # the killed trial, failed at once
+    (retry,) = [t for t in trials if t.user_attrs.get("retry_of") == 1]
+    assert retry.state == optuna.trial.TrialState.COMPLETE and retry.params == before[1].params
+    rows = read(out / "trials.csv")
+    assert [r["state"] for r in rows] == ["complete", "fail", "complete", "complete"]
+    assert rows[2]["retry_of"] == "1" and rows[2]["controller.c2"] == str(before[1].params["controller.c2"])
+
+
+def test_a_worker_does_not_start_a_trial_past_trials_while_another_runs_the_last(tmp_path):
+    out = tmp_path / "m"
+    assert dar("tune", *STUDY, "--trials", 2, "--out", out) == 0
+    name = json.loads((out / "tune.json").read_text())["study"]
+    other = optuna.load_study(study_name=name, storage=f"sqlite:///{out / 'study.db'}")
+    running = other.ask()  # another worker's trial 2, running: with it the study reaches 3
+    assert dar("tune", *STUDY, "--trials", 3, "--out", out) == 0
+    other.tell(running, 1.0)
+    trials = _trials(out)
+    assert sum(t.state == optuna.trial.TrialState.COMPLETE for t in trials) == 3
+    assert [t.state.name for t in trials] == ["COMPLETE", "COMPLETE", "COMPLETE", "PRUNED"]
+    assert trials[3].params == {} and "--trials 3 reached" in trials[3].user_attrs["skipped"]
+
+
 def test_two_workers_share_one_study_and_lose_or_repeat_no_trial(tmp_path):
     storage = f"sqlite:///{tmp_path / 'shared.db'}"
     args = [sys.executable, "-m", "dar_mujoco", "tune", *STUDY, "--trials", "10", "--storage", storage]
@@ -221,9 +281,12 @@ def test_two_workers_share_one_study_and_lose_or_repeat_no_trial(tmp_path):
     name = json.loads((tmp_path / "w0" / "tune.json").read_text())["study"]
     trials = optuna.load_study(study_name=name, storage=storage).get_trials()
     complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
-    assert 10 <= len(complete) <= 11  # a worker may start one trial as the other finishes the 10th
-    assert len(trials) == len(complete) and [t.number for t in trials] == list(range(len(trials)))
-    assert sum(bool(t.user_attrs.get("baseline")) for t in trials) == 1
-    assert len({tuple(sorted(t.params.items())) for t in trials}) == len(trials)
+    assert len(complete) == 10  # never past --trials
+    # a trial started as the other worker ran the 10th is skipped (pruned, never run)
+    skipped = [t for t in trials if t.state == optuna.trial.TrialState.PRUNED]
+    assert len(complete) + len(skipped) == len(trials) and all(t.params == {} for t in skipped)
+    assert [t.number for t in trials] == list(range(len(trials)))
+    assert sum(bool(t.user_attrs.get("baseline")) for t in complete) == 1
+    assert len({tuple(sorted(t.params.items())) for t in complete}) == len(complete)
     pids = {str(w.pid) for w in workers}
     assert {t.user_attrs["worker"].rpartition(":")[2] for t in trials} <= pids  # each run by one of them

@@ -41,7 +41,7 @@ import numpy as np
 
 from ..core.layouts import PHASES
 from ..errors import DarError, short_error
-from ..files import write_text
+from ..files import process_is_dead, process_record, write_text
 from ..loop.metrics import GRASP_KEYS
 from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
 from . import sweep as sw
@@ -68,6 +68,7 @@ STORAGE_TRIES, STORAGE_RETRY_S = 5, 0.5  # opening a storage another worker is c
 TOP = 10  # summary.md's table of the best trials
 HOLDOUT = 200  # fresh draws of the held-out sweep summary.md suggests
 WORKER = f"{socket.gethostname()}:{os.getpid()}"  # who ran a trial (trials.csv's worker)
+PROCESS = "process"  # a trial's user attribute: its worker as files.process_record, and its number
 COLUMNS = tuple(
     c
     for key in sw.ROW_METRICS[2:] + sw.CONTACT_METRICS
@@ -484,14 +485,24 @@ def tune(
         study.enqueue_trial(plan.baseline(), user_attrs={"baseline": True})
 
     current: list[int] = []  # the trial this process runs (retried if Ctrl-C stops it)
+    counted = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.RUNNING)
 
     def objective(trial):
         current[:] = [trial.number]
+        trial.set_user_attr("worker", WORKER)
+        trial.set_user_attr(PROCESS, {**process_record(), "trial": trial.number})
+        _retry_dead(optuna, study)
+        # --trials in all: this trial runs only if the complete trials and the running ones
+        # numbered up to it (its own included) are not more; else another worker's is the last
+        ahead = study.get_trials(deepcopy=False, states=counted)
+        if sum(t.state == counted[0] or t.number <= trial.number for t in ahead) > trials:
+            trial.set_user_attr("skipped", f"--trials {trials} reached by the trials complete or running")
+            study.stop()
+            raise optuna.TrialPruned()
         params = {spec.field: _suggest(trial, spec) for spec in plan.params}
         start = time.perf_counter()
         result = evaluate(plan, params, threads)
         trial.set_user_attr("wall_time_s", time.perf_counter() - start)
-        trial.set_user_attr("worker", WORKER)
         trial.set_user_attr(FAILED_DRAWS, result["failed"])
         trial.set_user_attr("statuses", result["statuses"])
         trial.set_constraint(FAILED_DRAWS, float(result["failed"]))
@@ -502,6 +513,7 @@ def tune(
         values = [w if math.isnan(v) else v for v, w in zip(result["values"], worst, strict=True)]
         return values[0] if len(values) == 1 else values
 
+    _retry_dead(optuna, study)
     done = len(study.get_trials(deepcopy=False, states=complete))
     bar = _bar(trials, done, progress)
 
@@ -520,7 +532,7 @@ def tune(
             study.optimize(
                 objective,
                 n_trials=trials - done,
-                callbacks=[optuna.study.MaxTrialsCallback(trials, states=complete), tick],
+                callbacks=[optuna.study.MaxTrialsCallback(trials, states=counted), tick],
                 gc_after_trial=False,
             )
     except KeyboardInterrupt:
@@ -534,13 +546,35 @@ def tune(
     return rows
 
 
+def _retry(study, t) -> None:
+    """Trial t queued again with its parameters (and its baseline mark), as retry_of t."""
+    attrs = {k: v for k, v in t.user_attrs.items() if k == "baseline"} | {"retry_of": t.number}
+    study.enqueue_trial(t.params, user_attrs=attrs)
+
+
 def _retry_interrupted(study, current: list[int]) -> None:
     """The trial a Ctrl-C stopped (Optuna marks it failed) queued again with its parameters, so
     the next run of the command does it first."""
     for t in study.get_trials(deepcopy=False):
         if t.number in current and not t.values:
-            attrs = {k: v for k, v in t.user_attrs.items() if k == "baseline"} | {"retry_of": t.number}
-            study.enqueue_trial(t.params, user_attrs=attrs)
+            _retry(study, t)
+
+
+def _retry_dead(optuna, study) -> None:
+    """The running trials whose worker is provably dead (killed on this machine: its pid and
+    start time, files.process_is_dead) failed and queued again with their parameters at once,
+    any storage; a dead worker elsewhere is found by the RDB storages' heartbeat (GRACE_S)."""
+    running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
+    for t in running:
+        record = t.user_attrs.get(PROCESS)
+        if not isinstance(record, dict) or record.get("trial") != t.number or not process_is_dead(record):
+            continue
+        try:  # only the worker that fails it queues it again
+            failed = study._storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
+        except optuna.exceptions.UpdateFinishedTrialError:
+            continue
+        if failed:
+            _retry(study, t)
 
 
 def _bar(total: int, done: int, progress: bool):
@@ -576,7 +610,7 @@ def _rows(study, plan: TunePlan) -> list[dict[str, Any]]:
         for c in plan.constraints:
             row[f"worst:{c.text}"] = t.user_attrs.get(f"constraint:{c.text}", "")
             row[f"violation:{c.text}"] = constraints.get(c.text, "")
-        row["retry_of"] = t.user_attrs.get("retry_of", "")
+        row["retry_of"] = t.user_attrs.get("retry_of", t.system_attrs.get("failed_trial", ""))
         row["wall_time_s"] = t.user_attrs.get("wall_time_s", "")
         rows.append(row)
     return rows
