@@ -530,6 +530,7 @@ def keep_logs(plan: SweepPlan, rows: list[dict[str, str]], out: Path, keep: str 
             folder = out / "logs" / controller / f"sample-{index}"
             if folder.exists() or sample.scenario is None:
                 continue
+            folder.parent.mkdir(parents=True, exist_ok=True)  # atomic's temporary goes beside it
             with atomic(folder) as tmp:
                 write_run(simulate(sample.scenario, controller, "mujoco"), tmp)
             written.append(folder)
