@@ -72,22 +72,25 @@ def cannot_write(path: Path, exc: OSError) -> str:
     return f"{path}: cannot write ({exc.strerror or exc}; {free_space(path)})"
 
 
+TEMP_RANDOM = 8  # tempfile's random characters in a temporary name, .NAME.xxxxxxxx
+
+
 @contextmanager
 def atomic(path: Path) -> Iterator[Path]:
-    """A temporary name beside `path` (hidden: .NAME.tmp, hidden_name) to write a file or a
-    folder to; when the block ends without an exception it takes `path`'s place in one rename,
-    otherwise (an error, Ctrl-C) it is removed and `path` is left as it was."""
+    """A temporary name to write a file or a folder to, NAME inside a new hidden folder beside
+    `path` (.NAME.xxxxxxxx, made by tempfile.mkdtemp: no other writer, in this process or
+    another, gets the same one); when the block ends without an exception it takes `path`'s
+    place in one rename and the hidden folder goes, otherwise (an error, Ctrl-C) the hidden
+    folder goes with what was written and `path` is left as it was. What is written there keeps
+    its name's suffix and gets the mode a plain open or mkdir gives."""
     path = Path(path)
-    tmp = hidden_name(path, "tmp")
+    holder = Path(tempfile.mkdtemp(prefix=hidden_prefix(path.name, TEMP_RANDOM), dir=path.parent))
+    tmp = holder / path.name
     try:
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
-        if tmp.is_dir() and not tmp.is_symlink():
-            shutil.rmtree(tmp, ignore_errors=True)
-        else:
-            tmp.unlink(missing_ok=True)
-        raise
+    finally:
+        shutil.rmtree(holder, ignore_errors=True)
 
 
 def write_text(path: Path, text: str) -> None:
@@ -115,9 +118,10 @@ def _start_time(pid: int) -> str | None:
     return stat[stat.rindex(")") + 2 :].split()[19]
 
 
-def _owner(target: Path) -> dict:
+def process_record() -> dict:
+    """This process, as a later process can tell whether it is still alive: the host, the boot,
+    the pid and the process's start time (a pid is reused; a pid with its start time is not)."""
     return {
-        "temporary_for": target.name,
         "host": socket.gethostname(),
         "boot_id": _boot_id(),
         "pid": os.getpid(),
@@ -125,20 +129,33 @@ def _owner(target: Path) -> dict:
     }
 
 
-def _is_dead(owner: dict, target: Path) -> bool:
-    """True only when `owner` (an OWNER_FILE's content) is provably a dead process of this
-    machine that made a temporary folder for `target`."""
-    mine = _owner(target)
-    if not isinstance(owner, dict) or owner.get("temporary_for") != target.name:
+def process_is_dead(record: dict) -> bool:
+    """True only when `record` (a process_record) is provably a process of this machine that
+    has ended: same host, and another boot, or no process with that pid and start time now.
+    False where it cannot be told (another host, no /proc)."""
+    mine = process_record()
+    if not isinstance(record, dict) or record.get("host") != mine["host"]:
         return False
-    if owner.get("host") != mine["host"] or mine["boot_id"] is None or mine["start_time"] is None:
+    if mine["boot_id"] is None or mine["start_time"] is None:
         return False
-    if owner.get("boot_id") != mine["boot_id"]:
-        return isinstance(owner.get("boot_id"), str)  # made before this machine last booted
-    pid, started = owner.get("pid"), owner.get("start_time")
+    if record.get("boot_id") != mine["boot_id"]:
+        return isinstance(record.get("boot_id"), str)  # made before this machine last booted
+    pid, started = record.get("pid"), record.get("start_time")
     if not isinstance(pid, int) or not isinstance(started, str):
         return False
     return _start_time(pid) != started  # no such process now, or another one under its pid
+
+
+def _owner(target: Path) -> dict:
+    return {"temporary_for": target.name, **process_record()}
+
+
+def _is_dead(owner: dict, target: Path) -> bool:
+    """True only when `owner` (an OWNER_FILE's content) is provably a dead process of this
+    machine that made a temporary folder for `target`."""
+    if not isinstance(owner, dict) or owner.get("temporary_for") != target.name:
+        return False
+    return process_is_dead(owner)
 
 
 def clean_stale(target: Path, where: Path | None = None) -> list[Path]:
@@ -174,8 +191,7 @@ def temporary_folder(target: Path, where: Path | None = None) -> Path:
     target = Path(target)
     where = Path(where) if where is not None else target.parent
     clean_stale(target, where)
-    rand = 8  # tempfile's random characters
-    tmp = Path(tempfile.mkdtemp(prefix=hidden_prefix(target.name, rand), dir=where))
+    tmp = Path(tempfile.mkdtemp(prefix=hidden_prefix(target.name, TEMP_RANDOM), dir=where))
     # mkdtemp makes the folder private (0700); a run directory gets a plain mkdir's mode.
     umask = os.umask(0)
     os.umask(umask)

@@ -25,6 +25,7 @@ from hypothesis import strategies as st
 
 import dar_mujoco
 from dar_mujoco import DarError, ModelError
+from dar_mujoco.loop.driver import LOG_COLUMNS
 from dar_mujoco.loop.results import RunDirError, load_run
 from dar_mujoco.loop.runner import RunResult, simulate
 from dar_mujoco.loop.scenario import (
@@ -162,6 +163,11 @@ PLUGINS = {
         class ExtrasGainAKey(Recorded):
             def extras(self):
                 return {"a": np.zeros((1, 2)), **({"b": np.zeros((1, 1))} if self.t > 0.02 else {})}
+
+
+        class ExtrasNamedLikeALogColumn(Zero):
+            def extras(self):
+                return {"q": np.ones((1, 4))}
 
 
         class ComplexTorque(Zero):
@@ -990,6 +996,37 @@ def test_a_mujoco_warning_stops_the_run_at_that_step(tmp_path, monkeypatch):
     assert result.log["t"][-1] <= 0.1 + 1e-9
 
 
+ABSURD_MASS = "robot.payload_mass=1e308"  # MuJoCo warns while compiling: the inertia is singular
+SINGULAR = "MuJoCo warning BADQACC at t = 0 s: Inertia matrix is too close to singular"
+
+
+def test_a_mass_that_mujoco_warns_of_while_compiling_is_one_line(tmp_path):
+    # MuJoCo's compile-time warning (a Python UserWarning) is not printed above the line: its
+    # words are the run's reason, once
+    sets = [a for s in [*COARSE, "time.duration=0.05", ABSURD_MASS] for a in ("--set", s)]
+    out = dar(*RUN, "--out", "d", *sets, cwd=tmp_path)
+    loaded = _check_diverged(out, tmp_path / "d", SINGULAR)
+    assert out.stderr.splitlines() == [f"dar: dsc on mujoco diverged: {loaded.reason}"], out.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
+
+
+def test_a_sweep_sample_that_mujoco_warns_of_while_compiling_is_a_row(tmp_path):
+    sets = [a for s in [*COARSE, "time.duration=0.05"] for a in ("--set", s)]
+    vary = ["--vary", "robot.payload_mass=choice:1.5,1e308", "--samples", "4", "--seed", "1"]
+    out = dar(*SWEEP, *sets, *vary, cwd=tmp_path)
+    assert out.returncode in (0, 3) and "Traceback" not in out.stderr, out.stderr
+    assert out.stderr == "dar: sweep: 4 runs, 0 done, 1 chunks to run on local\n", out.stderr
+    lines = (tmp_path / "o" / "results.csv").read_text().splitlines()
+    rows = [dict(zip(lines[0].split(","), line.split(","), strict=False)) for line in lines[1:]]
+    assert len(rows) == 4
+    assert {r["robot.payload_mass"] for r in rows} == {"1.5", "1e+308"}  # seed 1 draws both
+    for r in rows:
+        absurd = r["robot.payload_mass"] == "1e+308"
+        assert (r["status"], r["reason"].startswith("MuJoCo warning BADQACC")) == (
+            ("diverged", True) if absurd else ("ok", False)
+        ), r
+
+
 @pytest.mark.parametrize("plant", ["analytic", "paper"])
 def test_the_other_plants_diverge_too(plant, tmp_path):
     out, folder = _diverged(tmp_path, "d", *RUN, "--controller", "pd", "--plant", plant)
@@ -1053,6 +1090,11 @@ RUNNING_FAULTS = {
     ),
     "ExtrasGainAKey": (
         "the controller's extras() keys changed from ['a'] to ['a', 'b'] at t = 0.021 s",
+        False,
+    ),
+    "ExtrasNamedLikeALogColumn": (
+        "the controller's extras() has a key 'q', which names a column of the log "
+        f"({', '.join(LOG_COLUMNS)}) and would replace it; give it another name at t = 0 s",
         False,
     ),
     "ComplexTorque": (
@@ -1654,6 +1696,72 @@ def test_every_temporary_name_fits_beside_the_longest_name(tmp_path):
         files.unique_hidden(target, "old").name.startswith(".")
         and len(files.unique_hidden(target, "old").name) <= files.NAME_MAX
     )
+
+
+def test_two_writers_of_one_file_get_their_own_temporaries(tmp_path):
+    from dar_mujoco import files
+
+    target = tmp_path / "results.csv"
+    with files.atomic(target) as outer:
+        outer.write_text("outer, half")
+        with files.atomic(target) as inner:  # another writer of the same file meanwhile
+            assert inner != outer and inner.name == outer.name == "results.csv"  # the suffix kept
+            inner.write_text("inner, whole\n")
+        assert target.read_text() == "inner, whole\n" and outer.read_text() == "outer, half"
+        outer.write_text("outer, whole\n")
+    assert target.read_text() == "outer, whole\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["results.csv"]
+    mode = 0o666 & ~_umask()
+    assert (target.stat().st_mode & 0o777) == mode  # a plain open's mode
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_two_processes_writing_one_file_do_not_collide(tmp_path):
+    from dar_mujoco import files
+
+    # the other process starts its write, waits while this one writes the same file, then ends its own
+    script = (
+        "import sys; from dar_mujoco import files\n"
+        "with files.atomic(sys.argv[1]) as tmp, open(tmp, 'w') as f:\n"
+        "    f.write('other: '); f.flush()\n"
+        "    print('writing', flush=True); sys.stdin.readline()\n"
+        "    f.write('done\\n')\n"
+    )
+    target = tmp_path / "chunk.csv"
+    other = subprocess.Popen([sys.executable, "-c", script, str(target)], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    assert other.stdout.readline() == "writing\n"
+    files.write_text(target, "this one, whole\n")
+    assert target.read_text() == "this one, whole\n"
+    _, err = other.communicate("go\n", timeout=60)
+    assert other.returncode == 0, err
+    assert target.read_text() == "other: done\n"  # the last to finish wins, whole
+    assert [p.name for p in tmp_path.iterdir()] == ["chunk.csv"]
+
+
+@pytest.mark.parametrize("kind", ["file", "folder"])
+def test_a_write_that_fails_leaves_the_old_file_and_no_temporary(kind, tmp_path):
+    from dar_mujoco import files
+
+    target = tmp_path / "t"
+    target.mkdir() if kind == "folder" else target.write_text("old\n")
+    before = snapshot(tmp_path)
+    with pytest.raises(OSError, match="disk full"), files.atomic(target) as tmp:
+        if kind == "folder":
+            tmp.mkdir()
+            (tmp / "part.npz").write_bytes(b"half")
+        else:
+            tmp.write_text("half")
+        raise OSError("disk full")
+    with pytest.raises(KeyboardInterrupt), files.atomic(target) as tmp:
+        tmp.write_text("half")
+        raise KeyboardInterrupt
+    assert snapshot(tmp_path) == before
 
 
 def test_a_killed_runs_temporary_folder_is_removed_by_the_next_run_and_nothing_else(tmp_path):
