@@ -211,6 +211,21 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from .view import export, serve
+
+    if args.export is not None:
+        stats: dict = {}
+        out = export(args.run_dirs, Path(args.export), stats=stats)
+        print(f"wrote {out} ({stats['bytes'] / 1e6:.3g} MB; serve it: python -m http.server -d {out})")
+        return 0
+    try:
+        serve(args.run_dirs, host=args.host, port=args.port, browser=not args.no_browser)
+    except KeyboardInterrupt:
+        print("dar: view: stopped", file=sys.stderr)
+    return 0
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from ..controllers import available
     from .sweep import SweepError, SweepPlan, parse_vary, sweep
@@ -356,6 +371,7 @@ class _OneLineParser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     from .sweep import CONNECT_TIMEOUT_S  # imports neither mujoco nor numba: the parser stays quick
+    from .view import DEFAULT_HOST, DEFAULT_PORT  # nor viser
 
     parser = _OneLineParser(prog="dar", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"dar-mujoco {__version__}")
@@ -467,6 +483,32 @@ def build_parser() -> argparse.ArgumentParser:
     fig_p.add_argument("--style", default="screen", help="screen (default) or paper (see README)")
     fig_p.add_argument("--dpi", type=int, help="PNG resolution, dots per inch (default 110, as the runs')")
     fig_p.set_defaults(func=_cmd_figures)
+
+    view_p = sub.add_parser(
+        "view",
+        help="a web viewer of runs (3D replay, time slider, error panel), live or exported",
+        description="Serve the runs' replay to a browser (viser): the MJCF scene posed from the log, "
+        "reference paths, tip trails, grasp markers, and a panel of the joint errors and the grasp "
+        "margin; several runs side by side. --export DIR writes a static folder instead.",
+    )
+    view_p.add_argument(
+        "run_dirs",
+        nargs="+",
+        metavar="RUN_DIR",
+        help="run directories, or a compare directory (side by side)",
+    )
+    view_p.add_argument(
+        "--port",
+        type=int,
+        default=DEFAULT_PORT,
+        help=f"port to listen on (default {DEFAULT_PORT}, else the next free one)",
+    )
+    view_p.add_argument(
+        "--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST}: this machine only)"
+    )
+    view_p.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    view_p.add_argument("--export", metavar="DIR", help="write a static folder that plays offline, and exit")
+    view_p.set_defaults(func=_cmd_view)
 
     sweep_p = sub.add_parser("sweep", help="Monte Carlo: perturbed plants, every controller on each")
     scenario_source(sweep_p)
