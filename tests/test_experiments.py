@@ -95,6 +95,7 @@ def test_dar_compare_overlays_the_controllers(tmp_path):
     csv = (folder / "metrics.csv").read_text().splitlines()
     assert csv[0].startswith("controller,plant") and len(csv) == 3
     assert "| rbfn-dsc | mujoco |" in (folder / "summary.md").read_text()
+    assert out.stdout.splitlines()[-1] == "in a browser: dar view c (pip install 'dar-mujoco[view]')"
 
 
 @pytest.mark.parametrize(

@@ -164,7 +164,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     results, interrupted = _written(
         lambda: compare(scenario, names, args.plant, Path(args.out), force=args.force, progress=True)
     )
-    return _report(args, results, interrupted, Path(args.out) / "compare.mp4", backend)
+    code = _report(args, results, interrupted, Path(args.out) / "compare.mp4", backend)
+    if code != 130:  # the comparison was written whole
+        from .view import view_command
+
+        print(f"in a browser: {view_command(args.out)} (pip install 'dar-mujoco[view]')")
+    return code
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
