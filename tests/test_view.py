@@ -236,3 +236,20 @@ def test_view_refuses_a_missing_or_corrupt_run_directory_in_one_line(tmp_path, e
         lines = out.stderr.splitlines()
         assert len(lines) == 1 and lines[0].startswith("dar: error: ") and message in lines[0], lines
     assert sorted(p.name for p in tmp_path.iterdir()) == ["corrupt"]
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--export", "site"], "--export site: already exists (give a new folder)"),
+        (["--port", "70000"], "--port: expected a port number from 0 (any free one) to 65535, got 70000"),
+        (["--host", "192.0.2.1", "--no-browser"], "--host 192.0.2.1 --port 8080: cannot listen there ("),
+    ],
+    ids=["export over a folder", "port out of range", "host not ours"],
+)
+def test_view_refuses_bad_options_in_one_line(run_dir, tmp_path, args, message):
+    (tmp_path / "site").mkdir()
+    out = dar("view", run_dir, *args, cwd=tmp_path, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.startswith(f"dar: error: {message}") and len(out.stderr.splitlines()) == 1, out.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["site"] and not any((tmp_path / "site").iterdir())

@@ -331,6 +331,7 @@ class _Scene:
         width = x - RUN_GAP
         centre = np.array([width / 2, (top + bottom) / 2, 0.0])
         extent = max(width / SCREEN_ASPECT, top - bottom)
+        # The camera a live viewer's browser starts with (viser's player of a recording keeps its own).
         server.initial_camera.look_at = tuple(centre)
         server.initial_camera.position = tuple(
             centre + CAMERA_DISTANCE * extent * np.array([0.0, -1 / 3, 1.0])
@@ -448,11 +449,9 @@ def serve(
     viser = _viser()
     if not (isinstance(port, int) and 0 <= port < 65536):
         raise ViewError(f"--port: expected a port number from 0 (any free one) to 65535, got {port!r}")
+    _check_listen(host, port)
     results = _load(run_dirs)
-    try:
-        server = viser.ViserServer(host=host, port=port, verbose=False)
-    except OSError as exc:
-        raise ViewError(f"--host {host} --port {port}: cannot listen there ({exc.strerror or exc})") from None
+    server = viser.ViserServer(host=host, port=port, verbose=False)
     player = None
     try:
         scene = _Scene(server, results)
@@ -470,6 +469,23 @@ def serve(
         if player is not None:
             player.stop()
         server.stop()
+
+
+def _check_listen(host: str, port: int) -> None:
+    """ViewError unless the server can listen at host (a port taken is fine: viser takes the next
+    free one; but viser retries forever on an address that is not this machine's)."""
+    import errno
+    import socket
+
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+        with socket.socket(family, kind, proto) as probe:
+            probe.bind(address)
+    except OSError as exc:
+        if getattr(exc, "errno", None) == errno.EADDRINUSE:
+            return
+        why = exc.strerror or str(exc)
+        raise ViewError(f"--host {host} --port {port}: cannot listen there ({why})") from None
 
 
 def _say_ready(url: str) -> None:
