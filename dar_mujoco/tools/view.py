@@ -49,7 +49,7 @@ TRAIL_THICKNESS = 0.008  # m, of the tip trails
 PATH_THICKNESS = 0.006  # m, of the reference paths
 CURSOR_WIDTH = 0.006  # m, of the panels' time cursor
 LABEL_HEIGHT = 0.025  # of a run's workspace width: the height of its label's text
-CAMERA_DISTANCE = 1.15  # of the scene's extent: the camera's height above it (and a third of it behind)
+CAMERA_DISTANCE = 0.7  # of the scene's extent: the camera's height (viser's field of view is wide)
 SCREEN_ASPECT = 1.6  # width / height of the browser's view that the camera frames the runs for
 EXPORT_PAGE = "viewer.html"  # viser's client page, in an export
 EXPORT_RECORDING = "recording.viser"
@@ -102,8 +102,8 @@ def grasp_margin(result) -> np.ndarray:
     log = result.log
     mu = float(result.scenario.robot.friction_coefficient)
     needed = np.asarray(log["mu_required"], dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        margin = np.where(np.isfinite(needed) & (needed > 0), mu / needed, np.where(needed > 0, 0.0, np.inf))
+    with np.errstate(divide="ignore"):
+        margin = mu / needed  # an infinite mu_required gives 0
     margin[~result.scenario.grasped_at(log["t"])] = np.nan
     return margin
 
@@ -165,10 +165,11 @@ class _RunScene:
         from mjviser.conversions import group_geoms_by_visual_compat, is_fixed_body, merge_geoms
 
         from ..robot.model import Indices, load_spec
-        from .render import TRAIL_S, TRAIL_SEGMENTS, _reference_paths, nearest_samples
+        from .render import _TRAIL_Z, TRAIL_S, TRAIL_SEGMENTS, _reference_paths, nearest_samples
 
         self.mj, self.result, self.scenario = mujoco, result, result.scenario
         self._nearest, self._trail_s, self._segments = nearest_samples, TRAIL_S, TRAIL_SEGMENTS
+        self._trail_z = _TRAIL_Z  # m: trails and markers above the links, as in the video
         log = result.log
         self.t, self.q, self.payload, self.tips, self.e = (
             log["t"],
@@ -284,12 +285,12 @@ class _RunScene:
             pts = self.tips[idx, arm]
             rows = slice(arm * self._segments, (arm + 1) * self._segments)
             self._trail[rows, 0, :2], self._trail[rows, 1, :2] = pts[:-1], pts[1:]
-        self._trail[:, :, 2] = 0.025
+        self._trail[:, :, 2] = self._trail_z
         self.trail.points = self._trail
         grasped = bool(self.scenario.grasped_at(float(self.t[k])))
         for marker, site in zip(self.markers, self.ix.tip_sites, strict=True):
             if grasped:
-                marker.position = data.site_xpos[site] + np.array([0.0, 0.0, 0.025])
+                marker.position = (*data.site_xpos[site][:2], self._trail_z)
             marker.visible = grasped
         phase = int(self.phase[k])
         state = PHASES[phase] if 0 <= phase < len(PHASES) else str(phase)
