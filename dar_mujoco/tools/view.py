@@ -48,6 +48,12 @@ PATH_Z = 0.002  # m above the table: the reference paths
 TRAIL_THICKNESS = 0.008  # m, of the tip trails
 PATH_THICKNESS = 0.006  # m, of the reference paths
 CURSOR_WIDTH = 0.006  # m, of the panels' time cursor
+CURSOR_RGB = (200, 30, 30)  # the panels' time cursor, as the video's
+MARKER_RADIUS = 0.018  # m, of the grasp markers
+GEOM_GROUPS_SHOWN = 3  # geom groups 0, 1, 2 are drawn (MuJoCo's viewer shows these by default)
+TABLE_CELL, TABLE_SECTION = 0.1, 0.5  # m: the table grid's lines
+TABLE_RGB = (238, 238, 232)
+LABEL_Z = 0.05  # m: a run's label floats this high over its workspace's far edge
 LABEL_HEIGHT = 0.025  # of a run's workspace width: the height of its label's text
 CAMERA_DISTANCE = 0.7  # of the scene's extent: the camera's height (viser's field of view is wide)
 SCREEN_ASPECT = 1.6  # width / height of the browser's view that the camera frames the runs for
@@ -196,8 +202,8 @@ class _RunScene:
         size = hi - lo
         middle = ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, table_z)
         sc.add_grid(
-            f"{self.root}/table", float(size[0]), float(size[1]), position=middle, cell_size=0.1,
-            section_size=0.5, plane_color=(238, 238, 232), plane_opacity=1.0, shadow_opacity=0.0,
+            f"{self.root}/table", float(size[0]), float(size[1]), position=middle, cell_size=TABLE_CELL,
+            section_size=TABLE_SECTION, plane_color=TABLE_RGB, plane_opacity=1.0, shadow_opacity=0.0,
         )  # fmt: skip
         # The bodies: one mesh per body and texture group (mjviser), the table plane left out
         # (the grid above stands for it), as mjviser leaves out geoms hidden by alpha or group.
@@ -206,7 +212,7 @@ class _RunScene:
         for g in range(model.ngeom):
             if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE or model.geom_rgba[g, 3] == 0:
                 continue
-            if model.geom_group[g] >= 3:
+            if model.geom_group[g] >= GEOM_GROUPS_SHOWN:
                 continue
             by_body.setdefault(int(model.geom_bodyid[g]), []).append(g)
         for body, geoms in by_body.items():
@@ -229,15 +235,14 @@ class _RunScene:
             )
         self._trail = np.zeros((2 * TRAIL_SEGMENTS, 2, 3))
         self.trail = sc.add_line_segments(f"{self.root}/trails", self._trail, rgb, thickness=TRAIL_THICKNESS)
-        from .render import _WELD_RADIUS, _WELD_RGB
+        from .render import _WELD_RGB
 
         weld = tuple(int(255 * c) for c in _WELD_RGB)
         self.markers = [
-            sc.add_icosphere(f"{self.root}/grasp/{k}", _WELD_RADIUS * 0.6, weld, visible=False)
-            for k in range(2)
+            sc.add_icosphere(f"{self.root}/grasp/{k}", MARKER_RADIUS, weld, visible=False) for k in range(2)
         ]
         self.label = sc.add_label(
-            f"{self.root}/label", title, position=(lo[0], hi[1], 0.05), anchor="bottom-left",
+            f"{self.root}/label", title, position=(lo[0], hi[1], LABEL_Z), anchor="bottom-left",
             font_size_mode="scene", font_scene_height=LABEL_HEIGHT * float(hi[0] - lo[0]),
         )  # fmt: skip
         # The panel: below the workspace, as wide as it, facing up (the camera looks down).
@@ -254,8 +259,8 @@ class _RunScene:
         f0, f1 = self.panel.rows
         self.cursor_y = self.panel_at[1] + height * (f0 + f1) / 2
         self.cursor = sc.add_box(
-            f"{self.root}/cursor", (200, 30, 30), (CURSOR_WIDTH, height * (f1 - f0), 0.002),
-            position=(self._cursor_x(float(self.t[0])), self.cursor_y, self.panel_at[2] + 0.002),
+            f"{self.root}/cursor", CURSOR_RGB, (CURSOR_WIDTH, height * (f1 - f0), PATH_Z),
+            position=(self._cursor_x(float(self.t[0])), self.cursor_y, self.panel_at[2] + PATH_Z),
         )  # fmt: skip
 
     def _cursor_x(self, t: float) -> float:
@@ -266,7 +271,7 @@ class _RunScene:
         from .render import PHASES
 
         k = int(self._nearest(self.t, np.array([t]))[0])
-        self.cursor.position = (self._cursor_x(t), self.cursor_y, self.panel_at[2] + 0.002)
+        self.cursor.position = (self._cursor_x(t), self.cursor_y, self.panel_at[2] + PATH_Z)
         if k == self.k:
             return
         self.k = k
@@ -457,7 +462,7 @@ def serve(
     try:
         scene = _Scene(server, results)
         player = _Player(server, scene)
-        shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        shown = DEFAULT_HOST if host in ("0.0.0.0", "") else host  # every interface: this machine too
         url = f"http://{'[' + shown + ']' if ':' in shown else shown}:{server.get_port()}/"
         (on_ready or _say_ready)(url)
         if browser:
