@@ -253,3 +253,17 @@ def test_view_refuses_bad_options_in_one_line(run_dir, tmp_path, args, message):
     assert out.returncode == 2, out.stderr
     assert out.stderr.startswith(f"dar: error: {message}") and len(out.stderr.splitlines()) == 1, out.stderr
     assert [p.name for p in tmp_path.iterdir()] == ["site"] and not any((tmp_path / "site").iterdir())
+
+
+def test_an_export_that_fails_while_written_leaves_nothing(run_dir, tmp_path, monkeypatch):
+    import errno
+
+    from dar_mujoco.tools import view
+
+    def disk_full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(view.shutil, "copyfile", disk_full)
+    with pytest.raises(view.ViewError, match=r"site: cannot write \(No space left on device; .* free\)"):
+        view.export([run_dir], tmp_path / "site")
+    assert list(tmp_path.iterdir()) == []  # neither the folder nor its hidden temporary one
