@@ -106,12 +106,11 @@ class Settings:
 
     def scenario(self, seed: int) -> Scenario:
         """The episode's scenario for a seed: the vary fields drawn from it, and seed = seed."""
-        from ..tools.sweep import Samples
+        from ..tools.sweep import Samples, drawn_scenario
 
         values = Samples(self.base, self.specs, 1, seed).values(0) if self.specs else {}
-        assignments = [f"{field}={json.dumps(value)}" for field, value in values.items()]
         try:
-            return with_overrides(self.base, [*assignments, f"seed={seed}"])
+            return drawn_scenario(self.base, values, seed)
         except ScenarioError as exc:
             raise GymError(f"vary: the draw {values} (seed {seed}) is not a valid scenario: {exc}") from None
 

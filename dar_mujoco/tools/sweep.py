@@ -228,11 +228,8 @@ class Samples(Sequence[Sample]):
 
     def _sample(self, i: int) -> Sample:
         values, seed = self.values(i), self.seed_of(i)
-        # robot.* perturbs the plant alone (the controllers keep their belief), as --set does
-        assignments = [f"{f}={json.dumps(v)}" for f, v in values.items()]
-        assignments.append(f"seed={seed}")
         try:
-            return Sample(i, values, seed, with_overrides(self.base, assignments))
+            return Sample(i, values, seed, drawn_scenario(self.base, values, seed))
         except ScenarioError as exc:
             return Sample(i, values, seed, None, str(exc))
 
@@ -242,6 +239,13 @@ class Samples(Sequence[Sample]):
         if not -self.count <= i < self.count:
             raise IndexError(i)
         return self._sample(i % self.count)
+
+
+def drawn_scenario(base: Scenario, values: dict[str, Any], seed: int) -> Scenario:
+    """base with a sample's drawn values and its seed; robot.* perturbs the plant alone (the
+    controllers keep their belief), as --set does. ScenarioError if the result is invalid."""
+    assignments = [f"{f}={json.dumps(v)}" for f, v in values.items()]
+    return with_overrides(base, [*assignments, f"seed={seed}"])
 
 
 def draw_samples(base: Scenario, specs: Sequence[Spec], samples: int, seed: int) -> Samples:
@@ -328,7 +332,8 @@ def _row(sample: Sample, controller: str, metrics: dict[str, Any]) -> dict[str, 
 # -- on disk -------------------------------------------------------------------------------
 
 
-def _csv_text(rows: Sequence[dict[str, Any]]) -> str:
+def csv_text(rows: Sequence[dict[str, Any]]) -> str:
+    """The rows as CSV text: the columns in the order they first appear, a line per row."""
     buffer = io.StringIO()
     columns = list(dict.fromkeys(k for row in rows for k in row))
     writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
@@ -422,7 +427,7 @@ def sweep(
             else:
                 for name, start, stop, controller in jobs:
                     write_text(
-                        chunks_dir / name, _csv_text(run_chunk(samples[start:stop], controller, threads))
+                        chunks_dir / name, csv_text(run_chunk(samples[start:stop], controller, threads))
                     )
                     if bar is not None:
                         bar.update(stop - start)
@@ -433,7 +438,7 @@ def sweep(
         for controller in plan.controllers:
             for start in starts:
                 rows += _read_csv(chunks_dir / _chunk_name(controller, start))
-        write_text(out / "results.csv", _csv_text(rows))
+        write_text(out / "results.csv", csv_text(rows))
         _write_parquet(out, rows)
         write_text(out / "summary.md", summary_markdown(rows, plan))
         _figures(out, rows, plan)
@@ -748,7 +753,7 @@ def _run_ray(ray, samples: Samples, chunks_dir: Path, jobs, threads: int, bar) -
             if isinstance(exc, ray.exceptions.TaskCancelledError) or isinstance(cause, KeyboardInterrupt):
                 raise KeyboardInterrupt from None  # interrupted on its worker: not done
             raise
-        write_text(path, _csv_text(rows))
+        write_text(path, csv_text(rows))
         if bar is not None:
             bar.update(count)
 

@@ -22,10 +22,8 @@ mean(KEY) over the joints of a per-joint metric; a constraint is EXPR>=x or EXPR
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
-import io
 import json
 import math
 import os
@@ -659,7 +657,7 @@ def _scenario_of(plan: TunePlan, row: dict[str, Any], name: str) -> Scenario:
 
 def report(plan: TunePlan, rows: list[dict[str, Any]], out: Path, study) -> None:
     """trials.csv, summary.md, best.toml (and pareto/TRIAL.toml for several objectives), figures/."""
-    write_text(out / "trials.csv", _csv_text(rows))
+    write_text(out / "trials.csv", sw.csv_text(rows))
     best = _best(rows, plan)
     if best:
         scenario = _scenario_of(plan, best[0], f"{plan.base.name}-tuned")
@@ -675,15 +673,6 @@ def report(plan: TunePlan, rows: list[dict[str, Any]], out: Path, study) -> None
                 write_text(out / "pareto" / f"trial-{r['number']}.toml", to_toml(sc))
     write_text(out / "summary.md", summary_markdown(plan, rows, out))
     _figures(study, plan, out)
-
-
-def _csv_text(rows: list[dict[str, Any]]) -> str:
-    buffer = io.StringIO()
-    columns = list(dict.fromkeys(k for row in rows for k in row))
-    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return buffer.getvalue()
 
 
 def _spec_text(spec: sw.Spec) -> str:
