@@ -103,13 +103,13 @@ def _rgb255(colour) -> tuple[int, int, int]:
 
 def grasp_margin(result) -> np.ndarray:
     """mu / mu_required of each grasp at each logged step (n, 2), nan before the grasp; 0 where
-    the squeeze pulls (mu_required is infinite there). The margin of formulas.friction_margin,
-    from the logged mu_required."""
+    the squeeze pulls: analytic.friction_margin of the logged grasp forces (the forces that
+    mu_required is computed from)."""
+    from ..robot import analytic
+
     log = result.log
-    mu = float(result.scenario.robot.friction_coefficient)
-    needed = np.asarray(log["mu_required"], dtype=float)
-    with np.errstate(divide="ignore"):
-        margin = mu / needed  # an infinite mu_required gives 0
+    forces = np.asarray(log["grasp_force"], dtype=float).reshape(-1, 4)
+    margin = analytic.friction_margin(forces, result.scenario.robot)
     margin[~result.scenario.grasped_at(log["t"])] = np.nan
     return margin
 
