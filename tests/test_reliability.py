@@ -266,9 +266,10 @@ def _env(plugin_dir: Path, **extra: str) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": path, **extra}
 
 
-def dar(*args, cwd, env=None, timeout=300):
+def dar(*args, cwd, env=None, timeout=300, module="dar_mujoco"):
+    """The real `dar` (or another module's entry point) run with args, as a user runs it."""
     return subprocess.run(
-        [sys.executable, "-m", "dar_mujoco", *args],
+        [sys.executable, "-m", module, *args],
         capture_output=True,
         text=True,
         cwd=cwd,
@@ -1465,14 +1466,7 @@ SHORT = [f"--set={s}" for s in (*COARSE, "time.duration=0.05")]
 def hooked_dar(hook: str, *args, cwd, plugin_dir, signals="", race="", timeout=300):
     """The real `dar` (rel_cli.py) with DAR_TEST_HOOK, DAR_TEST_SIGNALS and DAR_TEST_RACE set."""
     env = _env(plugin_dir, DAR_TEST_HOOK=hook, DAR_TEST_SIGNALS=signals, DAR_TEST_RACE=race)
-    return subprocess.run(
-        [sys.executable, "-m", "rel_cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=env,
-        timeout=timeout,
-    )
+    return dar(*args, cwd=cwd, env=env, timeout=timeout, module="rel_cli")
 
 
 WRITING = (
