@@ -1,3 +1,6 @@
+import os
+import subprocess
+
 import numpy as np
 import pytest
 
@@ -37,3 +40,24 @@ ASYMMETRIC = RobotParams(
 @pytest.fixture(scope="session")
 def asym() -> RobotParams:
     return ASYMMETRIC
+
+
+FREE_BYTES = 40_000  # room for a run's small files, not for its log and figures
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MiB tmpfs at tmp_path/disk (root only), filled up to FREE_BYTES; unmounted after."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root (the fault-injected tests cover a full disk)")
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(disk)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"mount -t tmpfs is not permitted here: {done.stderr.decode().strip()}")
+    try:
+        free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
+        (disk / "filler").write_bytes(b"\0" * (free - FREE_BYTES))
+        yield disk
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)

@@ -260,3 +260,26 @@ def test_write_figures_replaces_its_own_files_and_keeps_the_others(two_runs, tmp
     paths = F.write_figures(_results(two_runs)[:1], folder, F.FigureSettings(("svg",)))
     assert sorted(p.name for p in folder.iterdir()) == sorted(["mine.txt", *(p.name for p in paths)])
     assert (folder / "mine.txt").read_text() == "keep" and (folder / "joints.svg").read_text() != "old"
+
+
+def test_a_long_line_is_drawn_through_each_bins_extremes():
+    rng = np.random.default_rng(3)
+    n = 2 * F.THIN_BINS + 12_345
+    t = np.arange(n) * 1e-4
+    y = np.cumsum(rng.normal(size=n))
+    y[777] = np.nan  # left out, as the line leaves it out
+    y[4321] = 1e6  # a spike: kept
+    tt, yy = F._thin(t, y)
+    assert len(tt) <= 2 * F.THIN_BINS + 1 and tt[-1] == t[-1]
+    assert np.all(np.diff(tt) > 0) and np.isin(tt, t).all()  # logged rows, in time order
+    width = -(-n // F.THIN_BINS)
+    for k in range(0, -(-n // width), 97):  # the bins that hold rows
+        rows = slice(k * width, min((k + 1) * width, n))
+        inside = (tt >= t[rows][0]) & (tt <= t[rows][-1])
+        assert np.nanmax(y[rows]) == yy[inside].max() and np.nanmin(y[rows]) == yy[inside].min()
+    assert 1e6 in yy
+    short = np.arange(2 * F.THIN_BINS, dtype=float)
+    assert F._thin(short, short)[0] is short  # the 7 s runs' lines are drawn whole
+    path = np.stack([np.cos(t), np.sin(t)], axis=1)
+    thinned = F._thin_path(path)
+    assert len(thinned) <= 2 * F.THIN_BINS + 1 and (thinned[[0, -1]] == path[[0, -1]]).all()

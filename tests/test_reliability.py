@@ -1555,25 +1555,6 @@ def test_of_two_runs_racing_to_one_folder_exactly_one_is_written(force, tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 1 MiB tmpfs at tmp_path/disk (root only), filled up to FREE_BYTES; unmounted after."""
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root (the fault-injected tests cover a full disk)")
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(disk)], capture_output=True)
-    if done.returncode != 0:
-        pytest.skip(f"mount -t tmpfs is not permitted here: {done.stderr.decode().strip()}")
-    try:
-        free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
-        (disk / "filler").write_bytes(b"\0" * (free - FREE_BYTES))
-        yield disk
-    finally:
-        subprocess.run(["umount", str(disk)], check=True)
-
-
-FREE_BYTES = 40_000  # room for a run's small files, not for its log and figures
 DISK_FULL = re.compile(
     r"^dar: error: (.*): cannot write \(No space left on device; [\d.]+ (bytes|kB) free\)\n$"
 )
@@ -1639,11 +1620,14 @@ def test_a_run_whose_log_fails_to_write_is_one_line_and_absent(tmp_path, monkeyp
 
     import dar_mujoco.loop.results as results
 
-    def savez(path, **arrays):
-        Path(path).write_bytes(b"PK half a zip")
+    real = results.write_log
+
+    def half(path, log):
+        real(path, log)
+        Path(path).write_bytes(Path(path).read_bytes()[:100])
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(results.np, "savez_compressed", savez)
+    monkeypatch.setattr(results, "write_log", half)
     scenario = with_overrides(load_scenario("paper-consistent"), [*COARSE, "time.duration=0.02"])
     with pytest.raises(RunDirError, match=r"^.*/r: cannot write \(No space left on device; .* free\)$"):
         run(scenario, "pd", "mujoco", tmp_path / "r", figures=False)

@@ -30,9 +30,11 @@ from ..core.loop import chattering_index, lag_factor, log_row, loop_io
 from ..core.tally import fresh_tally, tally_contact, tally_grasp, tally_state, tally_violation
 from ..errors import DarError, short_error, user_traceback
 from ..robot import analytic
+from . import logstore
+from .logstore import PAGE, Scratch
 from .reference import Reference, RefSample
 from .results import LOG_UNITS, RunResult
-from .scenario import Scenario, TimeSettings, check_batch_log
+from .scenario import Scenario, TimeSettings, check_batch_log, log_bytes
 from .uncertainty import Disturbance, Sensor
 
 # Control steps whose references, sensor noise and disturbances are computed in one go: large
@@ -84,27 +86,48 @@ class Block:
         return RefSample(**{f.name: getattr(self.refs, f.name)[j] for f in dataclasses.fields(RefSample)})
 
 
+# The columns `derived` computes from the logged state after the run, their shapes and types:
+# with the buffer, what a long run's scratch file holds (logstore; 8 bytes an element).
+DERIVED = {
+    "q_ref": (4,), "dq_ref": (4,), "e": (4,), "payload_ref": (3,), "tips": (2, 2), "tips_ref": (2, 2),
+    "mu_required": (2,), "phase": (),
+}  # fmt: skip
+DERIVED_TYPES = {"phase": np.int64}  # the others float64
+
+
 class Log:
     """Each simulation's log: a row (layouts.LOG) every `every` control steps, preallocated,
     (n, rows, LOG.size), written by core.loop.log_row from Python or from the compiled segment;
-    a plugin's own extras beside it (one simulation)."""
+    a plugin's own extras beside it (one simulation). A single run's buffer past
+    logstore.STREAM_BYTES lives in a scratch file in `scratch_dir` (`scratch`), with room for
+    the derived columns, reserved before the run; otherwise in memory (`scratch` None)."""
 
-    def __init__(self, n: int, time: TimeSettings, extras: list[str], contact: bool = False) -> None:
+    def __init__(
+        self, n: int, time: TimeSettings, extras: list[str], contact: bool = False, scratch_dir=None
+    ) -> None:
         self.rows = time.log_rows
-        self.buf = np.zeros((n, self.rows, LOG.size))
+        self.scratch: Scratch | None = None
+        if n == 1 and log_bytes(time) > logstore.STREAM_BYTES:
+            floats = LOG.size + sum(int(np.prod(shape)) for shape in DERIVED.values())
+            self.scratch = Scratch(self.rows * floats * 8 + (1 + len(DERIVED)) * PAGE, scratch_dir)
+            self.buf = self.scratch.array((n, self.rows, LOG.size))
+        else:
+            self.buf = np.zeros((n, self.rows, LOG.size))
         self.every = time.log_every
         self.extras = extras  # the built-in extras kept
         self.contact = contact  # the contact grasp's columns kept
         self.plugin: dict[str, list[np.ndarray]] = {}
 
     def arrays(self, i: int, steps: int) -> dict[str, np.ndarray]:
-        """Simulation i's columns over its first `steps` control steps."""
+        """Simulation i's columns over its first `steps` control steps (copies; views of the
+        scratch file's buffer for a long run's)."""
         count = -(-steps // self.every)
         out = {}
         for key in LOG.shapes:
             if (key in LOG_EXTRAS and key not in self.extras) or (key in LOG_CONTACT and not self.contact):
                 continue
-            out[key] = LOG.view(self.buf[i, :count], key).copy()
+            column = LOG.view(self.buf[i, :count], key)
+            out[key] = column if self.scratch is not None else column.copy()
         if count and self.plugin:
             rows = min([count, *(len(v) for v in self.plugin.values())])
             out.update({k: np.stack(v[:rows]) for k, v in self.plugin.items()})
@@ -116,7 +139,14 @@ class Loop:
     controller (a built-in's CompiledLaw, or a plugin's compute), command u (n, 4), io rows, the
     log, the sensors and disturbances, and where each simulation stands."""
 
-    def __init__(self, scenarios: list[Scenario], controller: str | Controller, reference: Reference):
+    def __init__(
+        self,
+        scenarios: list[Scenario],
+        controller: str | Controller,
+        reference: Reference,
+        *,
+        scratch_dir=None,
+    ):
         self.scenarios, self.reference = scenarios, reference
         self.n = n = len(scenarios)
         first = scenarios[0]
@@ -151,7 +181,7 @@ class Loop:
         self.tally = fresh_tally(n)  # every step accounted (dar_mujoco.core.tally)
         self.contact = first.grasp.model == "contact"  # a batch shares it (batch.shared_key)
         extras = list(ctl.extras()) if self.law is not None else []
-        self.log = Log(n, tm, extras, self.contact)
+        self.log = Log(n, tm, extras, self.contact, scratch_dir)
         self.outputs = _law_outputs(self.law, n)
         self.results = RESULT.zeros(n)
         self.failure: list[str] = []  # what a plugin did wrong (raised, misshapen), if it did
@@ -488,6 +518,8 @@ def run_steps(loop: Loop, plant, block: Block, s0: int, s1: int) -> None:
     done, stops = plant.run_segment(loop, block, s0 - block.k0, s1 - s0, alive)
     loop.settle(s0, alive, done, stops, plant)
     loop.reached = s1
+    if loop.log.scratch is not None:  # the rows written go to the OS (they stay in the file)
+        loop.log.scratch.release()
 
 
 class Stepper:
@@ -545,10 +577,12 @@ def outcomes(
         sc = loop.scenarios[i]
         arrays = loop.log.arrays(i, int(loop.logged[i]))
         if arrays and len(arrays["t"]):
-            whole = len(arrays["t"]) == loop.log.rows
+            whole = len(arrays["t"]) == loop.log.rows and loop.log.scratch is None
             if whole and full_ref is None:
                 full_ref = loop.reference(arrays["t"])
-            arrays = derived(arrays, loop.reference, sc, full_ref if whole else None)
+            arrays = derived(
+                arrays, loop.reference, sc, full_ref if whole else None, scratch=loop.log.scratch
+            )
         else:
             arrays = {}
         result = RunResult(sc, loop.name, plant_name, arrays, status=loop.status[i], reason=loop.reason[i])
@@ -576,22 +610,52 @@ def outcomes(
 
 
 def derived(
-    log: dict[str, np.ndarray], reference: Reference, scenario: Scenario, ref: RefSample | None = None
+    log: dict[str, np.ndarray],
+    reference: Reference,
+    scenario: Scenario,
+    ref: RefSample | None = None,
+    *,
+    scratch: Scratch | None = None,
 ) -> dict[str, Any]:
-    """The log's columns computed from the logged state after the run, all rows at once; ref:
-    the reference at log["t"] when the caller has it already."""
-    ref = reference(log["t"]) if ref is None else ref
+    """The log with the columns (DERIVED) computed from the logged state after the run: all rows
+    at once (ref: the reference at log["t"] when the caller has it already), or, with a scratch
+    file, logstore.CHUNK_ROWS at a time into arrays of it."""
     out = dict(log)
-    out.update(
-        q_ref=ref.q,
-        dq_ref=ref.dq,
-        e=log["q"] - ref.q,
-        payload_ref=ref.payload,
-        tips=analytic.tip_positions(log["q"], scenario.robot),
-        tips_ref=ref.tips,
-        mu_required=analytic.friction_required(log["grasp_force"].reshape(-1, 4), scenario.robot),
-        phase=ref.phase,
-    )
+    if scratch is None:
+        out.update(
+            _derived_rows(log["q"], log["grasp_force"], reference(log["t"]) if ref is None else ref, scenario)
+        )
+    else:
+        rows = len(log["t"])
+        out.update(
+            {
+                key: scratch.array((rows, *shape), DERIVED_TYPES.get(key, float))
+                for key, shape in DERIVED.items()
+            }
+        )
+        for a in range(0, rows, logstore.CHUNK_ROWS):
+            b = min(a + logstore.CHUNK_ROWS, rows)
+            part = _derived_rows(log["q"][a:b], log["grasp_force"][a:b], reference(log["t"][a:b]), scenario)
+            for key, value in part.items():
+                out[key][a:b] = value
+            scratch.release()
     order = ["t", "q", "dq", "q_ref", "dq_ref", "e", "u_cmd", "u_applied", "disturbance", "payload"]
     order += ["payload_ref", "tips", "tips_ref", "grasp_force", "mu_required", "phase", "grasp_violation"]
     return {key: out[key] for key in order + [k for k in out if k not in order]}
+
+
+def _derived_rows(
+    q: np.ndarray, grasp_force: np.ndarray, ref: RefSample, scenario: Scenario
+) -> dict[str, Any]:
+    """The DERIVED columns of log rows with joint angles q, grasp forces grasp_force and
+    reference ref."""
+    return dict(
+        q_ref=ref.q,
+        dq_ref=ref.dq,
+        e=q - ref.q,
+        payload_ref=ref.payload,
+        tips=analytic.tip_positions(q, scenario.robot),
+        tips_ref=ref.tips,
+        mu_required=analytic.friction_required(grasp_force.reshape(-1, 4), scenario.robot),
+        phase=ref.phase,
+    )

@@ -20,6 +20,7 @@ import numpy as np
 from ..core.layouts import PHASES, SETTLE_THRESHOLDS, TALLY, WINDOWS
 from ..core.tally import SETTLE_TIME, TORQUE_SETTLE
 from ..robot import analytic
+from . import logstore
 
 if TYPE_CHECKING:
     from .results import RunResult
@@ -194,17 +195,26 @@ def compute_metrics(
     # geometric metrics, from the logged rows
     centre = np.asarray(scenario.reference.obstacle_center)
     radius = scenario.reference.carry_radius
+    # logstore.CHUNK_ROWS rows at a time (the same values: elementwise, then one max, mean or min), so
+    # that a long run's log (in a scratch file, logstore) is read a chunk at a time
     payload, carry = log["payload"], log["phase"] == CARRY
+    step = logstore.CHUNK_ROWS
+    chunks = [slice(a, a + step) for a in range(0, len(carry), step)]
     if carry.any():
-        radial = np.abs(np.linalg.norm(payload[carry, :2] - centre, axis=-1) - radius)
+        ends = [payload[c][carry[c], :2] for c in chunks]
+        radial = np.concatenate([np.abs(np.linalg.norm(xy - centre, axis=-1) - radius) for xy in ends])
         metrics["payload_path_error_max"] = float(radial.max())
         metrics["payload_path_error_rms"] = float(np.sqrt(np.mean(radial**2)))
-        tracking = np.linalg.norm(payload[carry, :2] - log["payload_ref"][carry, :2], axis=-1)
-        metrics["payload_tracking_error_max"] = float(tracking.max())
+        tracking = [
+            np.linalg.norm(xy - log["payload_ref"][c][carry[c], :2], axis=-1)
+            for xy, c in zip(ends, chunks, strict=True)
+        ]
+        metrics["payload_tracking_error_max"] = float(np.concatenate(tracking).max())
     else:
         for key in ("payload_path_error_max", "payload_path_error_rms", "payload_tracking_error_max"):
             metrics[key] = float("nan")
-    metrics["obstacle_clearance"] = obstacle_clearance(log["q"], payload, scenario)
+    parts = [obstacle_clearance(log["q"][c], payload[c], scenario) for c in chunks]
+    metrics["obstacle_clearance"] = {key: min(part[key] for part in parts) for key in parts[0]}
     if "w_norm" in log and "w_norm_final" not in metrics:  # a plugin's: its last logged row
         metrics["w_norm_final"] = float(log["w_norm"][-1])
     return metrics

@@ -28,6 +28,7 @@ def simulate(
     plant: str | Plant = "mujoco",
     *,
     progress: bool = False,
+    scratch_dir=None,
 ) -> RunResult:
     """Run the scenario's protocol once; see the module docstring for how a run ends.
 
@@ -36,10 +37,12 @@ def simulate(
       controller: a controller's name (`dar controllers`) or an object of the Controller protocol.
       plant: "mujoco", "analytic" or "paper", or a Plant built for this scenario.
       progress: show a progress bar on a terminal for runs longer than a couple of seconds.
+      scratch_dir: where a long run's log lives while it is made (a hidden, unlinked file;
+        dar_mujoco.loop.logstore), when not in the temporary folder ($TMPDIR).
     """
     reference = Reference(scenario.reference, scenario.nominal)
     plant_obj = create_plant(plant, scenario, reference) if isinstance(plant, str) else plant
-    loop = Loop([scenario], controller, reference)
+    loop = Loop([scenario], controller, reference, scratch_dir=scratch_dir)
     bar = _progress(loop.steps, loop.name, plant_obj.name) if progress else None
     try:
         drive(loop, plant_obj, bar=bar)

@@ -25,6 +25,7 @@ from typing import Any
 
 from ..errors import DarError
 from ..files import cannot_write, hidden_prefix, long_name, release, temporary_folder, unique_hidden
+from ..loop.logstore import ScratchError
 from ..loop.results import RunDirError, RunResult, safe_name, summary_markdown, write_files
 from ..loop.runner import simulate
 from ..loop.scenario import Scenario
@@ -225,6 +226,17 @@ def _write_errors(out: Path) -> Iterator[None]:
         raise RunDirError(cannot_write(out, exc)) from None
 
 
+def _simulate(
+    scenario: Scenario, controller: str, plant: str, out: Path, tmp: Path, progress: bool
+) -> RunResult:
+    """runner.simulate, a long run's log kept in `tmp` (out's staging folder, on out's disk):
+    where there is no room for it, a RunDirError naming `out`, before the run."""
+    try:
+        return simulate(scenario, controller, plant, progress=progress, scratch_dir=tmp)
+    except ScratchError as exc:
+        raise RunDirError(f"{out}: {exc.why}") from None
+
+
 def write_run(
     result: RunResult, folder: Path, *, figures: bool = True, finishing: _Finishing | None = None
 ) -> None:
@@ -257,7 +269,7 @@ def run(
     tmp = _prepare(out)
     finishing = _Finishing(out)
     try:
-        result = simulate(scenario, controller, plant, progress=progress)
+        result = _simulate(scenario, controller, plant, out, tmp, progress)
         with finishing.guard(), _write_errors(out):
             write_run(result, tmp, figures=figures, finishing=finishing)
             _commit(tmp, out, replaces)
@@ -288,7 +300,7 @@ def compare(
     try:
         results = []
         for name in controllers:
-            result = simulate(scenario, name, plant, progress=progress)
+            result = _simulate(scenario, name, plant, out, tmp, progress)
             results.append(result)
             with finishing.guard(), _write_errors(out):
                 write_run(result, tmp / safe_name(result.controller), figures=figures, finishing=finishing)

@@ -56,6 +56,9 @@ JOINT_NAMES = (r"$\theta_1$", r"$\theta_2$", r"$\theta_3$", r"$\theta_4$")
 ERROR_FLOOR = 1e-9  # rad: the errors figure's lower edge (an error of exactly 0 has no log)
 INSET_WINDOW = 0.5  # s: the joints' inset magnifies [0, INSET_WINDOW]
 ENVELOPE_BINS = 600  # a longer series is drawn as its min-max band and mean over this many bins
+# a line of more points is drawn through each of this many bins' min and max (_thin): no figure
+# shows more, and a long log's lines stay small (the 7 s runs' 7,000 rows are drawn whole)
+THIN_BINS = 10_000
 MU_CLIP = 2.0  # the required-friction panel's upper edge
 SLACK_STRIP = 0.03  # axes fraction: each run's strip marking a pulling or slack grasp
 PANEL_LETTERS = "abcdefghijklmnopqrstuvwxyz"
@@ -169,6 +172,31 @@ def _envelope(t: np.ndarray, y: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     return centres, np.fmin.reduceat(low, starts), np.fmax.reduceat(high, starts), mean
 
 
+def _thin(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) as drawn: whole up to 2 THIN_BINS points; past that, each of THIN_BINS bins of
+    rows as its smallest and its largest finite y, in time order (every point a logged row, and
+    every bin's extremes kept: the line at any resolution a figure has), plus the last row."""
+    n = len(t)
+    if n <= 2 * THIN_BINS:
+        return t, y
+    width = -(-n // THIN_BINS)
+    pad = width * THIN_BINS - n
+    finite = np.isfinite(y)
+    low = np.pad(np.where(finite, y, np.inf), (0, pad), constant_values=np.inf).reshape(THIN_BINS, width)
+    high = np.pad(np.where(finite, y, -np.inf), (0, pad), constant_values=-np.inf).reshape(THIN_BINS, width)
+    base = np.arange(THIN_BINS) * width
+    rows = np.concatenate([base + low.argmin(axis=1), base + high.argmax(axis=1), [n - 1]])
+    rows = np.unique(rows[rows < n])
+    return t[rows], y[rows]
+
+
+def _thin_path(xy: np.ndarray) -> np.ndarray:
+    """A path (rows, 2) as drawn: at most 2 THIN_BINS points, evenly spaced rows and the last."""
+    if len(xy) <= 2 * THIN_BINS:
+        return xy
+    return xy[np.unique(np.append(np.linspace(0, len(xy) - 1, 2 * THIN_BINS).astype(int), len(xy) - 1))]
+
+
 def _trace(ax, t, y, run: _Run, *, lo=None, hi=None, ls="-", label=None, lw=None):
     """A run's series y in its colour. Where it is long, each time bin's min-max band (of y,
     or of the rows' own [lo, hi] envelopes) is shaded and the bins' mean drawn, so that a
@@ -256,14 +284,16 @@ def _disturbance(runs: Sequence[_Run], style: str):
                 name = "every joint" if same else f"joint {j + 1}"
                 style_j = ("-", "--", "-.", ":")[j]
                 handles.append(
-                    ax.plot(t, joint[:, 0, j], color=run.colour, ls=style_j, label=f"{run.label}: {name}")[0]
+                    ax.plot(
+                        *_thin(t, joint[:, 0, j]), color=run.colour, ls=style_j, label=f"{run.label}: {name}"
+                    )[0]
                 )
         if payload is not None:
             right = right or ax.twinx()
             label = f"{run.label}: payload F_y"
-            handles.append(right.plot(t, payload[:, 0, 1], color=run.colour, ls="--", label=label)[0])
+            handles.append(right.plot(*_thin(t, payload[:, 0, 1]), color=run.colour, ls="--", label=label)[0])
         if joint is None and payload is None:
-            handles.append(ax.plot(t, np.zeros_like(t), color=run.colour, label=f"{run.label}: none")[0])
+            handles.append(ax.plot(t[[0, -1]], [0.0, 0.0], color=run.colour, label=f"{run.label}: none")[0])
     ax.set_xlabel("t (s)")
     ax.set_ylabel(r"$T_d$ (N m)")
     if right is not None:
@@ -293,19 +323,22 @@ def _joints(runs: Sequence[_Run], style: str):
     refs = _references(runs)
     for i, ax in enumerate(axes):
         lines = []
+        lines, series = [], []  # series: each line's whole (t, y), for the inset
         for run, label in refs:
-            lines.append(ax.plot(run.log["t"], run.log["q_ref"][:, i], color=REFERENCE_COLOUR, ls="--",
-                                 label=label, zorder=3)[0])  # fmt: skip
+            series.append((run.log["t"], run.log["q_ref"][:, i]))
+            lines.append(
+                ax.plot(*_thin(*series[-1]), color=REFERENCE_COLOUR, ls="--", label=label, zorder=3)[0]
+            )
         for run in runs:
-            lines.append(ax.plot(run.log["t"], run.log["q"][:, i], color=run.colour, label=run.label)[0])
+            series.append((run.log["t"], run.log["q"][:, i]))
+            lines.append(ax.plot(*_thin(*series[-1]), color=run.colour, label=run.label)[0])
         _panel(ax, i, JOINT_NAMES[i], style)
         ax.set_ylabel(f"{JOINT_NAMES[i]} (rad)")
         inset = ax.inset_axes(_inset_corner(ax, lines))
         lo, hi = np.inf, -np.inf
-        for line in lines:
-            x, y = (np.asarray(v, dtype=float) for v in line.get_data())
+        for line, (x, y) in zip(lines, series, strict=True):
             window = x <= INSET_WINDOW
-            inset.plot(x[window], y[window], color=line.get_color(), ls=line.get_linestyle(),
+            inset.plot(*_thin(x[window], y[window]), color=line.get_color(), ls=line.get_linestyle(),
                        lw=line.get_linewidth(), zorder=line.get_zorder())  # fmt: skip
             if window.any():
                 lo, hi = min(lo, y[window].min()), max(hi, y[window].max())
@@ -330,7 +363,7 @@ def _errors(runs: Sequence[_Run], style: str):
     for i, ax in enumerate(axes):
         for run in runs:
             e = np.maximum(np.abs(run.log["e"][:, i]), ERROR_FLOOR)
-            ax.semilogy(run.log["t"], e, color=run.colour, lw=0.6, alpha=0.75, label=run.label)
+            ax.semilogy(*_thin(run.log["t"], e), color=run.colour, lw=0.6, alpha=0.75, label=run.label)
         for run in {r.scenario.reference: r for r in runs}.values():
             for edge in (run.scenario.grasp_time, run.scenario.reference.carry_end):
                 ax.axvline(edge, color="0.5", lw=0.8, ls=":")
@@ -362,7 +395,7 @@ def _tip_paths(runs: Sequence[_Run], style: str):
 
     def expected(ax, run, label):
         for arm in (0, 1):
-            tips = run.log["tips_ref"][:, arm]
+            tips = _thin_path(run.log["tips_ref"][:, arm])
             name = f"arm {arm + 1} ({'right' if arm == 0 else 'left'}), expected"
             name = name if len(refs) == 1 else f"{name}: {label}"
             style = {"color": REFERENCE_COLOUR, "ls": EXPECTED_STYLES[arm], "lw": 0.9, "zorder": 4}
@@ -386,7 +419,7 @@ def _tip_paths(runs: Sequence[_Run], style: str):
     for n, run in enumerate(runs):
         ax = axes[1 + n]
         for arm in (0, 1):
-            tips = run.log["tips"][:, arm]
+            tips = _thin_path(run.log["tips"][:, arm])
             handles.append(ax.plot(tips[:, 0], tips[:, 1], color=run.colour, ls=ARM_STYLES[arm], zorder=3,
                                    label=f"arm {arm + 1}: {run.label}")[0])  # fmt: skip
         expected(ax, run, run.label)
@@ -492,7 +525,7 @@ def _w_norm(runs: Sequence[_Run], style: str):
     fig, axes = _grid(style, 1, 1, "single")
     ax = axes[0]
     for run in with_w:
-        ax.plot(run.log["t"], run.log["w_norm"], color=run.colour, label=run.label)
+        ax.plot(*_thin(run.log["t"], run.log["w_norm"]), color=run.colour, label=run.label)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(r"$\|\hat W\|_F$")
     _finish(fig, "RBF network weights", style, ax.get_lines())
@@ -555,24 +588,28 @@ def write_figures(
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise FigureError(f"{folder}: exists and is not a directory")
-    figures = draw_figures(results, settings.style)
+    _runs(results)  # nothing to draw: said before anything is made
     parent = folder.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
         tmp = temporary_folder(folder, folder if folder.is_dir() else parent)
     except OSError as exc:
-        for fig in figures.values():
-            plt.close(fig)
         if exc.errno in WRITE_ERRNOS:  # a disk full: the caller names what it was writing
             raise
         raise FigureError(f"{folder}: cannot write here ({exc.strerror})") from None
     names = []
     try:
-        with plt.rc_context(STYLE_RC[settings.style]):
-            for name, fig in figures.items():
-                for fmt in settings.formats:
-                    fig.savefig(tmp / f"{name}.{fmt}", dpi=settings.dpi, format=fmt, metadata=_metadata(fmt))
-                    names.append(f"{name}.{fmt}")
+        # one figure at a time, closed once saved: a long log's figures are never all held at once
+        for figure in FIGURES:
+            for name, fig in draw_figures(results, settings.style, [figure]).items():
+                try:
+                    with plt.rc_context(STYLE_RC[settings.style]):
+                        for fmt in settings.formats:
+                            path = tmp / f"{name}.{fmt}"
+                            fig.savefig(path, dpi=settings.dpi, format=fmt, metadata=_metadata(fmt))
+                            names.append(f"{name}.{fmt}")
+                finally:
+                    plt.close(fig)
         if folder.exists():
             for name in names:
                 os.replace(tmp / name, folder / name)
@@ -580,8 +617,6 @@ def write_figures(
             release(tmp)
             os.replace(tmp, folder)
     finally:
-        for fig in figures.values():
-            plt.close(fig)
         shutil.rmtree(tmp, ignore_errors=True)
     return [folder / name for name in names]
 
