@@ -3,9 +3,12 @@
 N simulations of `paper` (64 payload masses over 1-3 kg, cycled), stepped through simulate_batch
 under `dsc` (each simulation's law, log, checks and physics on the batch's threads), against
 mujoco.batch.Batch.step alone on the same models with the controls held, called once per
-control step and once for all steps: simulation steps per second, all N together, medians of
-repeats, at 1 and 2 threads. The window holds a grasp at its middle (grasp.time), so that half
-of it runs with the welds on, as a carry does; the yardstick switches them on at the same step.
+control step and once for all steps, and against the C replay of the loop's own torques
+(each simulation's logged u_applied and disturbance written into its MjData before each
+mj_step, on the batch's threads through mjb_apply: the `dsc` loop's physics with no loop):
+simulation steps per second, all N together, medians of repeats, at 1 and 2 threads. The
+window holds a grasp at its middle (grasp.time), so that half of it runs with the welds on, as
+a carry does; the yardsticks switch them on at the same step.
 """
 
 from __future__ import annotations
@@ -15,7 +18,9 @@ import time
 
 import numpy as np
 from mujoco.batch import Batch
+from numba import carray, cfunc, types
 
+from dar_mujoco.core import native
 from dar_mujoco.loop.batch import BatchPlant, simulate_batch
 from dar_mujoco.loop.reference import Reference
 from dar_mujoco.loop.runner import initial_state
@@ -67,6 +72,60 @@ def bare(scenarios, threads: int) -> tuple[float, float]:
     return out[0], out[1]
 
 
+REPLAY_CALL = 512  # control steps per mjb_apply call, as the closed loop's segments
+_CTX = ("mj_step", "count", "table", "steps", "j0", "ctrl_offset", "qfrc_offset", "motors", "arm_dof")
+
+
+@cfunc(types.void(types.voidptr, types.voidptr, types.int32, types.voidptr), cache=True)
+def _replay_steps(model_ptr, data_ptr, sim, arg):
+    """mjb_apply's function: control steps j0 .. j0 + count - 1 of simulation sim from its rows
+    of the table (nsim, steps, 8): ctrl of the motors (4), then qfrc_applied of the arms (4),
+    and one mj_step each (the context: _CTX, int64)."""
+    ctx = carray(native.i64_at(native.address(arg)), (len(_CTX),))
+    data = native.address(data_ptr)
+    steps, count, j0 = ctx[3], ctx[1], ctx[4]
+    table = carray(native.f64_at(ctx[2] + 64 * steps * sim), (steps, 8))
+    ctrl = carray(native.f64_at(native.word_at(data + ctx[5]) + 8 * ctx[7]), (4,))
+    qfrc = carray(native.f64_at(native.word_at(data + ctx[6]) + 8 * ctx[8]), (4,))
+    for j in range(j0, j0 + count):
+        for k in range(4):
+            ctrl[k], qfrc[k] = table[j, k], table[j, 4 + k]
+        native.call2(ctx[0], native.address(model_ptr), data)
+
+
+def logged_torques(scenarios, controller: str, threads: int) -> np.ndarray:
+    """The closed loop's applied torques and joint disturbances at every control step, (n,
+    steps, 8), from a run of the scenarios logged at every step (one physics step a control step)."""
+    every = [with_overrides(sc, ["time.log_every=1"]) for sc in scenarios]
+    results = simulate_batch(every, controller, threads=threads, keep_logs=True)
+    return np.ascontiguousarray(
+        np.stack([np.concatenate([r.log["u_applied"], r.log["disturbance"]], axis=1) for r in results])
+    )
+
+
+def replayed(scenarios, threads: int, table: np.ndarray) -> float:
+    """Seconds to replay the table (logged_torques) on the same models from the same state,
+    REPLAY_CALL steps an mjb_apply call, the welds switched on at the grasp step as in `bare`."""
+    reference = Reference(scenarios[0].reference, scenarios[0].nominal)
+    q0 = np.concatenate([initial_state(sc, reference)[0] for sc in scenarios])
+    steps, grasp = scenarios[0].time.control_steps, scenarios[0].grasp_step
+    assert scenarios[0].time.substeps == 1 and table.shape == (len(scenarios), steps, 8)
+    plant = BatchPlant(scenarios, threads=threads)
+    plant.reset(q0, np.zeros_like(q0))
+    offsets = native.DATA_OFFSETS
+    ctx = np.zeros(len(_CTX), dtype=np.int64)
+    ctx[:] = [native.MJ_STEP, 0, table.ctypes.data, steps, 0, offsets["ctrl"], offsets["qfrc_applied"],
+              plant.ix.actuators[0], plant.ix.arm_dof[0]]  # fmt: skip
+    start = time.perf_counter()
+    for k0, k1 in ((0, grasp), (grasp, steps)):
+        if k0 == grasp:
+            plant.grasp()
+        for j0 in range(k0, k1, REPLAY_CALL):
+            ctx[_CTX.index("j0")], ctx[_CTX.index("count")] = j0, min(REPLAY_CALL, k1 - j0)
+            plant.batch.apply(None, _replay_steps.address, ctx.ctypes.data)
+    return time.perf_counter() - start
+
+
 def _loop_time(scenarios, controller: str, threads: int) -> float:
     """The closed loop's time (s) for the scenarios (each result holds its share of it)."""
     results = simulate_batch(scenarios, controller, threads=threads, keep_logs=False)
@@ -85,11 +144,14 @@ def run(quick: bool = False) -> str:
         "controller between steps can do), and called once for all the steps (the physics' own "
         "best, each simulation's data staying in cache). Each timed loop is min(1000, 10^6 / N) "
         f"control steps (dt = 1e-4 s); the N simulations cycle through {DISTINCT} payload masses "
-        "(1 to 3 kg), each on its own MjModel.",
+        "(1 to 3 kg), each on its own MjModel. The C replay is the loop's own physics without the "
+        "loop: each simulation's logged torques and disturbance written before each mj_step, "
+        f"{REPLAY_CALL} steps an mjb_apply call, on the batch's threads.",
         "",
         "| N | steps | threads | Batch.step per control step | Batch.step, one call | closed loop | "
-        "fraction of per-step | fraction of one call | zero-torque loop, fraction of one call |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "fraction of per-step | fraction of one call | zero-torque loop, fraction of one call | "
+        "C replay of the loop's torques, fraction of one call | closed loop, fraction of the C replay |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     simulate_batch(_scenarios(2, 0.002), "dsc")  # compile before timing
     simulate_batch(_scenarios(2, 0.002), "pd")
@@ -99,18 +161,16 @@ def run(quick: bool = False) -> str:
         # the loop's own cost: `pd` with zero gains commands zero torque, the yardstick's physics
         resting = [with_overrides(sc, ["controller.kp=0", "controller.kd=0"]) for sc in scenarios]
         steps = scenarios[0].time.control_steps
+        table = logged_torques(scenarios, "dsc", 2)  # the same at any thread count
         for threads in (1, 2):
-            samples: dict[str, list[float]] = {k: [] for k in ("per_step", "one_call", "loop", "still")}
+            keys = ("per_step", "one_call", "loop", "still", "replay")
+            samples: dict[str, list[float]] = {k: [] for k in keys}
             for _ in range(repeats):
                 per_step, one_call = bare(scenarios, threads)
                 loop = _loop_time(scenarios, "dsc", threads)
                 still = _loop_time(resting, "pd", threads)
-                for key, seconds in (
-                    ("per_step", per_step),
-                    ("one_call", one_call),
-                    ("loop", loop),
-                    ("still", still),
-                ):
+                replay = replayed(scenarios, threads, table)
+                for key, seconds in zip(keys, (per_step, one_call, loop, still, replay), strict=True):
                     samples[key].append(n * steps / seconds)
             rate = {key: statistics.median(values) for key, values in samples.items()}
             cell = {
@@ -123,19 +183,27 @@ def run(quick: bool = False) -> str:
                 "zero_torque_fraction_of_one_call": statistics.median(
                     np.divide(samples["still"], samples["one_call"])
                 ),
+                "replay_steps_per_s": rate["replay"],
+                "replay_fraction_of_one_call": statistics.median(
+                    np.divide(samples["replay"], samples["one_call"])
+                ),
+                "fraction_of_replay": statistics.median(np.divide(samples["loop"], samples["replay"])),
             }
             cell["control_steps"] = steps
             figures["results"][f"{n}x{threads}"] = cell
             lines.append(
                 f"| {n} | {steps} | {threads} | {rate['per_step']:,.0f} | {rate['one_call']:,.0f} "
                 f"| {rate['loop']:,.0f} | {cell['fraction']:.2f} | {cell['fraction_of_one_call']:.2f} "
-                f"| {cell['zero_torque_fraction_of_one_call']:.2f} |"
+                f"| {cell['zero_torque_fraction_of_one_call']:.2f} "
+                f"| {cell['replay_fraction_of_one_call']:.2f} | {cell['fraction_of_replay']:.2f} |"
             )
     lines += [
         "",
         "The zero-torque loop is `pd` with zero gains: the closed loop's machinery (law, log, checks, "
         "tables) on the yardstick's own physics (motors off), which the `dsc` loop does not share: its "
         "arms move, and the welds' solver works for it. "
+        "The C replay of the `dsc` loop's torques is that physics alone: what it costs more than "
+        "Batch.step with the controls held is the moving arms' and the welds' work, not the loop's. "
         "Target: fraction >= 0.9 at N >= 1024 under `dsc`, against Batch.step with no controller. All "
         "time the stepping only (not building the N models, nor the metrics). The closed loop runs each "
         "simulation's law, log and physics together on the batch's threads (mjb_apply, 512 control steps "
