@@ -633,11 +633,12 @@ def derived(
                 for key, shape in DERIVED.items()
             }
         )
-        for a in range(0, rows, logstore.CHUNK_ROWS):
-            b = min(a + logstore.CHUNK_ROWS, rows)
-            part = _derived_rows(log["q"][a:b], log["grasp_force"][a:b], reference(log["t"][a:b]), scenario)
+        for rows_k in logstore.row_chunks(rows):
+            part = _derived_rows(
+                log["q"][rows_k], log["grasp_force"][rows_k], reference(log["t"][rows_k]), scenario
+            )
             for key, value in part.items():
-                out[key][a:b] = value
+                out[key][rows_k] = value
             scratch.release()
     order = ["t", "q", "dq", "q_ref", "dq_ref", "e", "u_cmd", "u_applied", "disturbance", "payload"]
     order += ["payload_ref", "tips", "tips_ref", "grasp_force", "mu_required", "phase", "grasp_violation"]

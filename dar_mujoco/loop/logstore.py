@@ -48,6 +48,11 @@ class ScratchError(DarError):
         self.folder, self.why = folder, why
 
 
+def row_chunks(rows: int) -> list[slice]:
+    """Rows 0 .. rows - 1 as slices of CHUNK_ROWS rows (the last one shorter)."""
+    return [slice(a, min(a + CHUNK_ROWS, rows)) for a in range(0, rows, CHUNK_ROWS)]
+
+
 def _round_up(n: int) -> int:
     return -(-n // PAGE) * PAGE
 

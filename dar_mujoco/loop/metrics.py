@@ -198,8 +198,7 @@ def compute_metrics(
     # logstore.CHUNK_ROWS rows at a time (the same values: elementwise, then one max, mean or min), so
     # that a long run's log (in a scratch file, logstore) is read a chunk at a time
     payload, carry = log["payload"], log["phase"] == CARRY
-    step = logstore.CHUNK_ROWS
-    chunks = [slice(a, a + step) for a in range(0, len(carry), step)]
+    chunks = logstore.row_chunks(len(carry))
     if carry.any():
         ends = [payload[c][carry[c], :2] for c in chunks]
         radial = np.concatenate([np.abs(np.linalg.norm(xy - centre, axis=-1) - radius) for xy in ends])

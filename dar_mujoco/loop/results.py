@@ -337,9 +337,8 @@ def write_log(path: Path, log: dict[str, np.ndarray]) -> None:
                     "shape": value.shape,
                 }
                 fmt.write_array_header_1_0(fp, header)
-                step = logstore.CHUNK_ROWS
-                for a in range(0, len(value), step):
-                    fp.write(np.ascontiguousarray(value[a : a + step]).data)
+                for rows in logstore.row_chunks(len(value)):
+                    fp.write(np.ascontiguousarray(value[rows]).data)
                     logstore.release_pages([value])
 
 

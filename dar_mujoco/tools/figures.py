@@ -322,7 +322,6 @@ def _joints(runs: Sequence[_Run], style: str):
     fig, axes = _grid(style, sharex=True)
     refs = _references(runs)
     for i, ax in enumerate(axes):
-        lines = []
         lines, series = [], []  # series: each line's whole (t, y), for the inset
         for run, label in refs:
             series.append((run.log["t"], run.log["q_ref"][:, i]))
