@@ -21,7 +21,9 @@ from mujoco.batch import Batch
 from numba import carray, cfunc, types
 
 from dar_mujoco.core import native
+from dar_mujoco.core.layouts import Layout
 from dar_mujoco.loop.batch import BatchPlant, simulate_batch
+from dar_mujoco.loop.driver import segments
 from dar_mujoco.loop.reference import Reference
 from dar_mujoco.loop.runner import initial_state
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
@@ -40,18 +42,24 @@ def _scenarios(n: int, duration: float):
     return [with_overrides(base, [f"robot.payload_mass={m}"]) for m in masses]  # the plant alone
 
 
+def _started(scenarios, threads: int) -> BatchPlant:
+    """The scenarios' BatchPlant at their initial state, as the closed loop starts it."""
+    reference = Reference(scenarios[0].reference, scenarios[0].nominal)
+    q0 = np.concatenate([initial_state(sc, reference)[0] for sc in scenarios])
+    plant = BatchPlant(scenarios, threads=threads)
+    plant.reset(q0, np.zeros_like(q0))
+    return plant
+
+
 def bare(scenarios, threads: int) -> tuple[float, float]:
     """Seconds for the scenarios' control steps as mujoco.batch.Batch.step calls alone, on the
     same models from the same state, controls held, the welds switched on (BatchPlant.grasp, as
     the closed loop does) at the grasp step: (one call per control step, as a closed loop must,
     one call for all the steps on each side of the grasp, the physics' own best)."""
-    reference = Reference(scenarios[0].reference, scenarios[0].nominal)
-    q0 = np.concatenate([initial_state(sc, reference)[0] for sc in scenarios])
     steps, grasp = scenarios[0].time.control_steps, scenarios[0].grasp_step
     out = []
     for per_step in (True, False):
-        plant = BatchPlant(scenarios, threads=threads)
-        plant.reset(q0, np.zeros_like(q0))
+        plant = _started(scenarios, threads)
         sub = plant.substeps
         batch = Batch(plant.models[0], len(scenarios), nthread=threads)
         batch.set_models(plant.models)
@@ -72,25 +80,29 @@ def bare(scenarios, threads: int) -> tuple[float, float]:
     return out[0], out[1]
 
 
-REPLAY_CALL = 512  # control steps per mjb_apply call, as the closed loop's segments
-_CTX = ("mj_step", "count", "table", "steps", "j0", "ctrl_offset", "qfrc_offset", "motors", "arm_dof")
+# the replay's context (int64): mj_step's address, the steps to run (j0, count), the table's
+# address and rows, and where ctrl and qfrc_applied are (mjData offsets, first indices)
+REPLAY = Layout(
+    "replay",
+    {name: () for name in ("mj_step", "j0", "count", "table", "steps", "ctrl", "qfrc", "motors", "arm_dof")},
+)
+RC, REPLAY_SIZE = REPLAY.at, REPLAY.size
 
 
 @cfunc(types.void(types.voidptr, types.voidptr, types.int32, types.voidptr), cache=True)
 def _replay_steps(model_ptr, data_ptr, sim, arg):
     """mjb_apply's function: control steps j0 .. j0 + count - 1 of simulation sim from its rows
     of the table (nsim, steps, 8): ctrl of the motors (4), then qfrc_applied of the arms (4),
-    and one mj_step each (the context: _CTX, int64)."""
-    ctx = carray(native.i64_at(native.address(arg)), (len(_CTX),))
+    and one mj_step each (the context: REPLAY)."""
+    ctx = carray(native.i64_at(native.address(arg)), (REPLAY_SIZE,))
     data = native.address(data_ptr)
-    steps, count, j0 = ctx[3], ctx[1], ctx[4]
-    table = carray(native.f64_at(ctx[2] + 64 * steps * sim), (steps, 8))
-    ctrl = carray(native.f64_at(native.word_at(data + ctx[5]) + 8 * ctx[7]), (4,))
-    qfrc = carray(native.f64_at(native.word_at(data + ctx[6]) + 8 * ctx[8]), (4,))
-    for j in range(j0, j0 + count):
+    table = carray(native.f64_at(ctx[RC.table] + 8 * 8 * ctx[RC.steps] * sim), (ctx[RC.steps], 8))
+    ctrl = carray(native.f64_at(native.word_at(data + ctx[RC.ctrl]) + 8 * ctx[RC.motors]), (4,))
+    qfrc = carray(native.f64_at(native.word_at(data + ctx[RC.qfrc]) + 8 * ctx[RC.arm_dof]), (4,))
+    for j in range(ctx[RC.j0], ctx[RC.j0] + ctx[RC.count]):
         for k in range(4):
             ctrl[k], qfrc[k] = table[j, k], table[j, 4 + k]
-        native.call2(ctx[0], native.address(model_ptr), data)
+        native.call2(ctx[RC.mj_step], native.address(model_ptr), data)
 
 
 def logged_torques(scenarios, controller: str, threads: int) -> np.ndarray:
@@ -104,25 +116,22 @@ def logged_torques(scenarios, controller: str, threads: int) -> np.ndarray:
 
 
 def replayed(scenarios, threads: int, table: np.ndarray) -> float:
-    """Seconds to replay the table (logged_torques) on the same models from the same state,
-    REPLAY_CALL steps an mjb_apply call, the welds switched on at the grasp step as in `bare`."""
-    reference = Reference(scenarios[0].reference, scenarios[0].nominal)
-    q0 = np.concatenate([initial_state(sc, reference)[0] for sc in scenarios])
+    """Seconds to replay the table (logged_torques) on the same models from the same state, in
+    the closed loop's segments (BatchPlant.segment_steps an mjb_apply call, one starting at the
+    grasp step, where the welds are switched on as in `bare`)."""
     steps, grasp = scenarios[0].time.control_steps, scenarios[0].grasp_step
     assert scenarios[0].time.substeps == 1 and table.shape == (len(scenarios), steps, 8)
-    plant = BatchPlant(scenarios, threads=threads)
-    plant.reset(q0, np.zeros_like(q0))
-    offsets = native.DATA_OFFSETS
-    ctx = np.zeros(len(_CTX), dtype=np.int64)
-    ctx[:] = [native.MJ_STEP, 0, table.ctypes.data, steps, 0, offsets["ctrl"], offsets["qfrc_applied"],
-              plant.ix.actuators[0], plant.ix.arm_dof[0]]  # fmt: skip
+    plant = _started(scenarios, threads)
+    ix, offsets = plant.ix, native.DATA_OFFSETS
+    ctx = REPLAY.zeros(dtype=np.int64)
+    REPLAY.fill(ctx, mj_step=native.MJ_STEP, table=table.ctypes.data, steps=steps, ctrl=offsets["ctrl"],
+                qfrc=offsets["qfrc_applied"], motors=ix.actuators[0], arm_dof=ix.arm_dof[0])  # fmt: skip
     start = time.perf_counter()
-    for k0, k1 in ((0, grasp), (grasp, steps)):
-        if k0 == grasp:
+    for j0, j1 in segments(0, steps, grasp, plant.segment_steps):
+        if j0 == grasp:
             plant.grasp()
-        for j0 in range(k0, k1, REPLAY_CALL):
-            ctx[_CTX.index("j0")], ctx[_CTX.index("count")] = j0, min(REPLAY_CALL, k1 - j0)
-            plant.batch.apply(None, _replay_steps.address, ctx.ctypes.data)
+        REPLAY.fill(ctx, j0=j0, count=j1 - j0)
+        plant.batch.apply(None, _replay_steps.address, ctx.ctypes.data)
     return time.perf_counter() - start
 
 
@@ -146,7 +155,7 @@ def run(quick: bool = False) -> str:
         f"control steps (dt = 1e-4 s); the N simulations cycle through {DISTINCT} payload masses "
         "(1 to 3 kg), each on its own MjModel. The C replay is the loop's own physics without the "
         "loop: each simulation's logged torques and disturbance written before each mj_step, "
-        f"{REPLAY_CALL} steps an mjb_apply call, on the batch's threads.",
+        f"{BatchPlant.segment_steps} steps an mjb_apply call, on the batch's threads.",
         "",
         "| N | steps | threads | Batch.step per control step | Batch.step, one call | closed loop | "
         "fraction of per-step | fraction of one call | zero-torque loop, fraction of one call | "
