@@ -31,11 +31,10 @@ def _weld_residual_sim(q, pose, geo, anchors, tip):
 
 
 @jit
-def weld_residual(q, pose, geo, anchors):
+def weld_residual(q, pose, geo, anchors, tip):
     """The largest |tip_i - grasp point i| (m) over the simulations: tips from q (n, 4) on the
     geometry geo, grasp points anchors (n, 2, 2) in the payload frame (x, y) moved to the world
-    by pose (n, 3). What a weld's translational residual measures."""
-    tip = np.empty(4)
+    by pose (n, 3). What a weld's translational residual measures. tip: a (4,) work array."""
     worst = 0.0
     for i in range(q.shape[0]):
         worst = max(worst, _weld_residual_sim(q[i], pose[i], geo, anchors[i], tip))
@@ -43,13 +42,12 @@ def weld_residual(q, pose, geo, anchors):
 
 
 @jit
-def grasp_force_from_constraint(q, arm_force, yaw, geo, out):
+def grasp_force_from_constraint(q, arm_force, yaw, geo, jac, tip, out):
     """out (4,) = F = [F1, Fs1y, F2, Fs2y] in the payload frame from the joint-space constraint
     force on the arms arm_force (4,) (MjData.qfrc_constraint at the arm joints): each arm's
-    J^T f_tip = arm_force gives the force f_tip the payload exerts on its tip."""
-    jac = np.empty((4, 4))
+    J^T f_tip = arm_force gives the force f_tip the payload exerts on its tip. jac (4, 4) and
+    tip (4,): work arrays."""
     jacobian_rows(q, geo, jac)
-    tip = np.empty(4)
     for arm in range(2):
         a, b = 2 * arm, 2 * arm + 1
         # [jxa jya; jxb jyb] f = [arm_force a, b]: the arm's transposed 2x2 block

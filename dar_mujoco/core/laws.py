@@ -5,14 +5,17 @@ whose arrays these kernels read and write; its numpy API (any n), the single run
 all call the same kernel. The arm formulas come from dar_mujoco.core.arm; nothing here imports
 mujoco. Layouts (GEO, REF, GAINS, IO) are those of dar_mujoco.core.layouts.
 
-Every law has the signature law(gains, geo, <its state>, q, dq, rows, j, u, io, ctrl) -> int:
-it reads reference row j of rows (k, REF.size), writes the command into u (n, 4), passes it
-through the actuator into ctrl (n, 4), the plant's actuator input, and returns Stop.OK, or,
-when a simulation failed in this call, Stop.BAD_STATE (its q or dq not finite: nothing computed
-for it) or Stop.BAD_COMMAND (its command or the law's state for it is not finite); io's status
-column says which. The others go on, so that one bad simulation of a batch does not stop the
-rest. `law_step` calls any of them by its LawId with every state array, those a law lacks as
-placeholders.
+Every law has the signature
+law(gains, geo, <its state>, q, dq, rows, j, u, io, ctrl, work, jac) -> int: it reads reference
+row j of rows (k, REF.size), writes the command into u (n, 4), passes it through the actuator
+into ctrl (n, 4), the plant's actuator input, and returns Stop.OK, or, when a simulation failed
+in this call, Stop.BAD_STATE (its q or dq not finite: nothing computed for it) or
+Stop.BAD_COMMAND (its command or the law's state for it is not finite); io's status column says
+which. The others go on, so that one bad simulation of a batch does not stop the rest. work
+(WORK.size,) and jac (4, 4) are the caller's work arrays (layouts.WORK), so that a law allocates
+nothing at its step. `law_step` calls any of them by its LawId with every state array, those a
+law lacks as placeholders; it is inlined into its callers, so that the compiled segment calls
+the law itself, and `law_call` is it compiled on its own, for calls from Python.
 """
 
 from __future__ import annotations
@@ -24,10 +27,10 @@ import numpy as np
 
 from ..controller_settings import RbfnVariant, Switching
 from .arm import coriolis_entries, inline, jacobian_rows, jit, mass_solve, mass_times, tips
-from .layouts import GAINS, GEO, IO, REF, LawId
+from .layouts import GAINS, GEO, IO, REF, WORK, LawId
 from .loop import BAD_COMMAND, all_finite, all_finite_rows, failed, finish, skip
 
-R, K, G = REF.at, GAINS.at, GEO.at
+R, K, G, W = REF.at, GAINS.at, GEO.at, WORK.at
 I_STATUS = IO.at.status
 SIGN, SAT = int(Switching.SIGN), int(Switching.SAT)
 DELTA, MINV = int(RbfnVariant.DELTA), int(RbfnVariant.MINV)
@@ -96,8 +99,9 @@ def _reference_grasp_torque(q, ref, geo, jac, out):
 
 
 @jit
-def _model_k(q, dq, ref, geo, jac, tau, out):
+def _model_k(q, dq, ref, geo, jac, work, out):
     """out = K = tau_F(F_ref) - c(q, dq) - B dq on the nominal model (eq. 15 without T_d)."""
+    tau = work[W.tau : W.tau + 4]
     _reference_grasp_torque(q, ref, geo, jac, tau)
     for arm in range(2):
         a, b = 2 * arm, 2 * arm + 1
@@ -127,11 +131,13 @@ def _project_out(u, g):
             u[j] -= coef * g[j]
 
 
-@jit
-def _project_feedback(u, q, ref, gains, geo, jac, tip, g):
-    """The feedback without its squeeze component, when squeeze_projection is on and grasped."""
+@inline
+def _project_feedback(u, q, ref, gains, geo, jac, work):
+    """The feedback without its squeeze component, when squeeze_projection is on and grasped
+    (inlined: the test costs no call when it is off)."""
     if gains[K.project] != 0.0 and ref[R.grasped] != 0.0:
-        _squeeze_direction(q, geo, jac, tip, g)
+        g = work[W.g : W.g + 4]
+        _squeeze_direction(q, geo, jac, work[W.tip : W.tip + 4], g)
         _project_out(u, g)
 
 
@@ -152,22 +158,14 @@ def _surface(q, dq, ref, gains, alpha_f, started, s, acc):
         alpha_f[j] += gains[K.decay] * (alpha - alpha_f[j])
 
 
-@inline
-def _scratch():
-    """Work arrays of a law call from one allocation: jac (4, 4) and five (4,) vectors."""
-    work = np.empty(36)
-    return (work[0:16].reshape((4, 4)), work[16:20], work[20:24], work[24:28], work[28:32], work[32:36])
-
-
 # -- the laws, n simulations ------------------------------------------------------------------
 
 
 @jit
-def pd_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl):
+def pd_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl, work, jac):
     """u = -kp (q - q_ref) - kd (dq - dq_ref), squeeze-projected when asked; (n, 4) N m."""
     before = failed(io)
     ref = rows[j_ref]
-    jac, tip, g, _, _, _ = _scratch()
     for i in range(q.shape[0]):
         if skip(i, q, dq, u, io):
             continue
@@ -175,16 +173,16 @@ def pd_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl):
             u[i, j] = -gains[K.kp + j] * (q[i, j] - ref[R.q + j]) - gains[K.kd + j] * (
                 dq[i, j] - ref[R.dq + j]
             )
-        _project_feedback(u[i], q[i], ref, gains, geo, jac, tip, g)
+        _project_feedback(u[i], q[i], ref, gains, geo, jac, work)
     return finish(u, io, ctrl, before)
 
 
 @jit
-def computed_torque_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl):
+def computed_torque_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl, work, jac):
     """u = M (ddq_ref - kp e - kd e_dot) - K, nominal model; (n, 4) N m."""
     before = failed(io)
     ref = rows[j_ref]
-    jac, tip, g, acc, tau, k = _scratch()
+    acc, k = work[W.acc : W.acc + 4], work[W.k : W.k + 4]
     for i in range(q.shape[0]):
         if skip(i, q, dq, u, io):
             continue
@@ -192,15 +190,15 @@ def computed_torque_law(gains, geo, q, dq, rows, j_ref, u, io, ctrl):
             e, de = q[i, j] - ref[R.q + j], dq[i, j] - ref[R.dq + j]
             acc[j] = ref[R.ddq + j] - gains[K.kp + j] * e - gains[K.kd + j] * de
         mass_times(q[i], acc, geo, u[i])
-        _project_feedback(u[i], q[i], ref, gains, geo, jac, tip, g)
-        _model_k(q[i], dq[i], ref, geo, jac, tau, k)
+        _project_feedback(u[i], q[i], ref, gains, geo, jac, work)
+        _model_k(q[i], dq[i], ref, geo, jac, work, k)
         for j in range(4):
             u[i, j] -= k[j]
     return finish(u, io, ctrl, before)
 
 
 @jit
-def dsc_law(gains, geo, alpha_f, started, s, q, dq, rows, j_ref, u, io, ctrl):
+def dsc_law(gains, geo, alpha_f, started, s, q, dq, rows, j_ref, u, io, ctrl, work, jac):
     """Eq. 28: u = -M (c2 sw(s) + c3 s + lam z1_dot - alpha_2f_dot) - K, nominal M and K.
 
     alpha_f (n, 4) is the filter state, taken as alpha at each simulation's first call
@@ -209,7 +207,7 @@ def dsc_law(gains, geo, alpha_f, started, s, q, dq, rows, j_ref, u, io, ctrl):
     """
     before = failed(io)
     ref = rows[j_ref]
-    jac, tip, g, acc, tau, k = _scratch()
+    acc, k = work[W.acc : W.acc + 4], work[W.k : W.k + 4]
     for i in range(q.shape[0]):
         if skip(i, q, dq, u, io):
             continue
@@ -218,8 +216,8 @@ def dsc_law(gains, geo, alpha_f, started, s, q, dq, rows, j_ref, u, io, ctrl):
         mass_times(q[i], acc, geo, u[i])
         for j in range(4):
             u[i, j] = -u[i, j]
-        _project_feedback(u[i], q[i], ref, gains, geo, jac, tip, g)
-        _model_k(q[i], dq[i], ref, geo, jac, tau, k)
+        _project_feedback(u[i], q[i], ref, gains, geo, jac, work)
+        _model_k(q[i], dq[i], ref, geo, jac, work, k)
         for j in range(4):
             u[i, j] -= k[j]
         if not (all_finite(s[i]) and all_finite(alpha_f[i])):
@@ -264,10 +262,12 @@ def rbf_layer(x, centers, width, h, normalized=True):
 
 @jit
 def rbfn_dsc_law(
-    gains, geo, alpha_f, started, centers, weights, s, output, w_norm, q, dq, rows, j_ref, u, io, ctrl
-):
+    gains, geo, alpha_f, started, centers, weights, h, s, output, w_norm, q, dq, rows, j_ref, u, io, ctrl,
+    work, jac,
+):  # fmt: skip
     """Eq. 35 with eq. 34's adaptation (Euler over one period); shapes: weights (n, N, 4),
-    output (n, 4) = W^T h, w_norm (n,) = |W| (both before the update), s (n, 4).
+    h (n, N) the activations, output (n, 4) = W^T h, w_norm (n,) = |W| (both before the
+    update), s (n, 4).
 
     variant PRINTED: u = -M acc - W^T h, W_dot = Gamma (h s^T - varsigma |s| W) (eq. 34);
     MINV: the same u, W_dot = Gamma (h (M^-1 s)^T - varsigma |s| W) (reading A; M symmetric);
@@ -276,29 +276,29 @@ def rbfn_dsc_law(
     """
     before = failed(io)
     ref = rows[j_ref]
-    jac, tip, g, acc, extra, _ = _scratch()
-    x, h = np.empty(8), np.empty(centers.shape[0])
+    acc, extra = work[W.acc : W.acc + 4], work[W.tau : W.tau + 4]
+    x = work[W.x : W.x + 8]
     rate, sigma = gains[K.period] * gains[K.gamma], gains[K.sigma]
     for i in range(q.shape[0]):
         if skip(i, q, dq, u, io):
             continue
-        w = weights[i]
+        w, hi = weights[i], h[i]
         _surface(q[i], dq[i], ref, gains, alpha_f[i], started[i] != 0.0, s[i], acc)
         started[i] = 1.0
         x[:4], x[4:] = q[i], dq[i]
-        _rbf_row(x, centers, gains[K.width], h, gains[K.normalized] != 0.0)
+        _rbf_row(x, centers, gains[K.width], hi, gains[K.normalized] != 0.0)
         norm = 0.0
         for j in range(4):
             out = 0.0
-            for c in range(h.shape[0]):
-                out += w[c, j] * h[c]
+            for c in range(hi.shape[0]):
+                out += w[c, j] * hi[c]
                 norm += w[c, j] * w[c, j]
             output[i, j] = out
         w_norm[i] = math.sqrt(norm)
         mass_times(q[i], acc, geo, u[i])
         for j in range(4):
             u[i, j] = -u[i, j]
-        _project_feedback(u[i], q[i], ref, gains, geo, jac, tip, g)
+        _project_feedback(u[i], q[i], ref, gains, geo, jac, work)
         if gains[K.variant] == DELTA:
             mass_times(q[i], output[i], geo, extra)
         else:
@@ -314,28 +314,42 @@ def rbfn_dsc_law(
             mass_solve(q[i], s[i], geo, extra)  # M^-1 s: the update's s^T M^-1, transposed
         else:
             extra[:] = s[i]
-        for c in range(h.shape[0]):
+        for c in range(hi.shape[0]):
             for j in range(4):
-                w[c, j] += rate * (h[c] * extra[j] - sigma * s_norm * w[c, j])
+                w[c, j] += rate * (hi[c] * extra[j] - sigma * s_norm * w[c, j])
         if not (all_finite(s[i]) and all_finite(alpha_f[i]) and all_finite_rows(w)):
             io[i, I_STATUS] = BAD_COMMAND
     return finish(u, io, ctrl, before)
 
 
-@jit
+@inline
 def law_step(
-    law, gains, geo, alpha_f, started, centers, weights, s, output, w_norm, q, dq, rows, j, u, io, ctrl
-):
+    law, gains, geo, alpha_f, started, centers, weights, h, s, output, w_norm, q, dq, rows, j, u, io, ctrl,
+    work, jac,
+):  # fmt: skip
     """The law with id `law` (LawId) on its arrays (see CompiledLaw); returns its Stop code."""
     if law == PD:
-        return pd_law(gains, geo, q, dq, rows, j, u, io, ctrl)
+        return pd_law(gains, geo, q, dq, rows, j, u, io, ctrl, work, jac)
     if law == COMPUTED_TORQUE:
-        return computed_torque_law(gains, geo, q, dq, rows, j, u, io, ctrl)
+        return computed_torque_law(gains, geo, q, dq, rows, j, u, io, ctrl, work, jac)
     if law == DSC:
-        return dsc_law(gains, geo, alpha_f, started, s, q, dq, rows, j, u, io, ctrl)
+        return dsc_law(gains, geo, alpha_f, started, s, q, dq, rows, j, u, io, ctrl, work, jac)
     return rbfn_dsc_law(
-        gains, geo, alpha_f, started, centers, weights, s, output, w_norm, q, dq, rows, j, u, io, ctrl
-    )
+        gains, geo, alpha_f, started, centers, weights, h, s, output, w_norm, q, dq, rows, j, u, io, ctrl,
+        work, jac,
+    )  # fmt: skip
+
+
+@jit
+def law_call(
+    law, gains, geo, alpha_f, started, centers, weights, h, s, output, w_norm, q, dq, rows, j, u, io, ctrl,
+    work, jac,
+):  # fmt: skip
+    """law_step as a compiled function of its own, for calls from Python (CompiledLaw)."""
+    return law_step(
+        law, gains, geo, alpha_f, started, centers, weights, h, s, output, w_norm, q, dq, rows, j, u, io,
+        ctrl, work, jac,
+    )  # fmt: skip
 
 
 # -- helpers for the numpy API ------------------------------------------------------------------
@@ -380,6 +394,7 @@ class CompiledLaw:
     started: np.ndarray  # (n,) 1.0 once the filter has started
     centers: np.ndarray  # (N, 8) the RBF centres
     weights: np.ndarray  # (n, N, 4) the network's weights W
+    h: np.ndarray  # (n, N) the network's activations of the last call
     s: np.ndarray  # (n, 4) the sliding surface of the last call
     output: np.ndarray  # (n, 4) W^T h of the last call
     w_norm: np.ndarray  # (n,) |W| of the last call
@@ -390,7 +405,8 @@ class CompiledLaw:
         centers = np.zeros((1, 8)) if centers is None else np.ascontiguousarray(centers, dtype=float)
         return cls(
             LawId(law), np.ascontiguousarray(gains), np.ascontiguousarray(geo), np.zeros((n, 4)), np.zeros(n),
-            centers, np.zeros((n, centers.shape[0], 4)), np.zeros((n, 4)), np.zeros((n, 4)), np.zeros(n),
+            centers, np.zeros((n, centers.shape[0], 4)), np.zeros((n, centers.shape[0])), np.zeros((n, 4)),
+            np.zeros((n, 4)), np.zeros(n),
         )  # fmt: skip
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -398,17 +414,19 @@ class CompiledLaw:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "law"}
 
     def load(self) -> None:
-        """Load (or compile) law_step for these arrays' types, on no simulation: no effect."""
+        """Load (or compile) law_call for these arrays' types, on no simulation: no effect."""
         none = np.zeros((0, 4))
-        law_step(
-            int(self.law), self.gains, self.geo, none, np.zeros(0), self.centers, np.zeros((0, 1, 4)), none,
-            none, np.zeros(0), none, none, np.zeros((1, REF.size)), 0, none, np.zeros((0, IO.size)), none,
+        law_call(
+            int(self.law), self.gains, self.geo, none, np.zeros(0), self.centers, np.zeros((0, 1, 4)),
+            np.zeros((0, 1)), none, none, np.zeros(0), none, none, np.zeros((1, REF.size)), 0, none,
+            np.zeros((0, IO.size)), none, np.empty(WORK.size), np.empty((4, 4)),
         )  # fmt: skip
 
     def step(self, q, dq, rows, j, u, io, ctrl) -> int:
         """One call of the law for measured q, dq (n, 4) at reference row j of rows: the command
         into u, the actuator's output into ctrl (n, 4); returns a Stop code (see the module)."""
-        return law_step(
+        return law_call(
             int(self.law), self.gains, self.geo, self.alpha_f, self.started, self.centers, self.weights,
-            self.s, self.output, self.w_norm, q, dq, rows, j, u, io, ctrl,
+            self.h, self.s, self.output, self.w_norm, q, dq, rows, j, u, io, ctrl, np.empty(WORK.size),
+            np.empty((4, 4)),
         )  # fmt: skip

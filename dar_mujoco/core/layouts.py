@@ -110,6 +110,13 @@ GAINS = Layout(
     },
 )  # fmt: skip
 
+# A law call's work vector, so that nothing is allocated at each step: the tips, the squeeze
+# direction, three joint vectors (the law's acceleration, tau_F, K or W^T h) and the network's
+# input [q, dq]; the tips' Jacobian d(x1, y1, x2, y2)/dq is a (4, 4) work array of its own. The
+# compiled segment lends its own to the plant-side checks (the weld residual, the grasp force),
+# which run after the law.
+WORK = Layout("work", {"tip": (4,), "g": (4,), "acc": (4,), "tau": (4,), "k": (4,), "x": (8,)})
+
 # The closed loop's own slots, one row per simulation: the previous command (N m), the
 # chattering sum and the count of commands, the actuator's dead zone and saturation (N m, 0 =
 # off), the simulation's status (a Stop; OK until it fails), the actuator's first-order lag
@@ -183,7 +190,7 @@ TALLY = Layout(
 # per-simulation ones have the simulations on their first axis (the block's tables on their
 # second) and each simulation works on its own rows.
 CONTEXT_ARRAYS = (
-    "gains", "geo", "alpha_f", "started", "centers", "weights", "s", "output", "w_norm", "rows", "u",
+    "gains", "geo", "alpha_f", "started", "centers", "weights", "h", "s", "output", "w_norm", "rows", "u",
     "io", "joint", "payload", "noise_q", "noise_dq", "anchors", "geos", "limits", "times", "log",
     "phases", "friction", "tally", "results",
 )  # fmt: skip

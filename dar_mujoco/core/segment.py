@@ -23,7 +23,17 @@ from .arm import jit
 from .checks import grasp_force_from_constraint, weld_residual
 from .contacts import read_pads
 from .laws import law_step
-from .layouts import CONTACT_FIELDS, CONTEXT, CONTEXT_ARRAYS, DATA_FIELDS, REF, RESULT, WATCHED_SLOTS, Stop
+from .layouts import (
+    CONTACT_FIELDS,
+    CONTEXT,
+    CONTEXT_ARRAYS,
+    DATA_FIELDS,
+    REF,
+    RESULT,
+    WATCHED_SLOTS,
+    WORK,
+    Stop,
+)
 from .loop import log_row
 from .tally import tally_contact, tally_grasp, tally_state, tally_violation
 
@@ -34,7 +44,7 @@ QPOS, QVEL, CTRL, QFRC, XFRC, CONSTRAINT, WARNING = (
 N_DATA, N_CONTACT = len(DATA_FIELDS), len(CONTACT_FIELDS) + 1
 OK, TORN, WARNED = int(Stop.OK), int(Stop.GRASP_TORN), int(Stop.MUJOCO_WARNING)
 DONE, STOP, RESIDUAL = RESULT.at
-REF_Q = REF.at.q
+REF_Q, TIP, WORK_SIZE = REF.at.q, WORK.at.tip, WORK.size
 
 
 class Context:
@@ -135,6 +145,7 @@ def run_segment(ctx, model, data, i):
     watched = ctx[C.warnings : C.warnings + WATCHED_SLOTS]
     law, gains, geo, centers = ctx[C.law], _a1(ctx, C.gains), _a1(ctx, C.geo), _a2(ctx, C.centers)
     alpha_f, started, weights = _row2(ctx, C.alpha_f, i), _row1(ctx, C.started, i), _row3(ctx, C.weights, i)
+    h = _row2(ctx, C.h, i)
     s, output, w_norm = _row2(ctx, C.s, i), _row2(ctx, C.output, i), _row1(ctx, C.w_norm, i)
     u, io, rows, times = _row2(ctx, C.u, i), _row2(ctx, C.io, i), _a2(ctx, C.rows), _a1(ctx, C.times)
     joint, payload = _a3(ctx, C.joint)[:, i : i + 1], _a3(ctx, C.payload)[:, i : i + 1]
@@ -151,6 +162,9 @@ def run_segment(ctx, model, data, i):
     j0, count, k0, log_every = ctx[C.j0], ctx[C.count], ctx[C.k0], ctx[C.log_every]
 
     qm, dqm, extras = np.empty((1, 4)), np.empty((1, 4)), (s, w_norm, output)
+    # the law's work arrays, then the checks': nothing is allocated per step
+    work, jac = np.empty(WORK_SIZE), np.empty((4, 4))
+    tip = work[TIP : TIP + 4]
     force, no_dist, q_k, pose_k = np.zeros(4), np.zeros(0), np.empty(4), np.empty(3)
     vertical, points, found = np.full(2, weight), np.zeros((2, 3)), np.zeros(2)
     noisy, disturbed, pushed = noise_q.shape[0] > 0, joint.shape[0] > 0, payload.shape[0] > 0
@@ -163,24 +177,9 @@ def run_segment(ctx, model, data, i):
                 qm[0, k] += noise_q[j, 0, k]
                 dqm[0, k] += noise_dq[j, 0, k]
         code = law_step(
-            law,
-            gains,
-            geo,
-            alpha_f,
-            started,
-            centers,
-            weights,
-            s,
-            output,
-            w_norm,
-            qm,
-            dqm,
-            rows,
-            j,
-            u,
-            io,
-            ctrl,
-        )
+            law, gains, geo, alpha_f, started, centers, weights, h, s, output, w_norm, qm, dqm, rows, j,
+            u, io, ctrl, work, jac,
+        )  # fmt: skip
         if code != OK:
             done, stop = c, code
             break
@@ -188,7 +187,7 @@ def run_segment(ctx, model, data, i):
         tally_state(tally, t, phase, q[0], rows[j, REF_Q : REF_Q + 4], ctrl[0])
         line, opens = log[step // log_every], step % log_every == 0
         if opens:
-            violation = weld_residual(q, pose, true_geo, anchors) if grasped and not contact else 0.0
+            violation = weld_residual(q, pose, true_geo, anchors, tip) if grasped and not contact else 0.0
             dist = joint[j * substeps, 0] if disturbed else no_dist
             log_row(line, 0, t, (q, dq, pose), (u, ctrl), dist, (force, violation), extras)
         q_k[:], pose_k[:], z_k = q[0], pose[0], height[0]
@@ -217,7 +216,7 @@ def run_segment(ctx, model, data, i):
                     )
                     tally_contact(tally, line, opens, t, grasped, z_k, force, vertical, points, found)
                 elif grasped:
-                    grasp_force_from_constraint(q_k, arm_constraint, pose_k[2], true_geo, force)
+                    grasp_force_from_constraint(q_k, arm_constraint, pose_k[2], true_geo, jac, tip, force)
                 tally_grasp(tally, line, opens, t, phase, grasped, force, mu, vertical)
         warned = False
         for w in watched:
@@ -227,7 +226,7 @@ def run_segment(ctx, model, data, i):
             done, stop = c + 1, WARNED
             break
         if grasped and not contact:
-            residual = weld_residual(q, pose, true_geo, anchors)
+            residual = weld_residual(q, pose, true_geo, anchors, tip)
             tally_violation(tally, residual)
             if residual > limit:
                 done, stop = c + 1, TORN

@@ -294,6 +294,7 @@ class MujocoPlant(CompiledSegments, Plant):
         self.geos = geometry(scenario.robot)[None]  # the true robot, for the weld residual
         self.anchors = np.zeros((1, 2, 2))  # the welds' grasp points in the payload frame, m
         self._force = np.zeros((1, 4))  # the grasp force of the last period's first physics step
+        self._jac, self._tip = np.empty((4, 4)), np.empty(4)  # the checks' work arrays
         self._ctx: Context | None = None
         quiet_mujoco_warnings()
         # A bad acceleration leaves the state non-finite (caught at the next step) instead of
@@ -371,7 +372,7 @@ class MujocoPlant(CompiledSegments, Plant):
                 self._force[0] = force
             elif j == 0 and self.grasped:  # mj_step leaves the constraint force of its start state
                 arm, geo = self._arm_constraint, self.geos[0]
-                grasp_force_from_constraint(q_k, arm, pose_k[2], geo, self._force[0])
+                grasp_force_from_constraint(q_k, arm, pose_k[2], geo, self._jac, self._tip, self._force[0])
 
     def grasp(self) -> None:
         mujoco.mj_forward(self.model, self.data)
@@ -417,7 +418,7 @@ class MujocoPlant(CompiledSegments, Plant):
         if not self.grasped or self.contact:
             return 0.0
         q, _, pose, _ = self._views
-        return weld_residual(q, pose, self.geos[0], self.anchors)
+        return weld_residual(q, pose, self.geos[0], self.anchors, self._tip)
 
     def stop_code(self) -> Stop:
         return Stop.MUJOCO_WARNING if raised_warnings(self._warnings[WATCHED_WARNING_IDS]) else Stop.OK
