@@ -187,8 +187,8 @@ TALLY = Layout(
 # -- the compiled segment's context (int64) ------------------------------------------------------
 
 # The arrays a segment reads and writes: each takes an address and up to three dimensions. The
-# per-simulation ones have the simulations on their first axis (the block's tables on their
-# second) and each simulation works on its own rows.
+# per-simulation ones have the simulations on their first axis (the block's tables too, stored
+# so: driver.Block.by_simulation) and each simulation works on its own rows.
 CONTEXT_ARRAYS = (
     "gains", "geo", "alpha_f", "started", "centers", "weights", "h", "s", "output", "w_norm", "rows", "u",
     "io", "joint", "payload", "noise_q", "noise_dq", "anchors", "geos", "limits", "times", "log",

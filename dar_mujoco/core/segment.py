@@ -148,8 +148,9 @@ def run_segment(ctx, model, data, i):
     h = _row2(ctx, C.h, i)
     s, output, w_norm = _row2(ctx, C.s, i), _row2(ctx, C.output, i), _row1(ctx, C.w_norm, i)
     u, io, rows, times = _row2(ctx, C.u, i), _row2(ctx, C.io, i), _a2(ctx, C.rows), _a1(ctx, C.times)
-    joint, payload = _a3(ctx, C.joint)[:, i : i + 1], _a3(ctx, C.payload)[:, i : i + 1]
-    noise_q, noise_dq = _a3(ctx, C.noise_q)[:, i : i + 1], _a3(ctx, C.noise_dq)[:, i : i + 1]
+    # the block's tables of simulation i, its steps in order (n, m, w in the context)
+    joint, payload = _row3(ctx, C.joint, i)[0], _row3(ctx, C.payload, i)[0]
+    noise_q, noise_dq = _row3(ctx, C.noise_q, i)[0], _row3(ctx, C.noise_dq, i)[0]
     anchors, true_geo, limit = _row3(ctx, C.anchors, i), _a2(ctx, C.geos)[i], _a1(ctx, C.limits)[i]
     log, result = _row3(ctx, C.log, i)[0], _a2(ctx, C.results)[i]
     phases, tally, friction = _a1(ctx, C.phases), _a2(ctx, C.tally)[i], _a2(ctx, C.friction)[i]
@@ -174,8 +175,8 @@ def run_segment(ctx, model, data, i):
         for k in range(4):
             qm[0, k], dqm[0, k] = q[0, k], dq[0, k]
             if noisy:
-                qm[0, k] += noise_q[j, 0, k]
-                dqm[0, k] += noise_dq[j, 0, k]
+                qm[0, k] += noise_q[j, k]
+                dqm[0, k] += noise_dq[j, k]
         code = law_step(
             law, gains, geo, alpha_f, started, centers, weights, h, s, output, w_norm, qm, dqm, rows, j,
             u, io, ctrl, work, jac,
@@ -188,16 +189,16 @@ def run_segment(ctx, model, data, i):
         line, opens = log[step // log_every], step % log_every == 0
         if opens:
             violation = weld_residual(q, pose, true_geo, anchors, tip) if grasped and not contact else 0.0
-            dist = joint[j * substeps, 0] if disturbed else no_dist
+            dist = joint[j * substeps] if disturbed else no_dist
             log_row(line, 0, t, (q, dq, pose), (u, ctrl), dist, (force, violation), extras)
         q_k[:], pose_k[:], z_k = q[0], pose[0], height[0]
         for sub in range(substeps):
             row = j * substeps + sub
             if disturbed:
                 for k in range(4):
-                    qfrc[k] = joint[row, 0, k]
+                    qfrc[k] = joint[row, k]
             if pushed:
-                xfrc[0], xfrc[1], xfrc[5] = payload[row, 0, 0], payload[row, 0, 1], payload[row, 0, 2]
+                xfrc[0], xfrc[1], xfrc[5] = payload[row, 0], payload[row, 1], payload[row, 2]
             native.call2(mj_step, model, data)
             if sub == 0:
                 if contact:

@@ -69,7 +69,9 @@ class Block:
     """The tables of control steps k0 .. k0 + len(times) - 1, simulations on axis 1: the
     reference (RefSample, its phase codes as floats (m,), and the law's rows (m, REF.size)),
     sensor noise (m, n, 4) each, the disturbance of every physics step (m * substeps, n, 4) N m
-    and (m * substeps, n, 3); an empty first axis where there is none."""
+    and (m * substeps, n, 3); an empty first axis where there is none. The per-simulation tables
+    lie simulation by simulation in memory (`by_simulation`): the compiled segment reads one
+    simulation's steps in order, not one cache line and page per step."""
 
     k0: int
     times: np.ndarray
@@ -80,6 +82,11 @@ class Block:
     noise_dq: np.ndarray
     joint: np.ndarray
     payload: np.ndarray
+
+    @staticmethod
+    def by_simulation(table: np.ndarray) -> np.ndarray:
+        """A per-simulation table (m, n, w) as the C-contiguous (n, m, w) it is stored as."""
+        return table.transpose(1, 0, 2)
 
     def sample(self, j: int) -> RefSample:
         """The reference at step j of the block."""
@@ -202,7 +209,7 @@ class Loop:
         rows = self.controller.reference_rows(refs) if self.law is not None else None
         if any(s.active for s in self.sensors):
             noise = [sensor.block(b1 - b0) for sensor in self.sensors]
-            noise_q, noise_dq = (np.concatenate([x[w] for x in noise], axis=1) for w in (0, 1))
+            noise_q, noise_dq = (_simulation_major([x[w] for x in noise], b1 - b0, 4) for w in (0, 1))
         else:
             noise_q = noise_dq = np.zeros((0, n, 4))
         t = (times[:, None] + np.arange(sub) * self.time.timestep).ravel()
@@ -282,14 +289,25 @@ class Loop:
 _NO_FORCE = np.zeros(4)
 
 
+def _simulation_major(parts: list, size: int, width: int) -> np.ndarray:
+    """Tables (size, n_i, width) (None: zeros for one simulation) side by side on axis 1, as a
+    (size, n, width) view of a C-contiguous (n, size, width) array (Block.by_simulation)."""
+    counts = [1 if part is None else part.shape[1] for part in parts]
+    out = np.zeros((sum(counts), size, width))
+    start = 0
+    for part, count in zip(parts, counts, strict=True):
+        if part is not None:
+            out[start : start + count] = part.transpose(1, 0, 2)
+        start += count
+    return out.transpose(1, 0, 2)
+
+
 def _stack(tables, which: int, width: int, size: int, n: int) -> np.ndarray:
-    """One kind of disturbance table of every simulation, (size, n, width); (0, n, width) when
-    none has it."""
+    """One kind of disturbance table of every simulation, (size, n, width) stored simulation by
+    simulation; (0, n, width) when none has it."""
     if all(tab[which] is None for tab in tables):
         return np.zeros((0, n, width))
-    return np.concatenate(
-        [np.zeros((size, 1, width)) if tab[which] is None else tab[which] for tab in tables], axis=1
-    )
+    return _simulation_major([tab[which] for tab in tables], size, width)
 
 
 def _law_outputs(law, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -36,6 +36,7 @@ from .scenario import Scenario
 # Baumgarte stabilisation of the analytic closed chain, rad/s: fast against the motion
 # (the chain's slowest time constant is the damping's, about 5 ms), slow against RK4's step.
 BAUMGARTE_RATE = 200.0
+SIMULATION_TABLES = ("noise_q", "noise_dq", "joint", "payload")  # a Block's per-simulation tables
 
 
 class PlantError(DarError):
@@ -139,12 +140,15 @@ class Plant(ABC):
             if code != Stop.OK:
                 result[:] = c, code, 0.0
                 return loop.answers(alive)
-            joint = block.joint[j * sub : (j + 1) * sub] if disturbed else None
+            # (the tables lie simulation by simulation: the integrating plants' kernels take C order)
+            joint = np.ascontiguousarray(block.joint[j * sub : (j + 1) * sub]) if disturbed else None
             loop.account_state(j, block, q, ctrl)
             if k % every == 0:
                 dist = _NO_DIST if joint is None else joint[0, 0]
                 loop.log_row(k, t, q, dq, ctrl, dist, pose, 0.0 if self.contact else self.violation())
-            self.advance(t, joint, block.payload[j * sub : (j + 1) * sub] if pushed else None)
+            self.advance(
+                t, joint, np.ascontiguousarray(block.payload[j * sub : (j + 1) * sub]) if pushed else None
+            )
             if self.contact:
                 loop.account_contact(j, block, self.grasped, self.contact_reading())
             loop.account_grasp(j, block, self.grasped, self.grasp_force[0], self.grasp_vertical())
@@ -260,8 +264,8 @@ class CompiledSegments:
         if block is not self._block:
             self._block = block
             ctx.arrays(
-                rows=block.rows, times=block.times, noise_q=block.noise_q, noise_dq=block.noise_dq,
-                joint=block.joint, payload=block.payload, phases=block.phases,
+                rows=block.rows, times=block.times, phases=block.phases,
+                **{name: block.by_simulation(getattr(block, name)) for name in SIMULATION_TABLES},
             )  # fmt: skip
             ctx.scalars(k0=block.k0)
         ctx.scalars(j0=j0, count=count, grasped=int(self.grasped))
