@@ -1,4 +1,5 @@
 import os
+import signal
 import subprocess
 
 import numpy as np
@@ -6,6 +7,19 @@ import pytest
 
 from dar_mujoco import RobotParams
 from dar_mujoco.robot.model import load_model
+
+
+def _default_sigint() -> None:
+    """In a child process: Ctrl-C's default, as in a terminal. A shell's background job (a CI
+    runner's, say) starts its children with SIGINT ignored, and Python then never raises
+    KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture(scope="session")
+def as_in_a_terminal():
+    """subprocess.Popen's preexec_fn for a child that SIGINT stops however the suite was started."""
+    return _default_sigint
 
 
 @pytest.fixture(scope="session")

@@ -1132,7 +1132,7 @@ def test_a_plugin_that_fails_while_running_is_a_controller_error(cls, tmp_path, 
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_signal_keeps_what_was_simulated(sig, tmp_path, plugin_dir):
+def test_a_signal_keeps_what_was_simulated(sig, tmp_path, plugin_dir, as_in_a_terminal):
     runs, marker = tmp_path / "runs", tmp_path / "simulating"
     runs.mkdir()
     proc = subprocess.Popen(
@@ -1153,6 +1153,7 @@ def test_a_signal_keeps_what_was_simulated(sig, tmp_path, plugin_dir):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=as_in_a_terminal,
     )
     try:
         deadline = time.monotonic() + 120
@@ -1200,12 +1201,15 @@ def uninterrupted_sweep(tmp_path_factory):
     ids=["SIGINT", "SIGTERM", "SIGINT-ray"],
 )
 def test_a_signal_stops_a_sweep_without_its_chunk_and_the_rerun_gives_the_same_table(
-    sig, engine, tmp_path, uninterrupted_sweep
+    sig, engine, tmp_path, uninterrupted_sweep, as_in_a_terminal
 ):
     if engine == "ray":
         pytest.importorskip("ray")
     command = [sys.executable, "-m", "dar_mujoco", *SIGNAL_SWEEP, "--out", "s", "--engine", engine]
-    proc = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=as_in_a_terminal,
+    )  # fmt: skip
     chunks = tmp_path / "s" / "chunks"
     try:
         deadline = time.monotonic() + 180

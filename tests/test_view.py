@@ -122,19 +122,14 @@ def loads_and_seeks(driver, slider_css: str, logs: list) -> None:
     logs.extend(driver.get_log("browser"))
 
 
-def _default_sigint() -> None:
-    """In the child: Ctrl-C's default, as in a terminal (a shell's background job ignores it)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 class Viewer:
     """`dar view RUN --no-browser --port 0` in a subprocess, with the address it printed."""
 
-    def __init__(self, *args, cwd):
+    def __init__(self, *args, cwd, preexec_fn):
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "dar_mujoco", "view", *map(str, args), "--no-browser", "--port", "0"],
             cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            preexec_fn=_default_sigint,
+            preexec_fn=preexec_fn,
         )  # fmt: skip
         self.lines: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -163,8 +158,8 @@ class Viewer:
 
 
 @needs_chromium
-def test_the_live_viewer_draws_seeks_and_stops_on_ctrl_c(run_dir, browser):
-    viewer = Viewer(run_dir, cwd=run_dir.parent)
+def test_the_live_viewer_draws_seeks_and_stops_on_ctrl_c(run_dir, browser, as_in_a_terminal):
+    viewer = Viewer(run_dir, cwd=run_dir.parent, preexec_fn=as_in_a_terminal)
     try:
         assert urlparse(viewer.url).hostname == LOCAL  # bound to this machine by default
         browser.get(viewer.url)
