@@ -14,8 +14,8 @@ Stop.BAD_COMMAND (its command or the law's state for it is not finite); io's sta
 which. The others go on, so that one bad simulation of a batch does not stop the rest. work
 (WORK.size,) and jac (4, 4) are the caller's work arrays (layouts.WORK), so that a law allocates
 nothing at its step. `law_step` calls any of them by its LawId with every state array, those a
-law lacks as placeholders; it is inlined into its callers, so that the compiled segment calls
-the law itself, and `law_call` is it compiled on its own, for calls from Python.
+law lacks as placeholders; it is inlined into its compiled callers, so that the compiled segment
+calls the law itself (called from Python, it is compiled on its own).
 """
 
 from __future__ import annotations
@@ -340,18 +340,6 @@ def law_step(
     )  # fmt: skip
 
 
-@jit
-def law_call(
-    law, gains, geo, alpha_f, started, centers, weights, h, s, output, w_norm, q, dq, rows, j, u, io, ctrl,
-    work, jac,
-):  # fmt: skip
-    """law_step as a compiled function of its own, for calls from Python (CompiledLaw)."""
-    return law_step(
-        law, gains, geo, alpha_f, started, centers, weights, h, s, output, w_norm, q, dq, rows, j, u, io,
-        ctrl, work, jac,
-    )  # fmt: skip
-
-
 # -- helpers for the numpy API ------------------------------------------------------------------
 
 
@@ -414,9 +402,9 @@ class CompiledLaw:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "law"}
 
     def load(self) -> None:
-        """Load (or compile) law_call for these arrays' types, on no simulation: no effect."""
+        """Load (or compile) law_step for these arrays' types, on no simulation: no effect."""
         none = np.zeros((0, 4))
-        law_call(
+        law_step(
             int(self.law), self.gains, self.geo, none, np.zeros(0), self.centers, np.zeros((0, 1, 4)),
             np.zeros((0, 1)), none, none, np.zeros(0), none, none, np.zeros((1, REF.size)), 0, none,
             np.zeros((0, IO.size)), none, np.empty(WORK.size), np.empty((4, 4)),
@@ -425,7 +413,7 @@ class CompiledLaw:
     def step(self, q, dq, rows, j, u, io, ctrl) -> int:
         """One call of the law for measured q, dq (n, 4) at reference row j of rows: the command
         into u, the actuator's output into ctrl (n, 4); returns a Stop code (see the module)."""
-        return law_call(
+        return law_step(
             int(self.law), self.gains, self.geo, self.alpha_f, self.started, self.centers, self.weights,
             self.h, self.s, self.output, self.w_norm, q, dq, rows, j, u, io, ctrl, np.empty(WORK.size),
             np.empty((4, 4)),

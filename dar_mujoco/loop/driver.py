@@ -69,7 +69,7 @@ class Block:
     """The tables of control steps k0 .. k0 + len(times) - 1, simulations on axis 1: the
     reference (RefSample, its phase codes as floats (m,), and the law's rows (m, REF.size)),
     sensor noise (m, n, 4) each, the disturbance of every physics step (m * substeps, n, 4) N m
-    and (m * substeps, n, 3); an empty first axis where there is none. The per-simulation tables
+    and (m * substeps, n, 3); an empty first axis where there is none. These per-simulation tables
     lie simulation by simulation in memory (`by_simulation`): the compiled segment reads one
     simulation's steps in order, not one cache line and page per step."""
 
@@ -83,10 +83,12 @@ class Block:
     joint: np.ndarray
     payload: np.ndarray
 
-    @staticmethod
-    def by_simulation(table: np.ndarray) -> np.ndarray:
-        """A per-simulation table (m, n, w) as the C-contiguous (n, m, w) it is stored as."""
-        return table.transpose(1, 0, 2)
+    def by_simulation(self) -> dict[str, np.ndarray]:
+        """The per-simulation tables by name, each as the C-contiguous (n, m, w) it is stored as."""
+        return {
+            name: getattr(self, name).transpose(1, 0, 2)
+            for name in ("noise_q", "noise_dq", "joint", "payload")
+        }
 
     def sample(self, j: int) -> RefSample:
         """The reference at step j of the block."""

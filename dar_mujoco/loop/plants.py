@@ -36,7 +36,6 @@ from .scenario import Scenario
 # Baumgarte stabilisation of the analytic closed chain, rad/s: fast against the motion
 # (the chain's slowest time constant is the damping's, about 5 ms), slow against RK4's step.
 BAUMGARTE_RATE = 200.0
-SIMULATION_TABLES = ("noise_q", "noise_dq", "joint", "payload")  # a Block's per-simulation tables
 
 
 class PlantError(DarError):
@@ -140,15 +139,12 @@ class Plant(ABC):
             if code != Stop.OK:
                 result[:] = c, code, 0.0
                 return loop.answers(alive)
-            # (the tables lie simulation by simulation: the integrating plants' kernels take C order)
-            joint = np.ascontiguousarray(block.joint[j * sub : (j + 1) * sub]) if disturbed else None
+            joint = block.joint[j * sub : (j + 1) * sub] if disturbed else None
             loop.account_state(j, block, q, ctrl)
             if k % every == 0:
                 dist = _NO_DIST if joint is None else joint[0, 0]
                 loop.log_row(k, t, q, dq, ctrl, dist, pose, 0.0 if self.contact else self.violation())
-            self.advance(
-                t, joint, np.ascontiguousarray(block.payload[j * sub : (j + 1) * sub]) if pushed else None
-            )
+            self.advance(t, joint, block.payload[j * sub : (j + 1) * sub] if pushed else None)
             if self.contact:
                 loop.account_contact(j, block, self.grasped, self.contact_reading())
             loop.account_grasp(j, block, self.grasped, self.grasp_force[0], self.grasp_vertical())
@@ -265,7 +261,7 @@ class CompiledSegments:
             self._block = block
             ctx.arrays(
                 rows=block.rows, times=block.times, phases=block.phases,
-                **{name: block.by_simulation(getattr(block, name)) for name in SIMULATION_TABLES},
+                **block.by_simulation(),
             )  # fmt: skip
             ctx.scalars(k0=block.k0)
         ctx.scalars(j0=j0, count=count, grasped=int(self.grasped))
