@@ -23,6 +23,13 @@ def arm_mass_entries(cos_elbow, a_shoulder, a_upper, a_cross):
     return a_shoulder + a_upper + 2.0 * a_cross * cos_elbow, m12, a_upper
 
 
+def arm_mass_rate_entries(sin_elbow, a_cross, w_elbow):
+    """The rate of one arm's inertia block (dm11, dm12, dm22)/dt, kg m^2/s, at elbow rate
+    w_elbow (rad/s): the derivative of arm_mass_entries along cos(elbow)."""
+    dm12 = -a_cross * sin_elbow * w_elbow
+    return 2.0 * dm12, dm12, 0.0 * dm12
+
+
 def arm_coriolis_entries(sin_elbow, a_cross, w1, w2):
     """One arm's Coriolis and centripetal torques (c1, c2), N m, at joint rates w1, w2 (rad/s)."""
     h = a_cross * sin_elbow

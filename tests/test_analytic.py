@@ -170,3 +170,13 @@ def test_free_arms_in_mujoco_ignore_the_payload_until_the_grasp(model, params, r
     data.qpos[:4], data.ctrl[:] = rng.uniform(-3, 3, 4), rng.uniform(-50, 50, 4)
     mujoco.mj_forward(model, data)
     np.testing.assert_allclose(data.qacc[4:], 0.0, atol=1e-12)
+
+
+def test_the_mass_matrix_rate_is_the_derivative_of_m_along_the_joint_rates(rng):
+    p = RobotParams()
+    theta, dtheta = rng.uniform(-np.pi, np.pi, (50, 4)), rng.uniform(-20, 20, (50, 4))
+    h = 1e-6
+    numeric = (analytic.mass_matrix(theta + h * dtheta, p) - analytic.mass_matrix(theta - h * dtheta, p)) / (
+        2 * h
+    )
+    np.testing.assert_allclose(analytic.mass_matrix_rate(theta, dtheta, p), numeric, atol=1e-6)

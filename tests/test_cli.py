@@ -1,5 +1,7 @@
 """The `dar` command through a real subprocess: exit codes, one-line errors."""
 
+import csv
+import json
 import os
 import subprocess
 import sys
@@ -223,3 +225,29 @@ def test_set_on_robot_changes_the_plant_alone_in_every_command(tmp_path):
         load_scenario("paper-consistent"), [parse_vary("robot.payload_mass=choice:3")], 1, 0
     )
     assert sample.scenario.robot == run.robot and sample.scenario.nominal == run.nominal
+
+
+def test_a_dropped_payload_fails_the_run_in_the_table_the_files_and_the_exit_code(tmp_path):
+    # pd squeezes nothing: its payload falls at the grasp; grasp-aware's dsc with torsional pad
+    # friction carries it
+    coarse = ["time.timestep=1e-3", "time.control_period=1e-3", "controller.filter_tau=1e-3"]
+    coarse += ["time.duration=2.3", "grasp.model=contact", "grasp.torsional_friction=0.005"]
+    sets = [a for s in coarse for a in ("--set", s)]
+    out = dar("run", "paper-consistent", "--controller", "pd", *sets, "--out", "r", cwd=tmp_path)
+    assert out.returncode == 4, out.stderr
+    assert "| pd | mujoco | dropped |" in out.stdout
+    assert "- pd: dropped: payload dropped at t = " in out.stdout
+    assert "dar: pd on mujoco: payload dropped at t = " in out.stderr
+    metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert metrics["status"] == "dropped" and metrics["outcome"] == "dropped"
+    assert 2.04 < metrics["drop_time"] < 2.05 and metrics["drop_cause"] == "fell"  # 1 cm of free fall
+    args = ["--controllers", "pd,dsc", *sets, "--no-video", "--out", "c"]
+    out = dar("compare", "grasp-aware", *args, cwd=tmp_path)
+    assert out.returncode == 4, out.stderr
+    with open(tmp_path / "c" / "metrics.csv", newline="") as f:
+        rows = {r["controller"]: r for r in csv.DictReader(f)}
+    assert (rows["pd"]["status"], rows["pd"]["outcome"]) == ("dropped", "dropped")
+    assert (rows["dsc"]["status"], rows["dsc"]["outcome"]) == ("ok", "carried")
+    summary = (tmp_path / "c" / "summary.md").read_text()
+    assert "| pd | mujoco | dropped |" in summary and "| dsc | mujoco | ok |" in summary
+    assert "- pd: dropped: payload dropped at t = " in summary

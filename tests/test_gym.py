@@ -161,7 +161,8 @@ def test_a_dropped_payload_terminates_the_episode():
     qs, _, (obs, terminated, truncated, info) = _episode(env, 0)
     assert terminated and not truncated
     assert 0.25 < info["t"] < 0.6 and len(qs) - 1 == round(info["t"] / 0.01)
-    assert info["metrics"]["payload_dropped"] and "payload dropped" in info["reason"]
+    assert info["metrics"]["payload_dropped"] and "payload dropped at t = " in info["reason"]
+    assert info["status"] == "dropped" and info["metrics"]["outcome"] == "dropped"
     assert obs[-1] < -0.01  # the payload's height
 
 
@@ -323,7 +324,7 @@ def test_the_vector_env_refuses_bad_input_in_one_line():
         ENV_ID, num_envs=1024, vectorization_mode="vector_entry_point",
         overrides={"time.duration": 7.0, "time.log_every": 1},
     )  # fmt: skip
-    with pytest.raises(DarError, match="the logs of a batch of 1024 simulations would take 30.4 GB"):
+    with pytest.raises(DarError, match="the logs of a batch of 1024 simulations would take 31.5 GB"):
         many.reset(seed=0)  # before anything is allocated
 
 

@@ -100,7 +100,7 @@ def test_the_derived_columns_are_as_declared():
     scenario = with_overrides(load_scenario("paper-consistent"), SHORT)
     reference = Reference(scenario.reference, scenario.nominal)
     t = np.linspace(0.0, 0.3, 7)
-    cols = _derived_rows(reference(t).q, np.ones((7, 2, 2)), reference(t), scenario)
+    cols = _derived_rows(reference(t).q, np.ones((7, 2, 2)), None, reference(t), scenario)
     assert {k: v.shape[1:] for k, v in cols.items()} == DERIVED
     assert {k: v.dtype for k, v in cols.items()} == {
         k: np.dtype(DERIVED_TYPES.get(k, float)) for k in DERIVED
@@ -139,7 +139,7 @@ def test_a_long_run_on_a_disk_without_room_for_its_log_is_one_line(small_disk):
         [sys.executable, "-m", "dar_mujoco", *args], capture_output=True, text=True, cwd=small_disk
     )
     assert out.returncode == 2, out.stderr
-    assert out.stderr.startswith("dar: error: r: cannot write (the run's log needs 101 MB of scratch: "), (
+    assert out.stderr.startswith("dar: error: r: cannot write (the run's log needs 104 MB of scratch: "), (
         out.stderr
     )
     assert "No space left on device; " in out.stderr and len(out.stderr.splitlines()) == 1

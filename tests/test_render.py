@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from dar_mujoco.errors import DarError
+from dar_mujoco.loop.results import RunResult
 from dar_mujoco.loop.runner import simulate
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
 from dar_mujoco.tools import gl
@@ -31,6 +32,7 @@ from dar_mujoco.tools.render import (
     frame_times,
     nearest_samples,
     parse_size,
+    phase_label,
     strip_height,
 )
 
@@ -563,12 +565,13 @@ def test_run_with_video(tmp_path):
 
 
 def test_a_contact_run_s_video_says_when_the_payload_dropped(tmp_path):
-    """The printed law drops the payload 47 ms after the grasp; its video (the oblique camera
-    by default) says so from the drop on: the text box grows by a line."""
+    """The printed law drops the payload about 45 ms after the grasp (a free fall of 1 cm); its
+    video (the oblique camera by default) says so from the drop on: the text box grows by a
+    line, and its phase reads "carry, dropped" (render.phase_label)."""
     fast = ["time.timestep=5e-4", "time.control_period=5e-4", "time.duration=2.2", "grasp.model=contact"]
     sets = [a for f in fast for a in ("--set", f)]
     run = dar("run", "paper-consistent", "--controller", "rbfn-dsc", *sets, "--out", str(tmp_path / "r"))
-    assert run.returncode == 0, run.stderr
+    assert run.returncode == 4, run.stderr  # it ran to its end and dropped the payload
     assert json.loads((tmp_path / "r" / "metrics.json").read_text())["payload_dropped"]
     out = dar(
         "render",
@@ -588,6 +591,10 @@ def test_a_contact_run_s_video_says_when_the_payload_dropped(tmp_path):
     # the text box (darkened, top left) is taller once the payload has dropped
     dark = lambda frame: int((np.median(frame[:, :40].astype(int).sum(axis=2), axis=1) < 450).sum())  # noqa: E731
     assert dark(frames[-1]) > dark(frames[5])
+    result = RunResult.load(tmp_path / "r")
+    drop = result.metrics["drop_time"]
+    assert phase_label(result, 1, drop - 0.01) == "carry, grasped"
+    assert phase_label(result, 1, drop) == "carry, dropped" and phase_label(result, 0, 1.0) == "reach"
 
 
 def scaled_run(run_dir, folder, factor):

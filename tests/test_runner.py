@@ -101,21 +101,56 @@ def test_actuator_saturation_and_deadzone_sit_between_command_and_motor():
     assert np.all(r.log["u_applied"][small] == 0)
 
 
-@pytest.mark.parametrize("plant", ["mujoco", "analytic"])
-def test_the_actuator_bandwidth_is_a_first_order_lag_of_the_command(plant):
-    f, period = 200.0, 5e-4
-    r = simulate(
-        fast("paper", "time.duration=0.1", "time.log_every=1", f"actuator.bandwidth_hz={f}"), "dsc", plant
-    )
-    u, tau = r.log["u_cmd"], r.log["u_applied"]
-    a = 1.0 - np.exp(-2 * np.pi * f * period)
-    expected = np.zeros_like(u)
+def _lag_means(u: np.ndarray, f: float, dt: float, substeps: int) -> np.ndarray:
+    """The torque over the first physics step of each control period: the mean over that step of
+    a first-order lag (time constant 1 / (2 pi f)) under the period's command held, its state
+    carried from step to step (the closed form, step by step, independent of core.loop)."""
+    a, state, out = 2 * np.pi * f * dt, np.zeros(u.shape[1]), np.empty_like(u)
     for k in range(len(u)):
-        expected[k] = (expected[k - 1] if k else 0.0) + a * (u[k] - (expected[k - 1] if k else 0.0))
-    np.testing.assert_allclose(tau, expected, rtol=1e-12, atol=1e-9)
+        out[k] = u[k] + (state - u[k]) * (1 - np.exp(-a)) / a
+        state = u[k] + (state - u[k]) * np.exp(-a * substeps)
+    return out
+
+
+@pytest.mark.parametrize(("plant", "substeps"), [("mujoco", 1), ("analytic", 1), ("mujoco", 5)])
+def test_the_actuator_bandwidth_applies_the_mean_of_a_first_order_lag(plant, substeps):
+    f, dt = 200.0, 5e-4 / substeps
+    steps = ["time.duration=0.1", "time.log_every=1", f"time.timestep={dt}"]
+    r = simulate(fast("paper", *steps, f"actuator.bandwidth_hz={f}"), "dsc", plant)
+    u, tau = r.log["u_cmd"], r.log["u_applied"]
+    np.testing.assert_allclose(tau, _lag_means(u, f, dt, substeps), rtol=1e-12, atol=1e-9)
     assert np.abs(tau - u).max() > 1.0  # the lag is there
-    ideal = simulate(fast("paper", "time.duration=0.1", "time.log_every=1"), "dsc", plant)
+    ideal = simulate(fast("paper", *steps), "dsc", plant)
     assert np.array_equal(ideal.log["u_applied"], ideal.log["u_cmd"])  # 0 Hz: the torque is the command
+
+
+@pytest.mark.parametrize("plant", ["analytic", "paper"])
+def test_an_integrating_plant_refuses_a_lag_that_changes_within_its_period(plant):
+    from dar_mujoco.errors import DarError
+
+    lagging = fast("paper", "time.timestep=1e-4", "actuator.bandwidth_hz=500")
+    with pytest.raises(DarError, match="holds the torque over the period"):
+        simulate(lagging, "dsc", plant)
+
+
+def test_the_lag_s_torque_over_each_physics_step_is_the_step_response_s_mean():
+    from dar_mujoco.core.loop import actuate, lag_factors, lag_substep, loop_io
+
+    f, dt, substeps, periods = 500.0, 1e-4, 4, 6
+    io, u, ctrl = loop_io(1, lag=lag_factors(f, dt)), np.zeros((1, 4)), np.zeros((1, 4))
+    applied = []
+    for _ in range(periods):
+        u[:] = [100.0, -50.0, 10.0, 0.0]  # a step from 0 at t = 0, held
+        actuate(u, io, ctrl)
+        applied.append(ctrl[0].copy())
+        for _ in range(substeps - 1):
+            lag_substep(u, io, ctrl)
+            applied.append(ctrl[0].copy())
+    w, start = 2 * np.pi * f, np.arange(periods * substeps) * dt
+    # the integral of u (1 - exp(-w s)) over [t, t + dt], over dt
+    mean = 1 + (np.exp(-w * (start + dt)) - np.exp(-w * start)) / (w * dt)
+    np.testing.assert_allclose(np.array(applied), mean[:, None] * u[0], rtol=1e-12, atol=1e-12)
+    assert 0 < mean[0] < 1 - np.exp(-w * dt)  # below the step's end value: the mean, not the end
 
 
 class _NanAfter:
@@ -179,6 +214,7 @@ def test_grasp_aware_holds_the_friction_cone_from_the_first_step_after_activatio
         ),
         ("uncertain", "pd", ("disturbance.kind=payload-sine", "disturbance.start=2.1")),
         ("paper-consistent", "rbfn-dsc", ("grasp.model=contact",)),
+        ("grasp-aware", "dsc", ("grasp.model=contact", "actuator.bandwidth_hz=500", "time.timestep=1e-4")),
     ],
 )
 def test_the_compiled_loop_gives_the_run_step_by_step_does(monkeypatch, name, controller, extra):
@@ -196,11 +232,13 @@ def test_the_compiled_loop_gives_the_run_step_by_step_does(monkeypatch, name, co
     calls.clear()
     stepwise = simulate(scenario, controller, "mujoco")
     assert calls == []  # every step from Python
-    assert compiled.status == stepwise.status == "ok", (compiled.reason, stepwise.reason)
+    assert (compiled.status, compiled.reason) == (stepwise.status, stepwise.reason)
+    assert compiled.status in ("ok", "dropped"), compiled.reason  # the printed law drops the payload
     assert compiled.log.keys() == stepwise.log.keys()
     for key, value in compiled.log.items():
         np.testing.assert_array_equal(value, stepwise.log[key], err_msg=key)
-    assert compiled.metrics["chattering_index"] == stepwise.metrics["chattering_index"]
+    for key in ("chattering_index", "outcome", "drop_time", "payload_tilt_max", "grasp_hold_fraction"):
+        assert compiled.metrics.get(key) == stepwise.metrics.get(key), key
 
 
 def test_a_mujoco_build_whose_layout_does_not_match_steps_from_python(monkeypatch, dsc_run):

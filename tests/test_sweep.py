@@ -1,5 +1,6 @@
 """Sweeps: drawing samples, paired controllers, chunked and resumable results, the Ray engine."""
 
+import csv
 import subprocess
 import sys
 
@@ -333,3 +334,19 @@ def test_a_sweep_that_ends_before_the_grasp_says_nothing_else_on_stderr(tmp_path
     assert out.returncode == 0, out.stderr
     assert out.stderr == "dar: sweep: 2 runs, 0 done, 1 chunks to run on local\n", out.stderr
     assert (tmp_path / "s" / "figures" / "distribution_e_max_carry.png").is_file()
+
+
+def test_a_contact_sweep_counts_its_drops_as_failures(tmp_path):
+    # pd squeezes nothing: every draw's payload falls from the grasp on, and drops 45 ms later
+    short = ["time.timestep=1e-3", "time.control_period=1e-3", "controller.filter_tau=1e-3"]
+    short += ["time.duration=2.2", "grasp.model=contact"]
+    sets = [a for s in short for a in ("--set", s)]
+    args = ["--vary", "robot.payload_mass=uniform:1:2", "--samples", "2", "--controllers", "pd,dsc"]
+    out = dar("sweep", "paper-consistent", *sets, *args, "--out", "s", cwd=tmp_path)
+    assert out.returncode == 4, out.stderr  # a run dropped its payload, none diverged
+    with open(tmp_path / "s" / "results.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["status"] for r in rows if r["controller"] == "pd"} == {"dropped"}
+    assert all(r["payload_dropped"] == "True" for r in rows if r["status"] == "dropped")
+    summary = (tmp_path / "s" / "summary.md").read_text()
+    assert "| controller | ok | dropped | diverged |" in summary and "| pd | 0 | 2 | 0 |" in summary

@@ -290,3 +290,17 @@ def test_two_workers_share_one_study_and_lose_or_repeat_no_trial(tmp_path):
     assert len({tuple(sorted(t.params.items())) for t in complete}) == len(complete)
     pids = {str(w.pid) for w in workers}
     assert {t.user_attrs["worker"].rpartition(":")[2] for t in trials} <= pids  # each run by one of them
+
+
+def test_draws_that_drop_the_payload_are_failed_draws(tmp_path):
+    # pd squeezes nothing: with the friction grasp every draw drops its payload
+    out = tmp_path / "d"
+    args = [
+        "paper-consistent", "--controller", "pd", *[a for s in COARSE for a in ("--set", s)],
+        "--set", "grasp.model=contact", "--param", "controller.kp=uniform:300:500",
+        "--objective", "max(e_rms)", *VARY, "--samples", "2", "--seed", "1",
+    ]  # fmt: skip
+    assert dar("tune", *args, "--trials", 2, "--out", out) == 0
+    rows = read(out / "trials.csv")
+    assert [r["failed_draws"] for r in rows] == ["2", "2"] and {r["feasible"] for r in rows} == {"False"}
+    assert {r["draws"] for r in rows} == {"dropped:2"}

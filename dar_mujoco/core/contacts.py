@@ -42,14 +42,15 @@ def contact_layout() -> np.ndarray:
 
 
 @jit
-def read_pads(data, data_offsets, layout, pads, payload_geom, pose, z, force, vertical, points, found):
+def read_pads(data, data_offsets, layout, pads, payload_geom, pose, height, force, vertical, points, found):
     """From the mjData at address `data` (field offsets data_offsets, mjContact's layout):
     force (4,) <- F = [F1, Fs1y, F2, Fs2y], what the payload exerts on pad 1 and 2 in the
-    payload frame (as the weld grasp's grasp_force: F > 0 squeezes); vertical (2,) <- each
+    payload's yaw frame (as the weld grasp's grasp_force: F > 0 squeezes); vertical (2,) <- each
     pad's vertical force on the payload (N, > 0 holds it up); points (2, 3) <- each pad's
-    contact point in the payload frame (m, along its axis, across it, up); found (2,) <- 1.0
-    where the pad touches the payload, else 0.0 (its force and vertical then 0). pads: the pad
-    geom ids; pose (3,): the payload's x, y, yaw; z: its height (m)."""
+    contact point in the payload's own frame (m, along its axis, across it, up; tilt included);
+    found (2,) <- 1.0 where the pad touches the payload, else 0.0 (its force and vertical then
+    0). pads: the pad geom ids; pose (3,): the payload's x, y, yaw; height (3,): its z (m, from
+    the grasp height), roll and pitch (rad; the body's rotation is Rz(yaw) Rx(roll) Ry(pitch))."""
     ncon = carray(native.i32_at(data + data_offsets[NCON]), (1,))[0]
     base = native.word_at(data + data_offsets[CONTACT])
     efc = native.word_at(data + data_offsets[EFC_FORCE])
@@ -57,6 +58,7 @@ def read_pads(data, data_offsets, layout, pads, payload_geom, pose, z, force, ve
     vertical[:] = 0.0
     found[:] = 0.0
     c, s = math.cos(pose[2]), math.sin(pose[2])
+    cr, sr, cp, sp = math.cos(height[1]), math.sin(height[1]), math.cos(height[2]), math.sin(height[2])
     for i in range(ncon):
         at = base + i * layout[SIZE]
         geom = carray(native.i32_at(at + layout[GEOM]), (2,))
@@ -79,7 +81,10 @@ def read_pads(data, data_offsets, layout, pads, payload_geom, pose, z, force, ve
             else:
                 vertical[k] += w
         pos = carray(native.f64_at(at + layout[POS]), (3,))
-        dx, dy = pos[0] - pose[0], pos[1] - pose[1]
-        points[k, 0], points[k, 1], points[k, 2] = c * dx + s * dy, -s * dx + c * dy, pos[2] - z
+        # into the payload's frame: Rz(yaw)^T, then Rx(roll)^T, then Ry(pitch)^T
+        dx, dy, dz = pos[0] - pose[0], pos[1] - pose[1], pos[2] - height[0]
+        ax, ay = c * dx + s * dy, -s * dx + c * dy
+        by, bz = cr * ay + sr * dz, -sr * ay + cr * dz
+        points[k, 0], points[k, 1], points[k, 2] = cp * ax - sp * bz, by, sp * ax + cp * bz
         found[k] = 1.0
     force[0], force[1], force[2], force[3] = _grasp_from_tips(tip[0], tip[1], tip[2], tip[3], c, s)

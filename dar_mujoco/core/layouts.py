@@ -81,6 +81,14 @@ class Stop(IntEnum):
     MUJOCO_ERROR = 7  # MuJoCo raised inside a batch call
 
 
+class DropCause(IntEnum):
+    """Why the contact grasp's payload counts as dropped (tally.DROP_DEPTH, tally.DROP_GAP)."""
+
+    NONE = 0
+    FELL = 1  # it hung more than DROP_DEPTH below the grasp height
+    LOST = 2  # a pad touched it for none of the last DROP_GAP seconds
+
+
 # Stops that come after the step's physics ran (the step counts as done).
 AFTER_PHYSICS = (Stop.GRASP_TORN, Stop.MUJOCO_WARNING, Stop.PLANT_STATE)
 
@@ -120,14 +128,16 @@ WORK = Layout("work", {"tip": (4,), "g": (4,), "acc": (4,), "tau": (4,), "k": (4
 # The closed loop's own slots, one row per simulation: the previous command (N m), the
 # chattering sum and the count of commands, the actuator's dead zone and saturation (N m, 0 =
 # off), the simulation's status (a Stop; OK until it fails), the actuator's first-order lag
-# over one control period, 1 - exp(-2 pi f T) (1: ideal, no lag), its torque state (N m), and
-# an external residual torque (N m) added to the law's command before the actuator (zero but for
-# the Gymnasium environment's actions, dar_mujoco.gym; a zero entry leaves the command untouched).
+# over one physics step dt, 1 - exp(-2 pi f dt) (1: ideal, no lag), and the share of u - tau
+# that the torque's mean over that step closes (core.loop.lag_factors), its torque state at
+# the start of the next physics step (N m), and an external residual torque (N m) added to the
+# law's command before the actuator (zero but for the Gymnasium environment's actions,
+# dar_mujoco.gym; a zero entry leaves the command untouched).
 IO = Layout(
     "io",
     {
         "prev": (4,), "chatter": (), "count": (), "deadzone": (), "saturation": (), "status": (),
-        "lag": (), "torque": (4,), "residual": (4,),
+        "lag": (), "lag_mean": (), "torque": (4,), "residual": (4,),
     },
 )  # fmt: skip
 
@@ -143,14 +153,15 @@ LOG = Layout(
         "t": (), "q": (4,), "dq": (4,), "u_cmd": (4,), "u_applied": (4,), "disturbance": (4,),
         "payload": (3,), "grasp_force": (2, 2), "grasp_violation": (), "squeeze_envelope": (2, 2),
         "mu_required_envelope": (2, 2), "s": (4,), "w_norm": (), "network_output": (4,),
-        "payload_z": (), "pad_force": (2, 3),
+        "payload_z": (), "payload_tilt": (2,), "pad_force": (2, 3),
     },
 )  # fmt: skip
 LOG_EXTRAS = ("s", "w_norm", "network_output")  # logged only for the laws that have them
-# logged only with the contact grasp: the payload's height (m, from the grasp height) and each
-# pad's force on the payload in its frame [normal (the squeeze), tangential across, vertical
-# (> 0 holds it up)], N, of the step (as grasp_force)
-LOG_CONTACT = ("payload_z", "pad_force")
+# logged only with the contact grasp: the payload's height (m, from the grasp height), its tilt
+# (roll about its long axis, then pitch about its transverse axis, rad: the payload_roll and
+# payload_pitch joints) and each pad's force on the payload in its frame [normal (the squeeze),
+# tangential across, vertical (> 0 holds it up)], N, of the step (as grasp_force)
+LOG_CONTACT = ("payload_z", "payload_tilt", "pad_force")
 
 # -- the closed loop's per-step accounting (dar_mujoco.core.tally) ---------------------------------
 
@@ -176,11 +187,14 @@ TALLY = Layout(
         "grasp_steps": (len(PHASES),), "held": (len(PHASES),), "squeeze_min": (len(PHASES),),
         "squeeze_max": (len(PHASES),), "mu_required_max": (len(PHASES),), "margin_min": (len(PHASES),),
         "first_slip": (len(PHASES),), "violation_max": (),
-        # the contact grasp, from the grasp on: the payload's lowest height (m, from the grasp
-        # height), when it first fell DROP_DEPTH below it (s; -1: never), each pad's contact
+        # the contact grasp, from the grasp on: the grasp's first step (s; -1: not yet), the
+        # payload's lowest height (m, from the grasp height), when it first dropped (s; -1:
+        # never; tally.DROP_DEPTH, tally.DROP_GAP) and which way (DropCause), each pad's contact
         # point at its first touch in the payload frame and the last time it touched (s; -1:
-        # never), the largest displacement of a contact point across the payload's face (m)
-        "z_min": (), "drop_time": (), "contact_origin": (2, 3), "contact_last": (2,), "slip_max": (),
+        # never), the largest displacement of a contact point across the payload's face (m),
+        # the payload's largest |roll| and |pitch| (rad)
+        "grasp_start": (), "z_min": (), "drop_time": (), "drop_cause": (), "contact_origin": (2, 3),
+        "contact_last": (2,), "slip_max": (), "tilt_max": (2,),
     },
 )  # fmt: skip
 

@@ -24,20 +24,28 @@ def loop_io(
     n: int,
     deadzone: float | np.ndarray = 0.0,
     saturation: float | np.ndarray = 0.0,
-    lag: float | np.ndarray = 1.0,
+    lag: tuple | np.ndarray = (1.0, 1.0),
 ) -> np.ndarray:
     """Fresh io rows (n, IO.size) with the actuator's dead zone and saturation (N m, 0 = off)
-    and lag per control period (lag_factor; 1 = ideal); the motors start at zero torque."""
+    and lag (lag_factors, one pair or (n, 2); (1, 1) = ideal); the motors start at zero torque."""
     io = IO.zeros(n)
-    io[:, IO_AT.deadzone], io[:, IO_AT.saturation], io[:, IO_AT.lag] = deadzone, saturation, lag
+    io[:, IO_AT.deadzone], io[:, IO_AT.saturation] = deadzone, saturation
+    lag = np.broadcast_to(np.asarray(lag, dtype=float), (n, 2))
+    io[:, IO_AT.lag], io[:, IO_AT.lag_mean] = lag[:, 0], lag[:, 1]
     return io
 
 
-def lag_factor(bandwidth_hz: float, period: float) -> float:
-    """The share of the step between command and torque that a first-order lag of bandwidth
-    f (Hz; its time constant 1 / (2 pi f)) closes in one control period T (s), held command:
-    1 - exp(-2 pi f T); 1.0 for f = 0, the ideal actuator."""
-    return 1.0 if bandwidth_hz == 0 else -math.expm1(-2.0 * math.pi * bandwidth_hz * period)
+def lag_factors(bandwidth_hz: float, timestep: float) -> tuple[float, float]:
+    """A first-order lag of bandwidth f (Hz; time constant 1 / (2 pi f)) over one physics step
+    dt (s) under a held command u, from torque tau: the share of u - tau it closes by the step's
+    end, 1 - exp(-a), and the share its mean over the step closes, 1 - (1 - exp(-a)) / a, with
+    a = 2 pi f dt (the integral of tau + (u - tau)(1 - exp(-s/T)) over the step, over dt);
+    (1.0, 1.0) for f = 0, the ideal actuator. The mean is what MuJoCo applies over the step."""
+    if bandwidth_hz == 0:
+        return 1.0, 1.0
+    a = 2.0 * math.pi * bandwidth_hz * timestep
+    closed = -math.expm1(-a)
+    return closed, 1.0 - closed / a
 
 
 def chattering_index(io_row: np.ndarray) -> float:
@@ -86,15 +94,30 @@ def skip(i, q, dq, u, io):
 
 
 @inline
+def _lagged(io, i, j, command):
+    """The torque joint j applies over the next physics step under the held command (N m):
+    the mean of the first-order lag over the step (lag_factors), its state moved to the step's
+    end; the command itself when ideal."""
+    lag = io[i, IO_AT.lag]
+    if lag >= 1.0:
+        return command
+    torque = io[i, IO_AT.torque + j]
+    gap = command - torque
+    io[i, IO_AT.torque + j] = torque + lag * gap
+    return torque + io[i, IO_AT.lag_mean] * gap
+
+
+@inline
 def finish(u, io, ctrl, before):
     """The loop's part of a step, simulation by simulation: the external residual torque (io's
     residual, N m; zero but in the Gymnasium environment) is added to the command u, and a
-    non-finite command fails it (BAD_COMMAND); for the others, the motors' output for u into
-    ctrl (n, 4) (the plant's actuator input, e.g. MjData.ctrl): the first-order lag's torque,
-    tau += lag (u - tau) (tau = u when ideal), through the dead zone and saturation; the chattering sum (mean
-    |u - u_prev| of the command over the joints, from the second step on), u_prev = u. A failed
-    simulation gets ctrl 0. Returns OK, or a failed simulation's code when more than `before`
-    (those failed earlier) have failed."""
+    non-finite command fails it (BAD_COMMAND); for the others, the motors' output for u over the
+    period's first physics step into ctrl (n, 4) (the plant's actuator input, e.g. MjData.ctrl):
+    the first-order lag's mean torque over the step (_lagged; u when ideal), through the dead
+    zone and saturation (lag_substep gives the period's later physics steps theirs); the
+    chattering sum (mean |u - u_prev| of the command over the joints, from the second step on),
+    u_prev = u. A failed simulation gets ctrl 0. Returns OK, or a failed simulation's code when
+    more than `before` (those failed earlier) have failed."""
     code = OK
     for i in range(u.shape[0]):
         if io[i, IO_AT.status] == OK:
@@ -107,13 +130,10 @@ def finish(u, io, ctrl, before):
         if io[i, IO_AT.status] != OK:
             ctrl[i, :] = 0.0
             continue
-        total, lag = 0.0, io[i, IO_AT.lag]
+        total = 0.0
         for j in range(4):
             total += abs(u[i, j] - io[i, IO_AT.prev + j])
-            torque = u[i, j]
-            if lag < 1.0:
-                torque = io[i, IO_AT.torque + j] + lag * (u[i, j] - io[i, IO_AT.torque + j])
-                io[i, IO_AT.torque + j] = torque
+            torque = _lagged(io, i, j, u[i, j])
             ctrl[i, j] = _actuator(torque, io[i, IO_AT.deadzone], io[i, IO_AT.saturation])
             io[i, IO_AT.prev + j] = u[i, j]
         if io[i, IO_AT.count] > 0:
@@ -125,6 +145,28 @@ def finish(u, io, ctrl, before):
                 code = int(io[i, IO_AT.status])
                 break
     return code
+
+
+@inline
+def lagging(io):
+    """Whether any simulation's actuator lags (its torque then changes within a control period)."""
+    for i in range(io.shape[0]):
+        if io[i, IO_AT.lag] < 1.0:
+            return True
+    return False
+
+
+@jit
+def lag_substep(u, io, ctrl):
+    """Before each physics step of a control period after its first: the lagging actuators'
+    mean torque over that step for the held command u (n, 4) into ctrl, as finish does for the
+    first (the simulations that failed, and the ideal actuators, are left alone)."""
+    for i in range(u.shape[0]):
+        if io[i, IO_AT.status] != OK or io[i, IO_AT.lag] >= 1.0:
+            continue
+        for j in range(4):
+            torque = _lagged(io, i, j, u[i, j])
+            ctrl[i, j] = _actuator(torque, io[i, IO_AT.deadzone], io[i, IO_AT.saturation])
 
 
 @jit

@@ -34,7 +34,7 @@ from .layouts import (
     WORK,
     Stop,
 )
-from .loop import log_row
+from .loop import lag_substep, lagging, log_row
 from .tally import tally_contact, tally_grasp, tally_state, tally_violation
 
 C, F = CONTEXT.at, {name: k for k, name in enumerate(DATA_FIELDS)}
@@ -158,7 +158,8 @@ def run_segment(ctx, model, data, i):
     contact, payload_geom = ctx[C.contact] != 0, ctx[C.payload_geom]
     pads, layout = ctx[C.pads : C.pads + 2], ctx[C.contact_layout : C.contact_layout + N_CONTACT]
     data_offsets = ctx[C.data_offsets : C.data_offsets + N_DATA]
-    height = _data(ctx, data, QPOS, ctx[C.payload_z] if contact else ctx[C.payload_qpos], 1)
+    # the contact grasp's payload_z, payload_roll, payload_pitch (consecutive: plants check it)
+    height = _data(ctx, data, QPOS, ctx[C.payload_z] if contact else ctx[C.payload_qpos], 3)
     mj_step, substeps, grasped = ctx[C.mj_step], ctx[C.substeps], ctx[C.grasped] != 0
     j0, count, k0, log_every = ctx[C.j0], ctx[C.count], ctx[C.k0], ctx[C.log_every]
 
@@ -166,9 +167,10 @@ def run_segment(ctx, model, data, i):
     # the law's work arrays, then the checks': nothing is allocated per step
     work, jac = np.empty(WORK_SIZE), np.empty((4, 4))
     tip = work[TIP : TIP + 4]
-    force, no_dist, q_k, pose_k = np.zeros(4), np.zeros(0), np.empty(4), np.empty(3)
+    force, no_dist, q_k, pose_k, height_k = np.zeros(4), np.zeros(0), np.empty(4), np.empty(3), np.empty(3)
     vertical, points, found = np.full(2, weight), np.zeros((2, 3)), np.zeros(2)
     noisy, disturbed, pushed = noise_q.shape[0] > 0, joint.shape[0] > 0, payload.shape[0] > 0
+    lags = substeps > 1 and lagging(io)  # the lag's torque changes from one physics step to the next
     done, stop, residual = count, OK, 0.0
     for c in range(count):
         j = j0 + c
@@ -191,9 +193,11 @@ def run_segment(ctx, model, data, i):
             violation = weld_residual(q, pose, true_geo, anchors, tip) if grasped and not contact else 0.0
             dist = joint[j * substeps] if disturbed else no_dist
             log_row(line, 0, t, (q, dq, pose), (u, ctrl), dist, (force, violation), extras)
-        q_k[:], pose_k[:], z_k = q[0], pose[0], height[0]
+        q_k[:], pose_k[:], height_k[:] = q[0], pose[0], height
         for sub in range(substeps):
             row = j * substeps + sub
+            if sub > 0 and lags:
+                lag_substep(u, io, ctrl)
             if disturbed:
                 for k in range(4):
                     qfrc[k] = joint[row, k]
@@ -209,13 +213,13 @@ def run_segment(ctx, model, data, i):
                         pads,
                         payload_geom,
                         pose_k,
-                        z_k,
+                        height_k,
                         force,
                         vertical,
                         points,
                         found,
                     )
-                    tally_contact(tally, line, opens, t, grasped, z_k, force, vertical, points, found)
+                    tally_contact(tally, line, opens, t, grasped, height_k, force, vertical, points, found)
                 elif grasped:
                     grasp_force_from_constraint(q_k, arm_constraint, pose_k[2], true_geo, jac, tip, force)
                 tally_grasp(tally, line, opens, t, phase, grasped, force, mu, vertical)

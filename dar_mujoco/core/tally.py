@@ -19,13 +19,19 @@ import numpy as np
 
 from .. import formulas
 from .arm import inline, jit
-from .layouts import LOG, SETTLE_THRESHOLDS, TALLY, WINDOWS
+from .layouts import LOG, SETTLE_THRESHOLDS, TALLY, WINDOWS, DropCause
 
 SETTLE_TIME = 0.5  # s: the "settled" window, errors after the start-up transient
-DROP_DEPTH = 0.01  # m: the contact grasp's payload has dropped when it is this far below the grasp
+# The contact grasp's payload has dropped (a physical event, not a reading of one step) once it
+# hangs DROP_DEPTH below the grasp height, or once a pad has touched it for none of the last
+# DROP_GAP seconds while grasped. A free fall covers DROP_DEPTH in 45 ms; a pad that bounces
+# off the face for a few steps and touches again is no drop.
+DROP_DEPTH = 0.01  # m
+DROP_GAP = 0.05  # s
 TORQUE_SETTLE = 0.05  # s: the torque peak and rms leave out the first instants
 T, L = TALLY.at, LOG.at
 SETTLED, FIRST_PHASE = WINDOWS.index("settled"), WINDOWS.index("reach")
+FELL, LOST = float(DropCause.FELL), float(DropCause.LOST)
 THRESHOLDS = np.array(SETTLE_THRESHOLDS)
 _margin = inline(formulas.friction_margin)  # called where its divisor is not 0 (see _grasp_margin)
 _holds = inline(formulas.cone_holds)
@@ -44,6 +50,7 @@ def fresh_tally(n: int) -> np.ndarray:
     """Tally rows (n, TALLY.size) before the first step: empty windows, no slip, no settle."""
     tally = TALLY.zeros(n)
     TALLY.fill(tally, settle=-1.0, reach_end=-1.0, first_slip=-1.0, drop_time=-1.0, contact_last=-1.0)
+    TALLY.fill(tally, grasp_start=-1.0)
     TALLY.fill(tally, z_min=np.inf, contact_origin=np.nan)
     TALLY.fill(tally, squeeze_min=np.inf, squeeze_max=-np.inf, mu_required_max=-np.inf, margin_min=np.inf)
     return tally
@@ -121,27 +128,41 @@ def tally_grasp(tally, row, opens, t, phase, grasped, force, mu, vertical):
 
 
 @jit
-def tally_contact(tally, row, opens, t, grasped, z, force, vertical, points, found):
-    """Account the contact grasp at control step k (time t, the payload at height z before
-    the step, m): from the grasp on, its lowest height and drop time (DROP_DEPTH), each pad's
-    last touch and its contact point's largest displacement across the face since its first
-    touch (points (2, 3), found (2,) of contacts.read_pads); into k's log row when k opens an
-    interval, each pad's [normal, tangential, vertical] force (force (4,) as F, vertical (2,))."""
+def tally_contact(tally, row, opens, t, grasped, height, force, vertical, points, found):
+    """Account the contact grasp at control step k (time t; height (3,): the payload's z (m,
+    from the grasp height), roll and pitch (rad) before the step): from the grasp on, its lowest
+    height, its largest |roll| and |pitch|, the drop (DROP_DEPTH, DROP_GAP: its time and cause),
+    each pad's last touch and its contact point's largest displacement across the face since
+    its first touch (points (2, 3), found (2,) of contacts.read_pads); into k's log row when k
+    opens an interval, the height, the tilt and each pad's [normal, tangential, vertical] force
+    (force (4,) as F, vertical (2,))."""
+    z = height[0]
     if opens:
-        row[L.payload_z] = z
+        row[L.payload_z], row[L.payload_tilt], row[L.payload_tilt + 1] = z, height[1], height[2]
         for g in range(2):
             row[L.pad_force + 3 * g] = force[2 * g]
             row[L.pad_force + 3 * g + 1] = force[2 * g + 1]
             row[L.pad_force + 3 * g + 2] = vertical[g]
     if not grasped:
         return
+    if tally[T.grasp_start] < 0.0:
+        tally[T.grasp_start] = t
     tally[T.z_min] = min(tally[T.z_min], z)
-    if z < -DROP_DEPTH and tally[T.drop_time] < 0.0:
-        tally[T.drop_time] = t
+    for a in range(2):
+        tally[T.tilt_max + a] = max(tally[T.tilt_max + a], abs(height[1 + a]))
+    cause = FELL if z < -DROP_DEPTH else 0.0
+    for g in range(2):
+        if found[g] != 0.0:
+            tally[T.contact_last + g] = t
+        else:
+            since = tally[T.contact_last + g] if tally[T.contact_last + g] >= 0.0 else tally[T.grasp_start]
+            if cause == 0.0 and t - since > DROP_GAP:
+                cause = LOST
+    if cause != 0.0 and tally[T.drop_time] < 0.0:
+        tally[T.drop_time], tally[T.drop_cause] = t, cause
     for g in range(2):
         if found[g] == 0.0:
             continue
-        tally[T.contact_last + g] = t
         origin = T.contact_origin + 3 * g
         if math.isnan(tally[origin]):
             for a in range(3):

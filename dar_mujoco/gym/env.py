@@ -20,8 +20,9 @@ closed loop of `dar run`, a given number of control periods per step.
   cone) + w_failure [terminated]), e = q - q_ref (rad) over joints and periods, a the
   normalised action; weights REWARD_WEIGHTS, any of them changed by `reward_weights`.
 - **Episode end.** Truncated at the scenario's duration; terminated when the run diverges (the
-  loop's stop reasons) or the contact grasp's payload falls tally.DROP_DEPTH below the grasp
-  height (the run is then ended, with status "interrupted" and a reason saying so).
+  loop's stop reasons) or the contact grasp's payload drops (loop.metrics.drop_event: it hangs
+  tally.DROP_DEPTH below the grasp height, or a pad has not touched it for tally.DROP_GAP); the
+  run is then ended, with status "dropped" and a reason saying when and why.
 - **info.** `t` (s), `q` (4, rad, float64: the plant's state exactly), `e` (q - q_ref); at the
   episode's end `metrics` (the run's metrics.json as a dict), `status` and `reason`.
 - **Seeds.** reset(seed=s) runs the scenario with seed s (its sensor-noise streams and the
@@ -48,6 +49,7 @@ from gymnasium import spaces
 
 from ..core.layouts import IO, TALLY, WINDOWS
 from ..errors import DarError
+from ..loop.metrics import drop_event, drop_reason
 from ..loop.scenario import Scenario, ScenarioError, load_scenario, with_overrides
 
 # the controllers an action can be a residual of (None: the action is the whole command)
@@ -284,7 +286,10 @@ class Carry:
         dropped = was_active & (TALLY.view(loop.tally, "drop_time") >= 0.0) if s.contact else None
         if dropped is not None:
             for i in np.flatnonzero(dropped & loop.active):
-                self.end(int(i), f"payload dropped by t = {self.t:.6g} s: episode ended by the environment")
+                event = drop_event(loop.tally[i], loop.scenarios[i])
+                self.end(
+                    int(i), f"{drop_reason(event)}: episode ended by the environment at t = {self.t:.6g} s"
+                )
         # the loop deactivates a simulation that stops early (diverged; dropped, just above),
         # never one that runs to the end
         terminated = was_active & ~loop.active
@@ -297,9 +302,10 @@ class Carry:
         return np.where(was_active, -cost, 0.0), terminated, truncated
 
     def end(self, i: int, reason: str) -> None:
-        """End simulation i's run at the current step (the environment ends its episode)."""
+        """End simulation i's run at the current step, its payload dropped (the environment ends
+        its episode)."""
         loop, k = self.loop, self.stepper.k
-        loop.status[i], loop.reason[i], loop.active[i] = "interrupted", reason, False
+        loop.status[i], loop.reason[i], loop.active[i] = "dropped", reason, False
         loop.stop[i] = loop.logged[i] = k
 
     def outcome(self, i: int) -> dict[str, Any]:

@@ -41,7 +41,7 @@ from ..core.apply import APPLY_SEGMENT
 from ..core.arm import geometry
 from ..core.layouts import Stop
 from ..errors import DarError
-from ..robot.model import Indices, activate_grasp, load_model
+from ..robot.model import Indices, activate_grasp, set_contacts
 from .driver import Loop, drive, outcomes
 from .plants import (
     WATCHED_WARNING_IDS,
@@ -50,6 +50,7 @@ from .plants import (
     consecutive,
     quiet_mujoco_warnings,
     raised_warnings,
+    scenario_model,
 )
 from .reference import Reference
 from .results import RunResult
@@ -91,9 +92,9 @@ class BatchPlant(CompiledSegments, Plant):
         self.models = []
         compiled: dict[tuple, mujoco.MjModel] = {}
         for sc in self.scenarios:
-            key = (sc.robot, sc.task, sc.time.timestep)
+            key = (sc.robot, sc.task, sc.time.timestep, sc.grasp.torsional_friction)
             if key not in compiled:  # one compile per distinct robot; copies are 5x cheaper
-                model = load_model(sc.robot, sc.task, grasp=sc.grasp.model)
+                model = scenario_model(sc)
                 model.opt.timestep = sc.time.timestep
                 model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
                 compiled[key] = model
@@ -125,6 +126,8 @@ class BatchPlant(CompiledSegments, Plant):
         """Every simulation at its q0, dq0 (n, 4); payload at rest at the grasp pose; welds off."""
         for model, eq in zip(self.models, self._default_eq, strict=True):
             model.eq_data[:] = eq
+            if self.contact:
+                set_contacts(model, False)  # until the grasp, as a single run
         self.batch.set_models(self.models)
         self.batch.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
         self._q[:], self._dq[:] = q0, dq0
@@ -145,6 +148,8 @@ class BatchPlant(CompiledSegments, Plant):
         for the contact grasp, every fixture off."""
         if self.contact:
             self.eq_active[:, self.fixture] = 0.0
+            for model in self.models:
+                set_contacts(model, True)
             self.batch.forward()
             self.grasped = True
             return
@@ -176,7 +181,7 @@ class BatchPlant(CompiledSegments, Plant):
     q = property(lambda self: self._q.copy())  # type: ignore[assignment]
     dq = property(lambda self: self._dq.copy())  # type: ignore[assignment]
 
-    def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
+    def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None, between=None) -> None:
         raise BatchError("a batch advances by segments (run_segment), not by control periods")
 
     @property

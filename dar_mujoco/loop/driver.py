@@ -26,7 +26,7 @@ from ..controllers import create as create_controller
 from ..controllers.base import Controller, ControllerBase
 from ..controllers.registry import ControllerError, PluginError, display_name, plugin_fault
 from ..core.layouts import AFTER_PHYSICS, LOG, LOG_CONTACT, LOG_EXTRAS, RESULT, Stop
-from ..core.loop import chattering_index, lag_factor, log_row, loop_io
+from ..core.loop import chattering_index, lag_factors, log_row, loop_io
 from ..core.tally import fresh_tally, tally_contact, tally_grasp, tally_state, tally_violation
 from ..errors import DarError, short_error, user_traceback
 from ..robot import analytic
@@ -179,7 +179,7 @@ class Loop:
             n,
             np.array([sc.actuator.deadzone for sc in scenarios]),
             [sc.actuator.saturation for sc in scenarios],
-            [lag_factor(sc.actuator.bandwidth_hz, tm.control_period) for sc in scenarios],
+            [lag_factors(sc.actuator.bandwidth_hz, tm.timestep) for sc in scenarios],
         )
         self.limits = np.array([sc.grasp.violation_limit for sc in scenarios])
         # the true robots' friction coefficient and m g / 2 (N), for the per-step grasp tally
@@ -254,8 +254,7 @@ class Loop:
         """Simulation 0's contact grasp at step j of the block (plant.contact_reading)."""
         step = block.k0 + j
         row, opens = self.log.buf[0, step // self.log.every], step % self.log.every == 0
-        z, force, vertical, points, found = reading
-        tally_contact(self.tally[0], row, opens, block.times[j], grasped, z, force, vertical, points, found)
+        tally_contact(self.tally[0], row, opens, block.times[j], grasped, *reading)
 
     def account_violation(self, residual: float) -> None:
         tally_violation(self.tally[0], residual)
@@ -590,7 +589,7 @@ def outcomes(
 ) -> list[RunResult]:
     """The RunResult of each simulation (of those in `sims`, in that order, when given): its log
     up to where it stopped, and its metrics."""
-    from .metrics import compute_metrics
+    from .metrics import compute_metrics, drop_event, drop_reason, payload_outcome
 
     tm, results, full_ref = loop.time, [], None  # full_ref: the reference at every log row
     for i in range(loop.n) if sims is None else sims:
@@ -605,7 +604,11 @@ def outcomes(
             )
         else:
             arrays = {}
-        result = RunResult(sc, loop.name, plant_name, arrays, status=loop.status[i], reason=loop.reason[i])
+        status, reason = loop.status[i], loop.reason[i]
+        outcome = payload_outcome(loop.tally[i], sc, status)
+        if status == "ok" and outcome == "dropped":  # the run ran to its end; its task failed
+            status, reason = "dropped", drop_reason(drop_event(loop.tally[i], sc))
+        result = RunResult(sc, loop.name, plant_name, arrays, status=status, reason=reason)
         if loop.status[i] == "controller_error":
             result.traceback = loop.failure_trace
         ok = loop.status[i] == "ok"
@@ -620,6 +623,7 @@ def outcomes(
             chattering_index=chattering_index(loop.io[i]),
             wall_time=loop.wall / loop.n,
             simulated_time=simulated,
+            outcome=outcome,
             w_norm=float(loop.outputs[1][i]) if "w_norm" in loop.log.extras else None,
         )
         result.metrics["load_time_s"] = loop.load_time / loop.n
@@ -640,10 +644,12 @@ def derived(
     """The log with the columns (DERIVED) computed from the logged state after the run: all rows
     at once (ref: the reference at log["t"] when the caller has it already), or, with a scratch
     file, logstore.CHUNK_ROWS at a time into arrays of it."""
-    out = dict(log)
+    out, vertical = dict(log), _vertical(log)
     if scratch is None:
         out.update(
-            _derived_rows(log["q"], log["grasp_force"], reference(log["t"]) if ref is None else ref, scenario)
+            _derived_rows(
+                log["q"], log["grasp_force"], vertical, reference(log["t"]) if ref is None else ref, scenario
+            )
         )
     else:
         rows = len(log["t"])
@@ -655,8 +661,9 @@ def derived(
         )
         for rows_k in logstore.row_chunks(rows):
             part = _derived_rows(
-                log["q"][rows_k], log["grasp_force"][rows_k], reference(log["t"][rows_k]), scenario
-            )
+                log["q"][rows_k], log["grasp_force"][rows_k], None if vertical is None else vertical[rows_k],
+                reference(log["t"][rows_k]), scenario,
+            )  # fmt: skip
             for key, value in part.items():
                 out[key][rows_k] = value
             scratch.release()
@@ -665,11 +672,17 @@ def derived(
     return {key: out[key] for key in order + [k for k in out if k not in order]}
 
 
+def _vertical(log: dict[str, Any]) -> np.ndarray | None:
+    """Each grasp's measured vertical load (rows, 2) N: the contact grasp's pads (None: the weld
+    grasp's m g / 2 is assumed)."""
+    return log["pad_force"][..., 2] if "pad_force" in log else None
+
+
 def _derived_rows(
-    q: np.ndarray, grasp_force: np.ndarray, ref: RefSample, scenario: Scenario
+    q: np.ndarray, grasp_force: np.ndarray, vertical: np.ndarray | None, ref: RefSample, scenario: Scenario
 ) -> dict[str, Any]:
-    """The DERIVED columns of log rows with joint angles q, grasp forces grasp_force and
-    reference ref."""
+    """The DERIVED columns of log rows with joint angles q, grasp forces grasp_force, each
+    grasp's measured vertical load (None: m g / 2) and reference ref."""
     return dict(
         q_ref=ref.q,
         dq_ref=ref.dq,
@@ -677,6 +690,6 @@ def _derived_rows(
         payload_ref=ref.payload,
         tips=analytic.tip_positions(q, scenario.robot),
         tips_ref=ref.tips,
-        mu_required=analytic.friction_required(grasp_force.reshape(-1, 4), scenario.robot),
+        mu_required=analytic.friction_required(grasp_force.reshape(-1, 4), scenario.robot, vertical),
         phase=ref.phase,
     )

@@ -17,13 +17,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..core.layouts import PHASES, SETTLE_THRESHOLDS, TALLY, WINDOWS
-from ..core.tally import SETTLE_TIME, TORQUE_SETTLE
+from ..core.layouts import PHASES, SETTLE_THRESHOLDS, TALLY, WINDOWS, DropCause
+from ..core.tally import DROP_DEPTH, DROP_GAP, SETTLE_TIME, TORQUE_SETTLE
 from ..robot import analytic
 from . import logstore
 
 if TYPE_CHECKING:
     from .results import RunResult
+    from .scenario import Scenario
 
 CARRY = PHASES.index("carry")  # phase code of the carry
 # The carry's grasp keys at the top level (the phases hold each phase's own).
@@ -110,22 +111,58 @@ def _grasp(tally: np.ndarray, phase: int) -> dict[str, Any]:
     }
 
 
-def _contact(tally: np.ndarray, period: float, grasp_time: float) -> dict[str, Any]:
-    """The contact grasp's fall: payload_dropped (it fell DROP_DEPTH below the grasp height,
-    or a pad lost contact for good: it did not touch at the last step), drop_time (the first
-    of those, s; None), payload_drop_max (m below the grasp height), slip_max (m, the largest
-    displacement of a contact point across the payload's face)."""
-    z_min, fell, last_t = (float(TALLY.view(tally, key)) for key in ("z_min", "drop_time", "last_t"))
-    if not np.isfinite(z_min):  # never grasped
-        return {"payload_dropped": False, "drop_time": None, "payload_drop_max": 0.0, "slip_max": 0.0}
-    touched = TALLY.view(tally, "contact_last")
-    # lost from the step after its last touch (from the grasp if it never touched)
-    lost = [float(t) + period if t >= 0 else grasp_time for t in touched if t < last_t]
-    times = ([fell] if fell >= 0 else []) + lost
+# What became of the payload (metrics["outcome"]): grasped and held to the run's end; dropped
+# (the contact grasp: core.tally's DROP_DEPTH or DROP_GAP); the run ended or stopped before
+# the grasp; the run stopped (diverged, controller error, interrupted) while holding it.
+OUTCOMES = ("carried", "dropped", "not_grasped", "unfinished")
+DROP_CAUSES = {
+    DropCause.FELL: f"it hung {DROP_DEPTH * 100:g} cm below the grasp height",
+    DropCause.LOST: f"a pad had not touched it for {DROP_GAP * 1000:g} ms",
+}
+
+
+def drop_event(tally: np.ndarray, scenario: Scenario) -> tuple[float, DropCause] | None:
+    """When the contact grasp's payload dropped (s) and why, from the tally (TALLY.size,);
+    None when it did not (or the grasp is the weld)."""
+    t = float(TALLY.view(tally, "drop_time"))
+    if scenario.grasp.model != "contact" or t < 0:
+        return None
+    return t, DropCause(int(TALLY.view(tally, "drop_cause")))
+
+
+def drop_reason(event: tuple[float, DropCause]) -> str:
+    """A dropped run's reason: when and why."""
+    t, cause = event
+    return f"payload dropped at t = {t:.6g} s ({DROP_CAUSES[cause]})"
+
+
+def payload_outcome(tally: np.ndarray, scenario: Scenario, status: str) -> str:
+    """One of OUTCOMES, for a run that ended with status `status` (its status before a drop)."""
+    if drop_event(tally, scenario) is not None:
+        return "dropped"
+    if TALLY.view(tally, "grasp_steps").sum() == 0:
+        return "not_grasped"
+    return "carried" if status == "ok" else "unfinished"
+
+
+def _contact(tally: np.ndarray, scenario: Scenario) -> dict[str, Any]:
+    """The contact grasp's keys: payload_dropped, drop_time (s; None) and drop_cause ("fell"
+    or "lost"; None) of the drop (drop_event), payload_drop_max (m below the grasp height, at
+    most the height the table stops it at), payload_tilt_max ([roll, pitch], rad: the largest
+    |payload_roll| and |payload_pitch|), slip_max (m, the largest displacement of a contact
+    point across the payload's face), all from the grasp on."""
+    if not np.isfinite(float(TALLY.view(tally, "z_min"))):  # never grasped
+        return {
+            "payload_dropped": False, "drop_time": None, "drop_cause": None, "payload_drop_max": 0.0,
+            "payload_tilt_max": [0.0, 0.0], "slip_max": 0.0,
+        }  # fmt: skip
+    event = drop_event(tally, scenario)
     return {
-        "payload_dropped": bool(times),
-        "drop_time": min(times) if times else None,
-        "payload_drop_max": max(0.0, -z_min),
+        "payload_dropped": event is not None,
+        "drop_time": None if event is None else event[0],
+        "drop_cause": None if event is None else event[1].name.lower(),
+        "payload_drop_max": max(0.0, -float(TALLY.view(tally, "z_min"))),
+        "payload_tilt_max": [float(v) for v in TALLY.view(tally, "tilt_max")],
         "slip_max": float(TALLY.view(tally, "slip_max")),
     }
 
@@ -147,14 +184,17 @@ def compute_metrics(
     chattering_index: float,
     wall_time: float,
     simulated_time: float,
+    outcome: str,
     w_norm: float | None = None,
 ) -> dict[str, Any]:
     """The metrics table of one run (JSON-ready), from its tally (TALLY.size,) and its log;
-    w_norm: a built-in network's |W| at its last command."""
+    outcome: one of OUTCOMES (payload_outcome); w_norm: a built-in network's |W| at its last
+    command."""
     log, scenario = result.log, result.scenario
     metrics: dict[str, Any] = {
         "status": result.status,
         "reason": result.reason,
+        "outcome": outcome,
         "controller": result.controller,
         "plant": result.plant,
         "scenario": scenario.name,
@@ -187,7 +227,7 @@ def compute_metrics(
     metrics["settle_time"] = _settle_times(tally)
     metrics["grasp_violation_max"] = float(TALLY.view(tally, "violation_max"))
     if scenario.grasp.model == "contact":
-        metrics.update(_contact(tally, scenario.time.control_period, scenario.grasp_time))
+        metrics.update(_contact(tally, scenario))
     if w_norm is not None:
         metrics["w_norm_final"] = w_norm
     if not log:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import ClassVar
 
 import mujoco
@@ -26,10 +27,11 @@ from ..core.arm import geometry
 from ..core.checks import grasp_force_from_constraint, weld_residual
 from ..core.contacts import contact_layout, read_pads
 from ..core.layouts import Stop
+from ..core.loop import lag_substep, lagging
 from ..core.segment import Context, run_segment
 from ..errors import DarError
 from ..robot import analytic, chain
-from ..robot.model import CONTACT_NAMES, Indices, activate_grasp, load_model
+from ..robot.model import CONTACT_NAMES, Indices, activate_grasp, compile_spec, load_spec, set_contacts
 from .reference import Reference
 from .scenario import Scenario
 
@@ -59,10 +61,14 @@ class Plant(ABC):
         """Arms at q0, dq0 (n, 4); payload at rest at the grasp pose; grasp off."""
 
     @abstractmethod
-    def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
+    def advance(
+        self, t: float, joint: np.ndarray | None, payload: np.ndarray | None, between: Callable | None = None
+    ) -> None:
         """Advance one control period (scenario.time.substeps physics steps) from time t (s)
-        under the motor torques in ctrl (see state_views), held; joint (substeps, n, 4) N m and
-        payload (substeps, n, 3) are the disturbance of each physics step (None: zero)."""
+        under the motor torques in ctrl (see state_views); joint (substeps, n, 4) N m and
+        payload (substeps, n, 3) are the disturbance of each physics step (None: zero);
+        between(), where given, before each physics step after the first (a lagging actuator's
+        next torque into ctrl: core.loop.lag_substep), else ctrl is held."""
 
     @abstractmethod
     def state_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -109,8 +115,9 @@ class Plant(ABC):
         return None
 
     def contact_reading(self) -> tuple:
-        """The contact grasp's (height before the last period (m), F (4,), vertical (2,),
-        contact points (2, 3), found (2,)) of its first physics step (see core.contacts)."""
+        """The contact grasp's (height (3,): the payload's z (m), roll and pitch (rad) before the
+        last period, F (4,), vertical (2,), contact points (2, 3), found (2,)) of its first
+        physics step (see core.contacts)."""
         raise PlantError(f"the {self.name} plant has no contact grasp")
 
     # whether run_segment lets other Python threads run (the driver then computes the next
@@ -130,6 +137,7 @@ class Plant(ABC):
         q, dq, pose, ctrl = self.state_views()
         sub, every, limit, result = self.substeps, loop.log.every, loop.limits[0], loop.results[0]
         noisy, disturbed, pushed = (len(a) > 0 for a in (block.noise_q, block.joint, block.payload))
+        between = (lambda: lag_substep(loop.u, loop.io, ctrl)) if sub > 1 and lagging(loop.io) else None
         for c in range(count):
             j = j0 + c
             k, t = block.k0 + j, float(block.times[j])
@@ -144,7 +152,7 @@ class Plant(ABC):
             if k % every == 0:
                 dist = _NO_DIST if joint is None else joint[0, 0]
                 loop.log_row(k, t, q, dq, ctrl, dist, pose, 0.0 if self.contact else self.violation())
-            self.advance(t, joint, block.payload[j * sub : (j + 1) * sub] if pushed else None)
+            self.advance(t, joint, block.payload[j * sub : (j + 1) * sub] if pushed else None, between)
             if self.contact:
                 loop.account_contact(j, block, self.grasped, self.contact_reading())
             loop.account_grasp(j, block, self.grasped, self.grasp_force[0], self.grasp_vertical())
@@ -175,6 +183,19 @@ class Plant(ABC):
 
 
 _NO_DIST = np.zeros(0)
+
+
+def scenario_spec(scenario: Scenario) -> mujoco.MjSpec:
+    """The MjSpec of the scenario's true robot, task and grasp (robot.model.load_spec)."""
+    grasp = scenario.grasp
+    return load_spec(
+        scenario.robot, scenario.task, grasp=grasp.model, torsional_friction=grasp.torsional_friction
+    )
+
+
+def scenario_model(scenario: Scenario) -> mujoco.MjModel:
+    """scenario_spec compiled (ModelError where it does not compile)."""
+    return compile_spec(scenario_spec(scenario))
 
 
 _LOG = logging.getLogger("dar_mujoco.mujoco")
@@ -253,6 +274,7 @@ class CompiledSegments:
         self.pad_geoms = np.array([model.geom(name).id for name in CONTACT_NAMES["geom"]])
         self.payload_geom = model.geom("payload").id
         self.payload_z = model.joint("payload_z").qposadr[0]
+        consecutive(np.array([model.joint(name).qposadr[0] for name in CONTACT_NAMES["joint"]]))
         self.fixture = model.equality("fixture").id
 
     def pack_segment(self, ctx: Context, block, j0: int, count: int) -> None:
@@ -277,7 +299,7 @@ class MujocoPlant(CompiledSegments, Plant):
         if n != 1:
             raise PlantError("the mujoco plant runs one simulation; use the batch plant for more")
         super().__init__(scenario, reference, n)
-        self.model = load_model(scenario.robot, scenario.task, grasp=scenario.grasp.model)
+        self.model = scenario_model(scenario)
         self.model.opt.timestep = self.dt
         self.data = mujoco.MjData(self.model)
         self.ix = Indices(self.model)
@@ -286,7 +308,7 @@ class MujocoPlant(CompiledSegments, Plant):
         if self.contact:
             self.set_contact_names(self.model)
             self._reading = (np.zeros(4), np.zeros(2), np.zeros((2, 3)), np.zeros(2))
-            self._z_k = 0.0
+            self._height_k = np.zeros(3)
             if native.problem() is not None:
                 raise PlantError(f"the contact grasp reads mjData's contacts natively: {native.problem()}")
             self._layout = contact_layout()
@@ -309,6 +331,7 @@ class MujocoPlant(CompiledSegments, Plant):
         d.eq_active[ix.welds] = 0
         if self.contact:
             d.eq_active[self.fixture] = 1  # the payload in its fixture until the grasp
+            set_contacts(m, False)
         self.grasped = False
         _last_warning.clear()
         mujoco.mj_forward(m, d)
@@ -350,13 +373,17 @@ class MujocoPlant(CompiledSegments, Plant):
     def dq(self) -> np.ndarray:  # type: ignore[override]
         return self._views[1].copy()
 
-    def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
+    def advance(
+        self, t: float, joint: np.ndarray | None, payload: np.ndarray | None, between: Callable | None = None
+    ) -> None:
         m, d = self.model, self.data
         q, _, pose, _ = self._views
         q_k, pose_k = q[0].copy(), pose[0].copy()  # the state the first physics step starts from
         if self.contact:
-            self._z_k = float(d.qpos[self.payload_z])
+            self._height_k = d.qpos[self.payload_z : self.payload_z + 3].copy()
         for j in range(self.substeps):
+            if j > 0 and between is not None:
+                between()
             if joint is not None:
                 self._qfrc[:] = joint[j, 0]
             if payload is not None:
@@ -367,7 +394,7 @@ class MujocoPlant(CompiledSegments, Plant):
                 force, vertical, points, found = self._reading
                 read_pads(
                     native.pointer_of(d), native.DATA_OFFSET_VECTOR, self._layout, self.pad_geoms,
-                    self.payload_geom, pose_k, self._z_k, force, vertical, points, found,
+                    self.payload_geom, pose_k, self._height_k, force, vertical, points, found,
                 )  # fmt: skip
                 self._force[0] = force
             elif j == 0 and self.grasped:  # mj_step leaves the constraint force of its start state
@@ -378,6 +405,7 @@ class MujocoPlant(CompiledSegments, Plant):
         mujoco.mj_forward(self.model, self.data)
         if self.contact:  # the fixture lets go; friction alone holds the payload from now on
             self.data.eq_active[self.fixture] = 0
+            set_contacts(self.model, True)
             mujoco.mj_forward(self.model, self.data)
             self.grasped = True
             return
@@ -410,7 +438,7 @@ class MujocoPlant(CompiledSegments, Plant):
     def contact_reading(self) -> tuple:
         if not self.contact:
             return super().contact_reading()
-        return (self._z_k, *self._reading)
+        return (self._height_k, *self._reading)
 
     def violation(self) -> float:
         """|tip - grasp point| of the worse weld, m: the welds' translational residual (0 for
@@ -444,6 +472,12 @@ class _IntegratedPlant(Plant):
             raise PlantError(
                 f"grasp.model = {scenario.grasp.model}: the {self.name} plant holds the payload rigidly "
                 "(the paper's no-slip grasp) and simulates no weight; use --plant mujoco"
+            )
+        if scenario.actuator.bandwidth_hz > 0 and scenario.time.substeps > 1:
+            raise PlantError(
+                f"actuator.bandwidth_hz with {scenario.time.substeps} physics steps a control period: the "
+                f"{self.name} plant holds the torque over the period, where the lag changes it every "
+                "physics step; use --plant mujoco, or time.control_period = time.timestep"
             )
         super().__init__(scenario, reference, n)
 
@@ -498,7 +532,9 @@ class AnalyticPlant(_IntegratedPlant):
     def payload_pose(self) -> np.ndarray:
         return self.x[:, 4:7].copy()
 
-    def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
+    def advance(
+        self, t: float, joint: np.ndarray | None, payload: np.ndarray | None, between: Callable | None = None
+    ) -> None:
         self._worst = chain.analytic_advance(
             self.x,
             self.u,
@@ -583,7 +619,9 @@ class PaperPlant(_IntegratedPlant):
             self._table = analytic.grasp_forces(acc, self.params)
         return self._table[i]
 
-    def advance(self, t: float, joint: np.ndarray | None, payload: np.ndarray | None) -> None:
+    def advance(
+        self, t: float, joint: np.ndarray | None, payload: np.ndarray | None, between: Callable | None = None
+    ) -> None:
         self._worst = chain.paper_advance(
             self.x,
             self.u,

@@ -90,8 +90,10 @@ class RunResult:
 
 
 # controller_error: a plugin controller raised or returned a misshapen command (a bug in the
-# plugin); diverged: the simulation went wrong (non-finite, torn grasp, a MuJoCo warning)
-STATUSES = ("ok", "diverged", "controller_error", "interrupted")
+# plugin); diverged: the simulation went wrong (non-finite, torn grasp, a MuJoCo warning);
+# dropped: the simulation ran and the contact grasp's payload dropped (metrics.drop_event), a
+# failed run as the others are (the Gymnasium environment ends such an episode there)
+STATUSES = ("ok", "diverged", "controller_error", "interrupted", "dropped")
 
 # The unit of every array a log holds (dar_mujoco.core.layouts.LOG and the columns derived from
 # it after the run); grasp forces per grasp [normal (the squeeze), tangential], pad forces per

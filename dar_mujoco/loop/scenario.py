@@ -157,18 +157,27 @@ class GraspSettings:
     (a vertical slide), held in a fixture until the grasp time (dar_mujoco.robot.model).
     anchor "current": the weld holds where the tips are at the grasp instant (no snap);
     "nominal": at the payload's ends (a tracking error at the grasp becomes a snap).
-    time < 0 means the reference's grasp time.
+    time < 0 means the reference's grasp time. torsional_friction (m, the contact grasp only):
+    0 makes the pads point contacts (condim 3); > 0 gives them MuJoCo's torsional friction
+    (condim 4), a moment about each contact normal of up to this times the normal force.
     """
 
     time: float = -1.0
     anchor: str = "current"
     violation_limit: float = 0.01  # m: a weld stretched further ends the run as diverged
     model: str = "weld"
+    torsional_friction: float = 0.0
 
     def __post_init__(self) -> None:
         _require("anchor", self.anchor in ("current", "nominal"), "must be current or nominal", self.anchor)
         _require("violation_limit", self.violation_limit > 0, "must be > 0", self.violation_limit)
         _require("model", self.model in GRASP_MODELS, "must be weld or contact", self.model)
+        _require(
+            "torsional_friction",
+            math.isfinite(self.torsional_friction) and self.torsional_friction >= 0,
+            "must be a finite number >= 0 (m; 0 = point contacts)",
+            self.torsional_friction,
+        )
 
 
 DISTURBANCE_KINDS = ("none", "sine", "step", "payload-sine")
@@ -208,9 +217,10 @@ class ActuatorSettings:
     """[actuator]: between the controller's command and the motor. 0 turns each off.
 
     bandwidth_hz: a first-order lag between command and torque, as a motor's current loop has
-    (Hz; 0 = ideal, the torque is the command), closed exactly over each control period with
-    the command held; deadzone then acts on the lagged torque: |tau| below it gives 0, above it
-    |tau| - deadzone (N m); saturation: |tau| clipped (N m).
+    (Hz; 0 = ideal, the torque is the command), solved exactly under the held command: over
+    each physics step the motor applies the lag's mean torque over that step; deadzone then
+    acts on that torque: |tau| below it gives 0, above it |tau| - deadzone (N m); saturation:
+    |tau| clipped (N m).
     """
 
     deadzone: float = 0.0

@@ -48,6 +48,19 @@ def mass_matrix(theta: np.ndarray, params: RobotParams) -> np.ndarray:
     return m
 
 
+def mass_matrix_rate(theta: np.ndarray, dtheta: np.ndarray, params: RobotParams) -> np.ndarray:
+    """dM/dt along the joint rates theta_d, (..., 4, 4), kg m^2/s; block-diagonal, as M."""
+    theta, dtheta = np.asarray(theta, dtype=float), np.asarray(dtheta, dtype=float)
+    coef = params.dynamic_coefficients
+    out = np.zeros(np.broadcast_shapes(theta.shape, dtheta.shape)[:-1] + (4, 4))
+    for arm, (a, b) in enumerate(ARM_JOINTS):
+        d11, d12, d22 = formulas.arm_mass_rate_entries(
+            np.sin(theta[..., b]), coef[3 * arm + 2], dtheta[..., b]
+        )
+        out[..., a, a], out[..., a, b], out[..., b, a], out[..., b, b] = d11, d12, d12, d22
+    return out
+
+
 def coriolis(theta: np.ndarray, dtheta: np.ndarray, params: RobotParams) -> np.ndarray:
     """Coriolis and centripetal torques c(theta, theta_d), (..., 4), N m; no friction."""
     theta, dtheta = np.asarray(theta, dtype=float), np.asarray(dtheta, dtype=float)
@@ -229,20 +242,30 @@ def grasp_forces(payload_acc: np.ndarray, params: RobotParams, *, margin: float 
     return np.stack([f1, tangential, f2, tangential], axis=-1)
 
 
-def friction_required(grasp_force: np.ndarray, params: RobotParams) -> np.ndarray:
-    """Friction coefficient each grasp needs, sqrt(Fsy^2 + (m g/2)^2) / F, (..., 2): mu divided
-    by formulas.friction_margin. Infinite where the squeeze is not positive (the grasp is in
-    tension or slack)."""
+def friction_required(
+    grasp_force: np.ndarray, params: RobotParams, vertical: np.ndarray | None = None
+) -> np.ndarray:
+    """Friction coefficient each grasp needs, sqrt(Fsy^2 + V^2) / F, (..., 2): mu divided by
+    friction_margin. Infinite where the squeeze is not positive (the grasp is in tension or
+    slack). V: each grasp's vertical load, vertical (..., 2) N where measured (the contact
+    grasp's pads), else m g / 2."""
     with np.errstate(divide="ignore"):
-        return params.friction_coefficient / friction_margin(grasp_force, params)
+        return params.friction_coefficient / friction_margin(grasp_force, params, vertical)
 
 
-def friction_margin(grasp_force: np.ndarray, params: RobotParams) -> np.ndarray:
-    """formulas.friction_margin of each grasp of F = [F1, Fs1y, F2, Fs2y] (..., 4), (..., 2)."""
+def friction_margin(
+    grasp_force: np.ndarray, params: RobotParams, vertical: np.ndarray | None = None
+) -> np.ndarray:
+    """formulas.friction_margin of each grasp of F = [F1, Fs1y, F2, Fs2y] (..., 4), (..., 2),
+    with each grasp's vertical load vertical (..., 2) N where measured (None: m g / 2 each). A
+    measured grasp that neither squeezes nor carries anything (a pad off the payload) has
+    margin 0, as the loop's tally counts it (core.tally)."""
     f = np.asarray(grasp_force, dtype=float)
-    mu, weight = params.friction_coefficient, params.payload_weight_share
+    mu = params.friction_coefficient
+    load = params.payload_weight_share if vertical is None else np.asarray(vertical, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return formulas.friction_margin(f[..., [0, 2]], f[..., [1, 3]], mu, weight)
+        margin = formulas.friction_margin(f[..., [0, 2]], f[..., [1, 3]], mu, load)
+    return margin if vertical is None else np.nan_to_num(margin, nan=0.0, posinf=np.inf)
 
 
 def inverse_kinematics(

@@ -25,7 +25,7 @@ REQUIRED_NAMES: dict[str, tuple[str, ...]] = {
     "body": ("payload",),
     "equality": ("grasp1", "grasp2"),
     "camera": ("overview", "oblique"),
-    "geom": ("obstacle",),
+    "geom": ("obstacle", "table"),
 }
 ARM_JOINTS = REQUIRED_NAMES["joint"][:4]
 PAYLOAD_JOINTS = REQUIRED_NAMES["joint"][4:]
@@ -37,12 +37,18 @@ BASE_BODIES = ("arm1_base", "arm2_base")
 _OUT_OF_PLANE_SHARE = 0.01
 
 # -- the contact grasp (grasp.model = "contact"): what apply_contact adds to the one MJCF ------
-# Names it adds: the fingertip pads, the payload's vertical slide, the fixture before the grasp.
+# Names it adds: the fingertip pads, the payload's vertical slide and its two tilt hinges (roll
+# about its long axis, then pitch about its transverse one), the fixture before the grasp.
 CONTACT_NAMES: dict[str, tuple[str, ...]] = {
     "geom": ("pad1", "pad2"),
-    "joint": ("payload_z",),
+    "joint": ("payload_z", "payload_roll", "payload_pitch"),
     "equality": ("fixture",),
 }
+# Collision bits of the contact grasp: the pads touch the payload (bit 1), the payload touches
+# the table (bit 2); nothing else touches anything.
+PAD_BIT, FLOOR_BIT = 1, 2
+# The table's friction with a dropped payload (it lands and stays; no number of the paper's).
+FLOOR_FRICTION = 0.5
 # A pad of radius r rolls on the face as its forearm turns: the contact point, r from the tip,
 # drags the face by r per radian of the forearm (measured: over grasp-aware's carry, r = 20 mm
 # yaws the payload 0.071 rad, 5 mm 0.018, 2 mm 0.009). The paper's point grasp is r -> 0.
@@ -150,47 +156,68 @@ def apply_params(spec: mujoco.MjSpec, params: RobotParams, task: TaskGeometry) -
     spec.option.gravity = [0.0, 0.0, -params.gravity]
 
 
-def apply_contact(spec: mujoco.MjSpec, params: RobotParams) -> None:
+def apply_contact(spec: mujoco.MjSpec, params: RobotParams, torsional_friction: float = 0.0) -> None:
     """Turn the spec's weld grasp into a friction grasp, in place (grasp.model = "contact").
 
     - The payload gets a vertical slide (`payload_z`, 0 at the grasp height) after its planar
-      joints, so gravity pulls it down; the arms stay planar (hinges about z).
+      joints, so gravity pulls it down, and two hinges after it (`payload_roll` about its long
+      axis, `payload_pitch` about its transverse axis; its rotation Rz(yaw) Rx(roll) Ry(pitch)),
+      so that it tilts when one pad takes more of its weight: a point contact carries no moment.
+      Its inertia about those axes is the box's (m (b^2 + c^2) / 12 from its full sides; pitch
+      clipped to a valid inertia beside params.payload_inertia, its inertia about z, which
+      stays); the arms stay planar (hinges about z).
     - Each forearm gets a sphere pad (`pad1`, `pad2`, radius PAD_RADIUS, small: see there)
       centred on its tip.
       The payload's collision box is shortened by the pad radius at each end, so that pads
       centred on the grasp points (the payload's ends at +-d1/2, where the reference and the
       controllers put the tips) touch its end faces: the reference needs no change.
-    - Contacts between the pads and the payload only (pads contype 1, the payload conaffinity 1,
-      everything else stays 0), friction mu = params.friction_coefficient, condim 3, an
-      elliptic cone, noslip iterations; solref / solimp stiff (see the constants above).
-    - `fixture`: a weld of the payload to the world at its initial pose, active from the start;
+    - Contacts between the pads and the payload (PAD_BIT) and between the payload and the table
+      (FLOOR_BIT: a dropped payload lands on it, FLOOR_FRICTION), nothing else; pad friction
+      mu = params.friction_coefficient, an elliptic cone, noslip iterations; solref / solimp
+      stiff (see the constants above). torsional_friction (m): 0 gives point contacts (condim
+      3, the paper's point grasp), > 0 MuJoCo's torsional friction of the pads (condim 4: a
+      moment about the contact normal of up to torsional_friction times the normal force).
+    - `fixture`: the payload's height held at the grasp height (an equality on payload_z alone,
+      so that nothing moves the payload's planar joints, which stay at rest as in the weld
+      grasp: its weight acts along z only and through its centre), active from the start;
       the plant switches it off at the grasp time. The grasp welds stay in the model, never on.
     """
     mu = params.friction_coefficient
     contact = dict(
-        condim=3, friction=[mu, 0.0, 0.0], solref=list(CONTACT_SOLREF), solimp=list(CONTACT_SOLIMP),
+        condim=4 if torsional_friction > 0 else 3, friction=[mu, torsional_friction, 0.0],
+        solref=list(CONTACT_SOLREF), solimp=list(CONTACT_SOLIMP),
     )  # fmt: skip
     for k, body in enumerate(("arm1_link2", "arm2_link2")):
         spec.body(body).add_geom(
             name=f"pad{k + 1}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PAD_RADIUS, 0.0, 0.0],
-            pos=[params.link_length[2 * k + 1], 0.0, 0.0], contype=1, conaffinity=0,
+            pos=[params.link_length[2 * k + 1], 0.0, 0.0], contype=PAD_BIT, conaffinity=0,
             rgba=[0.1, 0.1, 0.1, 1.0], **contact,
         )  # fmt: skip
     geom = spec.geom("payload")
-    geom.size = [params.payload_length / 2 - PAD_RADIUS, geom.size[1], geom.size[2]]
-    geom.contype, geom.conaffinity = 0, 1
+    half = [params.payload_length / 2, geom.size[1], geom.size[2]]
+    geom.size = [half[0] - PAD_RADIUS, half[1], half[2]]
+    geom.contype, geom.conaffinity = FLOOR_BIT, PAD_BIT
     for key, value in contact.items():
         setattr(geom, key, value)
-    spec.body("payload").add_joint(
-        name="payload_z", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0.0, 0.0, 1.0], damping=0.0
-    )
+    table = spec.geom("table")
+    table.contype, table.conaffinity, table.condim = 0, FLOOR_BIT, 3
+    table.friction = [FLOOR_FRICTION, 0.0, 0.0]
+    table.solref, table.solimp = list(CONTACT_SOLREF), list(CONTACT_SOLIMP)
+    body = spec.body("payload")
+    m, (a, b, c) = params.payload_mass, (2 * h for h in half)
+    roll, pitch = m * (b * b + c * c) / 12, m * (a * a + c * c) / 12
+    yaw = params.payload_inertia  # a valid inertia: each at most the sum of the others
+    body.inertia = [roll, min(max(pitch, abs(yaw - roll)), yaw + roll), yaw]
+    for name, axis, kind in zip(
+        CONTACT_NAMES["joint"], ([0, 0, 1], [1, 0, 0], [0, 1, 0]),
+        (mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_HINGE), strict=True,
+    ):  # fmt: skip
+        body.add_joint(name=name, type=kind, axis=[float(v) for v in axis], damping=0.0)
     fixture = spec.add_equality(
-        name="fixture", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY, name1="payload",
+        name="fixture", type=mujoco.mjtEq.mjEQ_JOINT, objtype=mujoco.mjtObj.mjOBJ_JOINT, name1="payload_z",
         active=True, solref=list(FIXTURE_SOLREF), solimp=list(FIXTURE_SOLIMP),
     )  # fmt: skip
-    data = np.zeros(len(fixture.data))
-    data[10] = 1.0  # relpose 0: the payload's pose at qpos0 (the grasp pose); torques held too
-    fixture.data = data
+    fixture.data = np.zeros(len(fixture.data))  # polycoef 0: payload_z held at its qpos0
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = CONTACT_IMPRATIO
     spec.option.noslip_iterations = NOSLIP_ITERATIONS
@@ -202,9 +229,10 @@ def load_spec(
     *,
     path: Path | str | None = None,
     grasp: str = "weld",
+    torsional_friction: float = 0.0,
 ) -> mujoco.MjSpec:
     """The MJCF as an MjSpec with params and task applied, and for grasp "contact" the friction
-    grasp (apply_contact); raises ModelError on a bad file."""
+    grasp (apply_contact, with the pads' torsional_friction, m); raises ModelError on a bad file."""
     spec = _spec_from(path if path is not None else default_model_path())
     missing = missing_names(spec)
     if missing:
@@ -212,7 +240,7 @@ def load_spec(
     params = params or RobotParams()
     apply_params(spec, params, task or TaskGeometry())
     if grasp == "contact":
-        apply_contact(spec, params)
+        apply_contact(spec, params, torsional_friction)
     elif grasp != "weld":
         raise ModelError(f"grasp model {grasp!r}: must be weld or contact")
     return spec
@@ -224,21 +252,24 @@ def load_model(
     *,
     path: Path | str | None = None,
     grasp: str = "weld",
+    torsional_friction: float = 0.0,
 ) -> mujoco.MjModel:
     """Compile the dual-arm MjModel with params (Table 1 by default) and task geometry applied,
-    with the grasp model "weld" (the MJCF's) or "contact" (apply_contact)."""
-    return _compile(load_spec(params, task, path=path, grasp=grasp))
+    with the grasp model "weld" (the MJCF's) or "contact" (apply_contact, with the pads'
+    torsional_friction, m)."""
+    spec = load_spec(params, task, path=path, grasp=grasp, torsional_friction=torsional_friction)
+    return compile_spec(spec)
 
 
 def compile_raw(path: Path | str | None = None) -> mujoco.MjModel:
     """Compile the MJCF exactly as written, with no parameters applied (for consistency checks)."""
-    return _compile(_spec_from(path if path is not None else default_model_path()))
+    return compile_spec(_spec_from(path if path is not None else default_model_path()))
 
 
 _LOG = logging.getLogger("dar_mujoco.mujoco")  # MuJoCo's words, as the plants log them while running
 
 
-def _compile(spec: mujoco.MjSpec) -> mujoco.MjModel:
+def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
     """spec compiled; ModelError with MuJoCo's message where it does not compile. A warning
     MuJoCo raises while compiling (an absurd mass makes the inertia matrix singular at qpos0)
     goes to the logger, as its warnings while running do, not to stderr: the run then trips the
@@ -267,6 +298,16 @@ class Indices:
         self.tip_sites = np.array([model.site(n).id for n in ("tip1", "tip2")])
         self.end_sites = np.array([model.site(n).id for n in ("payload_end1", "payload_end2")])
         self.welds = np.array([model.equality(n).id for n in ("grasp1", "grasp2")])
+
+
+def set_contacts(model: mujoco.MjModel, on: bool) -> None:
+    """The contact grasp's contacts on or off (mjDSBL_CONTACT). The plants keep them off until
+    the grasp: the payload sits in its fixture, a pad that reaches it early would press on it
+    (and the arm would feel it), so that a contact run is its weld run until the grasp."""
+    if on:
+        model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    else:
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
 
 def activate_grasp(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:

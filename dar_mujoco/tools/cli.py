@@ -58,18 +58,28 @@ def _warn_initial(scenario) -> None:
 
 
 def _exit_code(results) -> int:
-    """0 when every run finished, 3 when one diverged or its controller failed (a plugin's
-    traceback printed: it is the user's code), 130 when one was interrupted."""
+    """0 when every run finished and kept its payload, 3 when one diverged or its controller
+    failed (a plugin's traceback printed: it is the user's code), 4 when one ran to its end and
+    dropped the payload (the contact grasp), 130 when one was interrupted."""
     for r in results:
         if r.status == "diverged":
             print(f"dar: {r.controller} on {r.plant} diverged: {r.reason}", file=sys.stderr)
+        elif r.status == "dropped":
+            print(f"dar: {r.controller} on {r.plant}: {r.reason}", file=sys.stderr)
         elif r.status == "controller_error":
             print(r.traceback, end="", file=sys.stderr)
             why = f"controller error: {r.reason} (the log is kept)"
             print(f"dar: {r.controller} on {r.plant}: {why}", file=sys.stderr)
-    statuses = {r.status for r in results}
-    failed = statuses & {"diverged", "controller_error"}
-    return 130 if "interrupted" in statuses else 3 if failed else 0
+    return _status_code(r.status for r in results)
+
+
+def _status_code(statuses) -> int:
+    """The exit code of runs (or sweep rows) with these statuses: 130 interrupted, else 3 one
+    diverged or failed in its controller, else 4 one dropped its payload, else 0."""
+    statuses = set(statuses)
+    if "interrupted" in statuses:
+        return 130
+    return 3 if statuses & {"diverged", "controller_error"} else 4 if "dropped" in statuses else 0
 
 
 # --- video: MUJOCO_GL is read once, at mujoco's first import, so the backend is chosen
@@ -257,7 +267,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     )  # fmt: skip
     print((Path(args.out) / "summary.md").read_text(), end="")
     print(f"wrote {args.out} ({len(rows)} runs)")
-    return 3 if any(r["status"] == "diverged" for r in rows) else 0
+    return _status_code(r["status"] for r in rows)
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:

@@ -114,6 +114,29 @@ WORKSPACE_PAD = 0.06  # m, added around the workspace's points (the bases' radiu
 WORKSPACE_SAMPLES = 400  # logged states sampled for the arms' reach over a run
 
 
+def contact_pose(model, log) -> tuple[int, np.ndarray] | None:
+    """The contact grasp's logged payload height and tilt as the model's joints take them: the
+    qpos address of payload_z (payload_roll and payload_pitch follow it) and their values (rows,
+    3), m and rad (a log written before the payload could tilt: zero tilt); None for the weld
+    grasp. data.qpos[adr : adr + 3] = values[k] poses row k."""
+    if "payload_z" not in log:
+        return None
+    z = np.asarray(log["payload_z"], dtype=float)
+    tilt = np.asarray(log["payload_tilt"], dtype=float) if "payload_tilt" in log else np.zeros((len(z), 2))
+    return int(model.joint("payload_z").qposadr[0]), np.column_stack([z, tilt])
+
+
+def phase_label(result, phase: int, t: float) -> str:
+    """The labels' phase of a run at run time t (s) in reference phase `phase` (a PHASES code):
+    "carry, grasped" while held, "carry, dropped" from the contact grasp's drop on, "reach"
+    before the grasp."""
+    name = PHASES[phase] if 0 <= phase < len(PHASES) else str(phase)
+    drop = result.metrics.get("drop_time") if result.metrics.get("payload_dropped") else None
+    if drop is not None and t >= float(drop):
+        return f"{name}, dropped"
+    return f"{name}, grasped" if result.scenario.grasped_at(t) else name
+
+
 class RenderError(DarError):
     """Bad video settings, an unusable run directory, or a video that could not be written."""
 
@@ -622,14 +645,14 @@ def workspace_box(result, model) -> np.ndarray:
     log = result.log
     data = mujoco.MjData(model)
     ix = Indices(model)
-    z_adr = model.joint("payload_z").qposadr[0] if "payload_z" in log else None
+    held = contact_pose(model, log)
     rows = np.unique(np.linspace(0, len(log["t"]) - 1, min(len(log["t"]), WORKSPACE_SAMPLES)).round())
     points = []
     for k in rows.astype(int):
         data.qpos[ix.arm_qpos] = log["q"][k]
         data.qpos[ix.payload_qpos] = log["payload"][k]
-        if z_adr is not None:
-            data.qpos[z_adr] = log["payload_z"][k]
+        if held is not None:
+            data.qpos[held[0] : held[0] + 3] = held[1][k]
         mujoco.mj_kinematics(model, data)
         points += [data.xpos[1:].copy(), data.site_xpos.copy()]
     obstacle = model.geom("obstacle")
@@ -759,7 +782,8 @@ class _Replay:
     ) -> None:
         import mujoco
 
-        from ..robot.model import Indices, load_spec
+        from ..loop.plants import scenario_spec
+        from ..robot.model import Indices
 
         self.result, self.settings, self.mj = result, settings, mujoco
         scenario = result.scenario
@@ -771,7 +795,7 @@ class _Replay:
 
         # The model rendered is the run's, with its table extended to the frame's edges and the
         # reference paths painted on it (a texture: nothing to draw per frame).
-        spec = load_spec(scenario.robot, scenario.task, grasp=scenario.grasp.model)
+        spec = scenario_spec(scenario)
         model = spec.compile()
         cameras = [model.camera(i).name for i in range(model.ncam)]
         camera = AUTO_CAMERAS[scenario.grasp.model] if settings.camera == "auto" else settings.camera
@@ -782,7 +806,6 @@ class _Replay:
         self.strip_h = strip_height(tile_h) if strip else 0
         h = tile_h - self.strip_h  # the scene's height
         self.camera = model.camera(camera).id
-        self.z = log.get("payload_z")  # the contact grasp's payload height, m
         drop = result.metrics.get("drop_time") if result.metrics.get("payload_dropped") else None
         self.drop_time = None if drop is None else float(drop)
         if frame_camera(model, result, self.camera, (w, h)):  # the workspace fills the frame
@@ -800,6 +823,7 @@ class _Replay:
         model.vis.quality.offsamples = settings.multisamples
         self.data = mujoco.MjData(model)
         self.ix = Indices(model)
+        self.held = contact_pose(model, log)  # the contact grasp's payload height and tilt
         label = f"{result.controller} on {result.plant}"
         self.label = label if len(label) <= 40 else label[:37] + "..."
         ended = f"phase: {result.status} at {self.t_last:.3f} s" if result.status != "ok" else ""
@@ -860,15 +884,12 @@ class _Replay:
         k = int(nearest_samples(self.t, np.array([t]))[0])
         self.data.qpos[self.ix.arm_qpos] = self.q[k]
         self.data.qpos[self.ix.payload_qpos] = self.payload[k]
-        if self.z is not None:
-            self.data.qpos[self.model.joint("payload_z").qposadr[0]] = self.z[k]
+        if self.held is not None:
+            self.data.qpos[self.held[0] : self.held[0] + 3] = self.held[1][k]
         mj.mj_kinematics(self.model, self.data)
         mj.mj_camlight(self.model, self.data)
         self.view.update(self.data)
-        phase = int(self.phase[k])
-        state = PHASES[phase] if 0 <= phase < len(PHASES) else str(phase)
-        if self.scenario.grasped_at(t):
-            state += ", grasped"
+        state = phase_label(self.result, int(self.phase[k]), t)
         if t > self.t_last + 1e-9 and self.result.status != "ok":
             state = f"{self.result.status} at {self.t_last:.3f} s"
         speed = f" (x{self.settings.speed:g})" if self.settings.speed != 1 else ""

@@ -798,14 +798,16 @@ def _legend(ax) -> None:
 
 
 def _drop_figures(folder: Path, rows: list[dict[str, str]], plan: SweepPlan, plt) -> None:
-    """figures/drop_probability_vs_FIELD.png: per controller, the share of runs (status ok or
-    diverged) that dropped the payload, in bins of each varied field (its values for choice)."""
+    """figures/drop_probability_vs_FIELD.png: per controller, the share of runs (status ok,
+    dropped or diverged) that dropped the payload, in bins of each varied field (its values for
+    choice)."""
     from ..loop.scenario import field_label
 
     for spec in plan.specs:
         fig, ax = plt.subplots(figsize=(6, 4))
         for controller in plan.controllers:
-            mine = [r for r in rows if r["controller"] == controller and r["status"] in ("ok", "diverged")]
+            ran = ("ok", "dropped", "diverged")
+            mine = [r for r in rows if r["controller"] == controller and r["status"] in ran]
             if not mine:
                 continue
             x = np.array([_number(r[spec.field]) for r in mine])
@@ -861,19 +863,20 @@ def summary_markdown(rows: list[dict[str, str]], plan: SweepPlan) -> str:
     contact = any("payload_dropped" in r for r in rows)
     lines += [
         "",
-        "| controller | ok | diverged | interrupted | invalid | grasp slipped |"
-        + (" payload dropped |" if contact else ""),
-        "|---|---:|---:|---:|---:|---:|" + ("---:|" if contact else ""),
+        "| controller | ok |"
+        + (" dropped |" if contact else "")
+        + " diverged | interrupted | invalid | grasp slipped |",
+        "|---|---:|" + ("---:|" if contact else "") + "---:|---:|---:|---:|",
     ]
     for controller in plan.controllers:
         mine = [r for r in rows if r["controller"] == controller]
         statuses = [r["status"] for r in mine]
         count = statuses.count
         slipped = sum(r["status"] == "ok" and r.get("first_slip_time", "") not in ("", None) for r in mine)
-        dropped = f" {sum(_dropped(r) for r in mine)} |" if contact else ""
+        dropped = f" {count('dropped')} |" if contact else ""
         lines.append(
-            f"| {controller} | {count('ok')} | {count('diverged')} | {count('interrupted')} | "
-            f"{count('invalid')} | {slipped} |{dropped}"
+            f"| {controller} | {count('ok')} |{dropped} {count('diverged')} | {count('interrupted')} | "
+            f"{count('invalid')} | {slipped} |"
         )
     lines += [
         "",

@@ -339,7 +339,7 @@ def evaluate(plan: TunePlan, params: dict[str, Any], threads: int) -> dict[str, 
         runs = [{"status": "invalid", "reason": str(exc)}] * n
     if any(r.get("status") == "interrupted" for r in runs):  # the batch kept what it ran: not a result
         raise KeyboardInterrupt
-    ok = [r.get("status") == "ok" and not r.get("payload_dropped", False) for r in runs]
+    ok = [r.get("status") == "ok" for r in runs]  # not diverged, dropped or invalid
     values = []
     for m in plan.objectives:
         column = np.array([m.of(r) if good else np.nan for r, good in zip(runs, ok, strict=True)])
@@ -348,9 +348,6 @@ def evaluate(plan: TunePlan, params: dict[str, Any], threads: int) -> dict[str, 
     statuses: dict[str, int] = {}
     for r in runs:
         statuses[r.get("status", "?")] = statuses.get(r.get("status", "?"), 0) + 1
-    dropped = sum(bool(r.get("payload_dropped", False)) for r in runs)
-    if dropped:
-        statuses["payload_dropped"] = dropped
     return {"values": values, "constraints": constraints, "failed": n - sum(ok), "statuses": statuses}
 
 

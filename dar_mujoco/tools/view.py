@@ -103,13 +103,14 @@ def _rgb255(colour) -> tuple[int, int, int]:
 
 def grasp_margin(result) -> np.ndarray:
     """mu / mu_required of each grasp at each logged step (n, 2), nan before the grasp; 0 where
-    the squeeze pulls: analytic.friction_margin of the logged grasp forces (the forces that
-    mu_required is computed from)."""
+    the squeeze pulls: analytic.friction_margin of the logged grasp forces and, for the contact
+    grasp, of the pads' measured vertical loads (what mu_required is computed from)."""
     from ..robot import analytic
 
     log = result.log
     forces = np.asarray(log["grasp_force"], dtype=float).reshape(-1, 4)
-    margin = analytic.friction_margin(forces, result.scenario.robot)
+    vertical = np.asarray(log["pad_force"])[..., 2] if "pad_force" in log else None
+    margin = analytic.friction_margin(forces, result.scenario.robot, vertical)
     margin[~result.scenario.grasped_at(log["t"])] = np.nan
     return margin
 
@@ -170,8 +171,9 @@ class _RunScene:
         import mujoco
         from mjviser.conversions import group_geoms_by_visual_compat, is_fixed_body, merge_geoms
 
-        from ..robot.model import Indices, load_spec
-        from .render import _TRAIL_Z, TRAIL_S, TRAIL_SEGMENTS, _reference_paths, nearest_samples
+        from ..loop.plants import scenario_spec
+        from ..robot.model import Indices
+        from .render import _TRAIL_Z, TRAIL_S, TRAIL_SEGMENTS, _reference_paths, contact_pose, nearest_samples
 
         self.mj, self.result, self.scenario = mujoco, result, result.scenario
         self._nearest, self._trail_s, self._segments = nearest_samples, TRAIL_S, TRAIL_SEGMENTS
@@ -184,12 +186,12 @@ class _RunScene:
             log["tips"],
             log["e"],
         )
-        self.phase, self.z = log["phase"], log.get("payload_z")
+        self.phase = log["phase"]
         s = self.scenario
-        self.model = load_spec(s.robot, s.task, grasp=s.grasp.model).compile()
+        self.model = scenario_spec(s).compile()
         self.data = mujoco.MjData(self.model)
         self.ix = Indices(self.model)
-        self.z_adr = self.model.joint("payload_z").qposadr[0] if self.z is not None else None
+        self.held = contact_pose(self.model, log)  # the contact grasp's payload height and tilt
         self.server, self.root = server, f"/run{index}"
         self.title, self.k = title, -1
         sc = server.scene
@@ -268,7 +270,7 @@ class _RunScene:
 
     def show(self, t: float) -> None:
         """Pose the scene at run time t (s): the log sample nearest it."""
-        from .render import PHASES
+        from .render import phase_label
 
         k = int(self._nearest(self.t, np.array([t]))[0])
         self.cursor.position = (self._cursor_x(t), self.cursor_y, self.panel_at[2] + PATH_Z)
@@ -278,8 +280,8 @@ class _RunScene:
         mj, model, data = self.mj, self.model, self.data
         data.qpos[self.ix.arm_qpos] = self.q[k]
         data.qpos[self.ix.payload_qpos] = self.payload[k]
-        if self.z_adr is not None:
-            data.qpos[self.z_adr] = self.z[k]
+        if self.held is not None:
+            data.qpos[self.held[0] : self.held[0] + 3] = self.held[1][k]
         mj.mj_kinematics(model, data)
         for body, handle in self.bodies:
             handle.position = data.xpos[body]
@@ -297,10 +299,9 @@ class _RunScene:
             if grasped:
                 marker.position = (*data.site_xpos[site][:2], self._trail_z)
             marker.visible = grasped
-        phase = int(self.phase[k])
-        state = PHASES[phase] if 0 <= phase < len(PHASES) else str(phase)
+        state = phase_label(self.result, int(self.phase[k]), float(self.t[k]))
         self.label.text = (
-            f"{self.title}   t = {self.t[k]:.3f} s   {state}{', grasped' if grasped else ''}   "
+            f"{self.title}   t = {self.t[k]:.3f} s   {state}   "
             f"max|e| = {float(np.abs(self.e[k]).max()):.2e} rad"
         )
 
@@ -309,7 +310,7 @@ class _Scene:
     """Every run's _RunScene side by side along x, and the camera that looks at them all."""
 
     def __init__(self, server, results) -> None:
-        from ..robot.model import load_spec
+        from ..loop.plants import scenario_spec
         from .figures import run_colours, run_labels
         from .render import error_range, workspace_box
 
@@ -326,7 +327,7 @@ class _Scene:
             zip(results, run_colours(len(results)), run_labels(results), strict=True)
         ):
             s = r.scenario
-            box = workspace_box(r, load_spec(s.robot, s.task, grasp=s.grasp.model).compile())
+            box = workspace_box(r, scenario_spec(s).compile())
             lo, hi = box.min(axis=0), box.max(axis=0)
             origin = (x - lo[0], 0.0, 0.0)
             title = f"{label} on {r.plant}"
