@@ -74,7 +74,8 @@ class ControllerSettings:
 
     DSC and RBFN-DSC (eq. 16-35): lam, c1, c2, c3, filter_tau, switching, boundary_layer.
     RBFN-DSC only: rbf_* and rbfn_variant: "printed" (eq. 34 and 35 as printed, the default: what
-    the paper states and its figures claim; no Lyapunov argument covers it), "minv" (reading A
+    the paper states and its figures claim; its Lyapunov argument weights the surface by M:
+    docs/errata.md, dar_mujoco.loop.stability), "minv" (reading A
     of ERRATA: the printed law, the update W_dot = Gamma (h s^T M^-1 - varsigma |s| W)), "delta"
     (reading B: the network estimates delta = M^-1 K); "paper" is a deprecated alias of
     "printed". pd / computed-torque: kp, kd.

@@ -379,6 +379,22 @@ BAD_INPUTS = {
     "zero inertia": ([*RUN, "--set", "robot.link_inertia=0"], ["robot.link_inertia: must be > 0"]),
     "negative inertia": ([*RUN, "--set", "robot.payload_inertia=-1"], ["robot.payload_inertia: must be > 0"]),
     "zero timestep": ([*RUN, "--set", "time.timestep=0"], ["time.timestep: must be > 0"]),
+    "negative torsional friction": (
+        [*RUN, "--set", "grasp.torsional_friction=-1"],
+        ["grasp.torsional_friction: must be a finite number >= 0 (m; 0 = point contacts), got -1.0"],
+    ),
+    "a lag inside the analytic plant's period": (
+        [
+            *RUN,
+            "--plant",
+            "analytic",
+            "--set",
+            "actuator.bandwidth_hz=500",
+            "--set",
+            "time.control_period=2e-4",
+        ],
+        ["actuator.bandwidth_hz with 2 physics steps a control period: the analytic plant holds the torque"],
+    ),
     "negative timestep": ([*RUN, "--set", "time.timestep=-1e-4"], ["time.timestep: must be > 0"]),
     "control period < timestep": (
         [*RUN, "--set", "time.control_period=5e-5"],

@@ -191,8 +191,8 @@ TALLY = Layout(
         # payload's lowest height (m, from the grasp height), when it first dropped (s; -1:
         # never; tally.DROP_DEPTH, tally.DROP_GAP) and which way (DropCause), each pad's contact
         # point at its first touch in the payload frame and the last time it touched (s; -1:
-        # never), the largest displacement of a contact point across the payload's face (m),
-        # the payload's largest |roll| and |pitch| (rad)
+        # never); while held (up to the drop), the largest displacement of a contact point
+        # across the payload's face (m) and the payload's largest |roll| and |pitch| (rad)
         "grasp_start": (), "z_min": (), "drop_time": (), "drop_cause": (), "contact_origin": (2, 3),
         "contact_last": (2,), "slip_max": (), "tilt_max": (2,),
     },

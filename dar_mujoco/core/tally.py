@@ -131,9 +131,10 @@ def tally_grasp(tally, row, opens, t, phase, grasped, force, mu, vertical):
 def tally_contact(tally, row, opens, t, grasped, height, force, vertical, points, found):
     """Account the contact grasp at control step k (time t; height (3,): the payload's z (m,
     from the grasp height), roll and pitch (rad) before the step): from the grasp on, its lowest
-    height, its largest |roll| and |pitch|, the drop (DROP_DEPTH, DROP_GAP: its time and cause),
-    each pad's last touch and its contact point's largest displacement across the face since
-    its first touch (points (2, 3), found (2,) of contacts.read_pads); into k's log row when k
+    height, the drop (DROP_DEPTH, DROP_GAP: its time and cause) and each pad's last touch; while
+    held (from the grasp to the drop), its largest |roll| and |pitch| and each pad's contact
+    point's largest displacement across the face since its first touch (points (2, 3), found
+    (2,) of contacts.read_pads); into k's log row when k
     opens an interval, the height, the tilt and each pad's [normal, tangential, vertical] force
     (force (4,) as F, vertical (2,))."""
     z = height[0]
@@ -148,8 +149,10 @@ def tally_contact(tally, row, opens, t, grasped, height, force, vertical, points
     if tally[T.grasp_start] < 0.0:
         tally[T.grasp_start] = t
     tally[T.z_min] = min(tally[T.z_min], z)
-    for a in range(2):
-        tally[T.tilt_max + a] = max(tally[T.tilt_max + a], abs(height[1 + a]))
+    held = tally[T.drop_time] < 0.0  # tilt and slip count while held: a dropped payload tumbles
+    if held:
+        for a in range(2):
+            tally[T.tilt_max + a] = max(tally[T.tilt_max + a], abs(height[1 + a]))
     cause = FELL if z < -DROP_DEPTH else 0.0
     for g in range(2):
         if found[g] != 0.0:
@@ -161,7 +164,7 @@ def tally_contact(tally, row, opens, t, grasped, height, force, vertical, points
     if cause != 0.0 and tally[T.drop_time] < 0.0:
         tally[T.drop_time], tally[T.drop_cause] = t, cause
     for g in range(2):
-        if found[g] == 0.0:
+        if found[g] == 0.0 or not held:
             continue
         origin = T.contact_origin + 3 * g
         if math.isnan(tally[origin]):

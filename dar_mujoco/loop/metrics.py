@@ -148,9 +148,10 @@ def payload_outcome(tally: np.ndarray, scenario: Scenario, status: str) -> str:
 def _contact(tally: np.ndarray, scenario: Scenario) -> dict[str, Any]:
     """The contact grasp's keys: payload_dropped, drop_time (s; None) and drop_cause ("fell"
     or "lost"; None) of the drop (drop_event), payload_drop_max (m below the grasp height, at
-    most the height the table stops it at), payload_tilt_max ([roll, pitch], rad: the largest
-    |payload_roll| and |payload_pitch|), slip_max (m, the largest displacement of a contact
-    point across the payload's face), all from the grasp on."""
+    most the height the table stops it at), from the grasp on; payload_tilt_max ([roll, pitch],
+    rad: the largest |payload_roll| and |payload_pitch|) and slip_max (m, the largest
+    displacement of a contact point across the payload's face) while held, from the grasp to
+    the drop."""
     if not np.isfinite(float(TALLY.view(tally, "z_min"))):  # never grasped
         return {
             "payload_dropped": False, "drop_time": None, "drop_cause": None, "payload_drop_max": 0.0,
