@@ -188,6 +188,12 @@ def test_a_drop_is_an_event_not_the_last_step_s_contact():
     assert ends[0].status == ends[1].status and ends[0].metrics["outcome"] == ends[1].metrics["outcome"]
     for r in ends:  # a sag short of DROP_DEPTH is reported as a sag
         assert r.metrics["payload_drop_max"] < DROP_DEPTH and not r.metrics["payload_dropped"]
+    # and later, once it has fallen: the same drop, at the same time, whichever step ends the run
+    later = [
+        simulate(with_overrides(base, [f"time.duration={d}"]), "dsc", "mujoco") for d in (2.3001, 2.3002)
+    ]
+    assert [r.status for r in later] == ["dropped", "dropped"]
+    assert later[0].metrics["drop_time"] == later[1].metrics["drop_time"]
 
 
 @pytest.mark.parametrize("controller", ["pd", "dsc", "rbfn-dsc"])
@@ -232,6 +238,10 @@ def test_the_rigid_plants_refuse_the_contact_grasp_in_one_line(plant):
         simulate(fast("paper-consistent"), "dsc", plant)
 
 
-def test_the_weld_grasp_logs_no_contact_columns():
+def test_the_weld_grasp_logs_no_contact_columns_and_its_payload_cannot_tilt():
     r = simulate(with_overrides(load_scenario("paper-consistent"), FAST[:3]), "dsc", "mujoco")
-    assert "payload_z" not in r.log and "payload_dropped" not in r.metrics
+    assert "payload_z" not in r.log and "payload_tilt" not in r.log and "payload_dropped" not in r.metrics
+    assert r.metrics["outcome"] == "carried" and r.status == "ok"
+    weld = load_model()
+    joints = [weld.joint(j).name for j in range(weld.njnt) if weld.jnt_bodyid[j] == weld.body("payload").id]
+    assert joints == ["payload_x", "payload_y", "payload_yaw"]  # planar: its tilt is zero by construction

@@ -30,6 +30,7 @@ from dar_mujoco.tools.render import (
     VideoSettings,
     error_range,
     frame_times,
+    grasp_state,
     nearest_samples,
     parse_size,
     phase_label,
@@ -595,6 +596,7 @@ def test_a_contact_run_s_video_says_when_the_payload_dropped(tmp_path):
     drop = result.metrics["drop_time"]
     assert phase_label(result, 1, drop - 0.01) == "carry, grasped"
     assert phase_label(result, 1, drop) == "carry, dropped" and phase_label(result, 0, 1.0) == "reach"
+    assert grasp_state(result, drop) == "dropped"  # and the grasp markers go (they mark "grasped")
 
 
 def scaled_run(run_dir, folder, factor):

@@ -126,15 +126,22 @@ def contact_pose(model, log) -> tuple[int, np.ndarray] | None:
     return int(model.joint("payload_z").qposadr[0]), np.column_stack([z, tilt])
 
 
+def grasp_state(result, t: float) -> str:
+    """The payload at run time t (s): "grasped" (held), "dropped" (from the contact grasp's
+    drop on) or "" (before the grasp)."""
+    drop = result.metrics.get("drop_time") if result.metrics.get("payload_dropped") else None
+    if drop is not None and t >= float(drop):
+        return "dropped"
+    return "grasped" if result.scenario.grasped_at(t) else ""
+
+
 def phase_label(result, phase: int, t: float) -> str:
     """The labels' phase of a run at run time t (s) in reference phase `phase` (a PHASES code):
     "carry, grasped" while held, "carry, dropped" from the contact grasp's drop on, "reach"
     before the grasp."""
     name = PHASES[phase] if 0 <= phase < len(PHASES) else str(phase)
-    drop = result.metrics.get("drop_time") if result.metrics.get("payload_dropped") else None
-    if drop is not None and t >= float(drop):
-        return f"{name}, dropped"
-    return f"{name}, grasped" if result.scenario.grasped_at(t) else name
+    state = grasp_state(result, t)
+    return f"{name}, {state}" if state else name
 
 
 class RenderError(DarError):
@@ -871,7 +878,7 @@ class _Replay:
                 self.brush.polyline(
                     frame, project(self.model, self.data, cam, world, self.size), _TRAIL_RGB[arm], alpha
                 )
-        if self.scenario.grasped_at(t):
+        if grasp_state(self.result, t) == "grasped":  # the markers go with a dropped payload
             world = self.data.site_xpos[self.ix.tip_sites].copy()
             world[:, 2] = _TRAIL_Z
             for px in project(self.model, self.data, cam, world, self.size):

@@ -270,7 +270,7 @@ class _RunScene:
 
     def show(self, t: float) -> None:
         """Pose the scene at run time t (s): the log sample nearest it."""
-        from .render import phase_label
+        from .render import grasp_state, phase_label
 
         k = int(self._nearest(self.t, np.array([t]))[0])
         self.cursor.position = (self._cursor_x(t), self.cursor_y, self.panel_at[2] + PATH_Z)
@@ -294,7 +294,7 @@ class _RunScene:
             self._trail[rows, 0, :2], self._trail[rows, 1, :2] = pts[:-1], pts[1:]
         self._trail[:, :, 2] = self._trail_z
         self.trail.points = self._trail
-        grasped = bool(self.scenario.grasped_at(float(self.t[k])))
+        grasped = grasp_state(self.result, float(self.t[k])) == "grasped"  # not once dropped
         for marker, site in zip(self.markers, self.ix.tip_sites, strict=True):
             if grasped:
                 marker.position = (*data.site_xpos[site][:2], self._trail_z)
