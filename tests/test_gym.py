@@ -175,6 +175,7 @@ def test_a_dropped_payload_terminates_the_episode():
         ({"overrides": {"time.durration": 1}}, "durration"),
         ({"reward_weights": {"slipping": 1}}, "reward_weights: unknown term 'slipping'"),
         ({"vary": {"seed": "uniform:0:9"}}, "vary seed: cannot be varied"),
+        ({"vary": {"grasp.model": 'choice:"weld","contact"'}}, "vary grasp.model: cannot be varied"),
         ({"vary": {"robot.payload_mass": "uniform:3:2"}}, "vary robot.payload_mass: uniform needs a < b"),
         ({"render_mode": "human"}, "render_mode: expected None or one of rgb_array, got 'human'"),
     ],

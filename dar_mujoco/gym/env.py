@@ -174,6 +174,11 @@ def make_settings(
     for field, spec in (vary or {}).items():
         if field == "seed":
             raise GymError("vary seed: cannot be varied; each episode's seed comes from reset(seed=...)")
+        if field == "grasp.model":  # the observation's width and the episode's end depend on it
+            raise GymError(
+                "vary grasp.model: cannot be varied; it fixes the observation space and when an episode "
+                'ends: make one environment per grasp model (overrides={"grasp.model": "contact"})'
+            )
         try:
             specs.append(parse_spec(f"{field}={spec}", option="vary"))
         except SweepError as exc:
