@@ -174,6 +174,7 @@ def test_a_dropped_payload_terminates_the_episode():
         ({"torque_scale": float("nan")}, "torque_scale: expected a number of N m > 0"),
         ({"overrides": {"time.durration": 1}}, "durration"),
         ({"reward_weights": {"slipping": 1}}, "reward_weights: unknown term 'slipping'"),
+        ({"reward_weights": [("slip", 1)]}, "reward_weights: expected a dict of terms to weights"),
         ({"vary": {"seed": "uniform:0:9"}}, "vary seed: cannot be varied"),
         ({"vary": {"grasp.model": 'choice:"weld","contact"'}}, "vary grasp.model: cannot be varied"),
         ({"vary": {"robot.payload_mass": "uniform:3:2"}}, "vary robot.payload_mass: uniform needs a < b"),
@@ -190,7 +191,11 @@ def test_bad_arguments_are_one_line(kwargs, message):
 
 @pytest.mark.parametrize(
     "action, message",
-    [([0.0, 0.0, 0.0], "action: expected shape (4,), got (3,)"), ([0, np.nan, 0, 0], "must be finite")],
+    [
+        ([0.0, 0.0, 0.0], "action: expected shape (4,), got (3,)"),
+        ([0, np.nan, 0, 0], "must be finite"),
+        (np.zeros(4) + 1j, "action: expected real numbers of shape (4,), got complex ones"),
+    ],
 )
 def test_a_bad_action_is_refused(action, message):
     env = gymnasium.make(ENV_ID, overrides=COARSE)
@@ -321,6 +326,9 @@ def test_the_vector_env_refuses_bad_input_in_one_line():
         env.reset(seed=[1, 2, 3])
     with pytest.raises(GymError, match="the vector environment does not render"):
         gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode=VECTOR, render_mode="rgb_array")
+    for threads in ("abc", 2.7, 0, True):  # no thread count: refused, never rounded
+        with pytest.raises(GymError, match="threads: expected a whole number >= 1"):
+            gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode=VECTOR, threads=threads)
     many = gymnasium.make_vec(
         ENV_ID, num_envs=1024, vectorization_mode="vector_entry_point",
         overrides={"time.duration": 7.0, "time.log_every": 1},

@@ -157,6 +157,9 @@ def make_settings(
     if not (_finite(torque_scale) and torque_scale > 0):
         raise GymError(f"torque_scale: expected a number of N m > 0, got {torque_scale!r}")
     weights = dict(REWARD_WEIGHTS)
+    if reward_weights is not None and not isinstance(reward_weights, Mapping):
+        kind = type(reward_weights).__name__
+        raise GymError(f'reward_weights: expected a dict of terms to weights ({{"slip": 5}}), got {kind}')
     for key, value in (reward_weights or {}).items():
         if key not in REWARD_WEIGHTS:
             raise GymError(f"reward_weights: unknown term {key!r} (the terms: {', '.join(REWARD_WEIGHTS)})")
@@ -192,8 +195,10 @@ def make_settings(
 
 
 def check_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """An action (or a batch of them) as float64 in [-1, 1]; GymError for another shape or a
-    non-finite entry."""
+    """An action (or a batch of them) as float64 in [-1, 1]; GymError for another shape, a
+    complex or a non-finite entry."""
+    if np.iscomplexobj(action):  # float64 would drop the imaginary part with only a warning
+        raise GymError(f"action: expected real numbers of shape {shape}, got complex ones")
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError):

@@ -92,9 +92,10 @@ class DualArmCarryVectorEnv(VectorEnv):
             scenario, residual, control_steps_per_action, overrides, vary, torque_scale, reward_weights
         )
         self.num_envs = n = int(num_envs)
-        self.threads = int(threads) if threads is not None else max(1, os.cpu_count() or 1)
-        if self.threads < 1:
+        whole = isinstance(threads, (int, np.integer)) and not isinstance(threads, bool)
+        if threads is not None and not (whole and threads >= 1):  # 2.7 is no thread count, nor "abc"
             raise GymError(f"threads: expected a whole number >= 1, got {threads!r}")
+        self.threads = int(threads) if threads is not None else max(1, os.cpu_count() or 1)
         self.render_mode = None
         self.residual = residual
         self.metadata = {**self.metadata, "render_fps": 1.0 / s.step_time}
