@@ -50,7 +50,8 @@ def test_check_model_with_changed_parameters(tmp_path):
         (["--param", "payload_mass"], "expected NAME=VALUE"),
         (["--param", "link_mass=[1,2]"], "link_mass: expected a number or a list of 4 numbers"),
         (["--param", "payload_mass=nan"], "payload_mass: must be finite"),
-        (["--states", "0"], "--states: must be >= 1"),
+        (["--states", "0"], "--states: must be from 1 to 1,000,000, got 0"),
+        (["--states", "100000000000000"], "--states: must be from 1 to 1,000,000, got 100000000000000"),
         (["--states", "many"], "invalid int value"),
     ],
 )

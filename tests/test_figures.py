@@ -225,7 +225,8 @@ def test_the_friction_required_is_drawn_only_from_the_grasp_on_and_never_at_its_
     "args, message",
     [
         (["c", "--format", "png,gif"], "--format: gif is not one of png, pdf, svg"),
-        (["c", "--dpi", "0"], "--dpi: must be from 1 to"),
+        (["c", "--dpi", "0"], "--dpi: must be from 10 to 1200, got 0"),
+        (["c", "--dpi", "5"], "--dpi: must be from 10 to 1200, got 5"),
         (["c", "--dpi", "many"], "argument --dpi: invalid int value"),
         (["c", "--style", "poster"], "--style: 'poster' is not one of screen, paper"),
         (["nowhere"], "nowhere: not a run directory (it does not exist)"),

@@ -357,11 +357,14 @@ def _cmd_controllers(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_CHECK_STATES = 10**6  # random states per row of dar check-model: about 10 minutes here
+
+
 def _cmd_check_model(args: argparse.Namespace) -> int:
     from ..robot.check import check_model, format_table
 
-    if args.states < 1:
-        raise ParamsError(f"--states: must be >= 1, got {args.states}")
+    if not 1 <= args.states <= MAX_CHECK_STATES:
+        raise ParamsError(f"--states: must be from 1 to {MAX_CHECK_STATES:,}, got {args.states}")
     params = robot_params_from(args.param)
     rows = check_model(params, states=args.states, seed=args.seed)
     print(f"dar-mujoco {__version__}: MuJoCo against the corrected analytic model (seed {args.seed})")

@@ -34,6 +34,7 @@ FORMATS = ("png", "pdf", "svg")
 STYLES = ("screen", "paper")
 DEFAULT_DPI = 110  # PNG pixels per inch
 MAX_DPI = 1200
+MIN_DPI = 10  # below about 6 matplotlib's font rasteriser fails (FreeType's "invalid ppem value")
 # The figures, in the paper's order; w_norm only when a run has an RBF network.
 FIGURES = ("disturbance", "joints", "errors", "tip_paths", "torques", "grasp_forces", "w_norm")
 RUN_COLOURS = (
@@ -111,8 +112,8 @@ class FigureSettings:
             raise FigureError(f"--style: {self.style!r} is not one of {', '.join(STYLES)}")
         if isinstance(self.dpi, bool) or not isinstance(self.dpi, (int, np.integer)):
             raise FigureError(f"--dpi: expected a whole number, got {self.dpi!r}")
-        if not 1 <= self.dpi <= MAX_DPI:
-            raise FigureError(f"--dpi: must be from 1 to {MAX_DPI}, got {self.dpi}")
+        if not MIN_DPI <= self.dpi <= MAX_DPI:
+            raise FigureError(f"--dpi: must be from {MIN_DPI} to {MAX_DPI}, got {self.dpi}")
 
 
 def parse_formats(text: str) -> tuple[str, ...]:
