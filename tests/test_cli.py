@@ -166,6 +166,40 @@ def test_plugin_params_reach_reset_and_its_name_is_used_everywhere(tmp_path):
     assert "[controller.params]" in toml and "kp = 400" in toml
 
 
+def test_a_plugin_named_dot_dot_writes_inside_the_compare_folder(tmp_path):
+    (tmp_path / "dmod.py").write_text(PLUGIN.replace('name = "gained-pd"', 'name = ".."'))
+    (tmp_path / "summary.md").write_text("mine\n")  # the user's own, in the working directory
+    sets = [a for f in [*FAST, "controller.params.kp=400"] for a in ("--set", f)]
+    out = dar(
+        "compare",
+        "paper-consistent",
+        "--controllers",
+        "dmod:Gained,pd",
+        *sets,
+        "--no-video",
+        "--out",
+        "c",
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "summary.md").read_text() == "mine\n" and not (tmp_path / "metrics.json").exists()
+    assert sorted(p.name for p in (tmp_path / "c").iterdir() if p.is_dir()) == ["__", "figures", "pd"]
+    assert json.loads((tmp_path / "c" / "__" / "metrics.json").read_text())["controller"] == ".."
+
+
+def test_safe_names_are_never_the_folder_above_or_itself():
+    from dar_mujoco.loop.results import safe_name
+
+    assert [safe_name(n) for n in ("..", ".", "", ".hidden", "a/b", "dsc")] == [
+        "__",
+        "_",
+        "_",
+        "_hidden",
+        "a_b",
+        "dsc",
+    ]
+
+
 def test_plugin_params_are_refused_by_a_reset_that_cannot_take_them(tmp_path):
     (tmp_path / "omod.py").write_text(
         "import numpy as np\n\n\nclass Old:\n"

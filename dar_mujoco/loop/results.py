@@ -228,8 +228,12 @@ def load_run(folder: Path) -> RunResult:
 
 
 def safe_name(name: str) -> str:
-    """A controller's name as the folder of its run inside a compare directory."""
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+    """A controller's name as the folder of its run inside a compare directory: letters, digits,
+    "-", "_" and "." kept, anything else "_", and the leading dots "_" too, so that no name
+    ("..", ".", "", ".hidden") can be the folder above, the folder itself or a hidden one."""
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+    rest = safe.lstrip(".")
+    return "_" * (len(safe) - len(rest)) + rest or "_"
 
 
 def compare_run_dirs(folder: Path) -> list[Path]:
