@@ -187,6 +187,18 @@ def test_a_plugin_named_dot_dot_writes_inside_the_compare_folder(tmp_path):
     assert json.loads((tmp_path / "c" / "__" / "metrics.json").read_text())["controller"] == ".."
 
 
+def test_a_plugin_that_changes_the_working_directory_does_not_move_the_run(tmp_path):
+    moving = PLUGIN.replace(
+        '        self.kp = params["kp"]', '        self.kp = params["kp"]\n        os.chdir("elsewhere")'
+    )
+    (tmp_path / "cmod.py").write_text("import os\n" + moving)
+    (tmp_path / "elsewhere").mkdir()
+    sets = [a for f in [*FAST, "controller.params.kp=400"] for a in ("--set", f)]
+    out = dar("run", "paper-consistent", "--controller", "cmod:Gained", *sets, "--out", "r", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "r" / "metrics.json").is_file() and not (tmp_path / "elsewhere" / "r").exists()
+
+
 def test_safe_names_are_never_the_folder_above_or_itself():
     from dar_mujoco.loop.results import safe_name
 

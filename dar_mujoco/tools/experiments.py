@@ -230,11 +230,17 @@ def _simulate(
     scenario: Scenario, controller: str, plant: str, out: Path, tmp: Path, progress: bool
 ) -> RunResult:
     """runner.simulate, a long run's log kept in `tmp` (out's staging folder, on out's disk):
-    where there is no room for it, a RunDirError naming `out`, before the run."""
+    where there is no room for it, a RunDirError naming `out`, before the run. The working
+    directory is the user's again afterwards, whatever a plugin's code did to it (os.chdir), so
+    that `out` is written where the user named it."""
+    cwd = os.getcwd()
     try:
         return simulate(scenario, controller, plant, progress=progress, scratch_dir=tmp)
     except ScratchError as exc:
         raise RunDirError(f"{out}: {exc.why}") from None
+    finally:
+        if os.getcwd() != cwd:
+            os.chdir(cwd)
 
 
 def write_run(
