@@ -298,3 +298,24 @@ def test_a_dropped_payload_fails_the_run_in_the_table_the_files_and_the_exit_cod
     summary = (tmp_path / "c" / "summary.md").read_text()
     assert "| pd | mujoco | dropped |" in summary and "| dsc | mujoco | ok |" in summary
     assert "- pd: dropped: payload dropped at t = " in summary
+
+
+@pytest.mark.parametrize("command", [["show", "paper"], ["controllers"], ["scenarios"]])
+def test_a_full_or_closed_standard_output_is_one_line_or_a_quiet_stop(command, tmp_path):
+    with open("/dev/full", "w") as full:
+        out = subprocess.run(
+            [sys.executable, "-m", "dar_mujoco", *command], stdout=full, stderr=subprocess.PIPE, text=True,
+            cwd=tmp_path,
+        )  # fmt: skip
+    assert out.returncode == 2 and out.stderr == (
+        "dar: error: cannot write to standard output (No space left on device)\n"
+    ), out.stderr
+    # the reader goes away (dar show paper | head -1): exit 141, as a filter SIGPIPE ends, and
+    # nothing on stderr; it closes before the interpreter has even started, so no write gets in
+    reader = subprocess.Popen(
+        [sys.executable, "-m", "dar_mujoco", *command], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        cwd=tmp_path,
+    )  # fmt: skip
+    reader.stdout.close()
+    assert reader.wait(timeout=120) == 141
+    assert reader.stderr.read() == b""

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import signal
 import sys
 import tomllib
@@ -617,8 +618,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     # SIGTERM is handled like Ctrl-C: a run stops, keeps what it simulated and says "interrupted".
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    watched = sys.stdout = _WatchedStream(sys.stdout)
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a full or closed stdout fails here at the latest, inside the handlers below
+        return code
     except DarError as exc:
         if args.debug:
             raise
@@ -627,6 +631,57 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dar: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (dar show paper | head -1): stop, as a filter does
+        _stdout_to_devnull(watched.stream)
+        return SIGPIPE_EXIT
+    except OSError as exc:
+        if args.debug or watched.failed is not exc:
+            raise
+        _stdout_to_devnull(watched.stream)
+        print(f"dar: error: cannot write to standard output ({exc.strerror})", file=sys.stderr)
+        return 2
+    finally:
+        sys.stdout = watched.stream
+
+
+SIGPIPE_EXIT = 128 + 13  # the exit status of a filter that SIGPIPE ended: 141
+
+
+class _WatchedStream:
+    """sys.stdout, remembering the error that writing to it raised (a full device, a closed
+    pipe), so that main tells it from the other OSErrors."""
+
+    def __init__(self, stream) -> None:
+        self.stream, self.failed = stream, None
+
+    def write(self, text: str) -> int:
+        try:
+            return self.stream.write(text)
+        except OSError as exc:
+            self.failed = exc
+            raise
+
+    def flush(self) -> None:
+        try:
+            self.stream.flush()
+        except OSError as exc:
+            self.failed = exc
+            raise
+
+    def __getattr__(self, name: str):
+        return getattr(self.stream, name)
+
+
+def _stdout_to_devnull(stream) -> None:
+    """The broken standard output to /dev/null, so that the interpreter's own flush at exit
+    does not print a traceback about the same stream."""
+    try:
+        fd = stream.fileno()
+    except (OSError, ValueError):  # not a file (a test's capture): nothing flushes it at exit
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 if __name__ == "__main__":  # pragma: no cover
