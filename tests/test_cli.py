@@ -319,3 +319,18 @@ def test_a_full_or_closed_standard_output_is_one_line_or_a_quiet_stop(command, t
     reader.stdout.close()
     assert reader.wait(timeout=120) == 141
     assert reader.stderr.read() == b""
+
+
+@pytest.mark.parametrize(
+    "variable, value, message",
+    [
+        ("MUJOCO_GL", "bogus", "dar: error: MUJOCO_GL=bogus: MuJoCo does not know this OpenGL backend"),
+        ("NUMBA_DISABLE_JIT", "1", "dar: error: NUMBA_DISABLE_JIT is set: the closed loop is compiled"),
+    ],
+)
+def test_an_environment_the_loop_cannot_run_in_is_one_line(variable, value, message, tmp_path):
+    env = dict(os.environ, **{variable: value})
+    args = [sys.executable, "-m", "dar_mujoco", "run", "paper-consistent", "--set", "time.duration=0.05"]
+    out = subprocess.run([*args, "--out", "r"], capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert out.returncode == 2 and out.stderr.startswith(message) and len(out.stderr.splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []

@@ -618,6 +618,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     # SIGTERM is handled like Ctrl-C: a run stops, keeps what it simulated and says "interrupted".
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    if os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0"):
+        print(f"dar: error: {NO_JIT}", file=sys.stderr)
+        return 2
     watched = sys.stdout = _WatchedStream(sys.stdout)
     try:
         code = args.func(args)
@@ -634,6 +637,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # the reader went away (dar show paper | head -1): stop, as a filter does
         _stdout_to_devnull(watched.stream)
         return SIGPIPE_EXIT
+    except RuntimeError as exc:  # mujoco's import refuses MUJOCO_GL before any dar code runs
+        if args.debug or not str(exc).startswith("invalid value for environment variable MUJOCO_GL"):
+            raise
+        value = os.environ.get("MUJOCO_GL", "")
+        print(f"dar: error: MUJOCO_GL={value}: {BAD_MUJOCO_GL}", file=sys.stderr)
+        return 2
     except OSError as exc:
         if args.debug or watched.failed is not exc:
             raise
@@ -645,6 +654,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 SIGPIPE_EXIT = 128 + 13  # the exit status of a filter that SIGPIPE ended: 141
+NO_JIT = (
+    "NUMBA_DISABLE_JIT is set: the closed loop is compiled (numba calls MuJoCo's C functions by "
+    "address) and cannot run as pure Python; unset it"
+)
+BAD_MUJOCO_GL = "MuJoCo does not know this OpenGL backend; use egl or osmesa (or unset it: dar picks one)"
 
 
 class _WatchedStream:
