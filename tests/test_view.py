@@ -262,3 +262,13 @@ def test_an_export_that_fails_while_written_leaves_nothing(run_dir, tmp_path, mo
     with pytest.raises(view.ViewError, match=r"site: cannot write \(No space left on device; .* free\)"):
         view.export([run_dir], tmp_path / "site")
     assert list(tmp_path.iterdir()) == []  # neither the folder nor its hidden temporary one
+
+
+def test_the_export_page_escapes_what_comes_from_the_runs():
+    from dar_mujoco.tools.view import index_page
+
+    page = index_page('<script>alert("x")</script> & co')
+    assert (
+        "<script>alert" not in page and "&lt;script&gt;alert(&quot;x&quot;)&lt;/script&gt; &amp; co" in page
+    )
+    assert page.count("<script>") == 1  # the page's own redirect, nothing else

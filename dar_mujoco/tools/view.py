@@ -67,6 +67,17 @@ _INDEX = """<!doctype html>
 """
 
 
+def index_page(title: str) -> str:
+    """An export's index.html: the runs' title (from their names: escaped, so that a scenario's
+    or controller's name cannot put markup or a script into a page meant to be published) and
+    the player's address."""
+    import html
+
+    return _INDEX.format(
+        title=html.escape(f"dar view: {title}"), page=EXPORT_PAGE, recording=EXPORT_RECORDING
+    )
+
+
 class ViewError(DarError):
     """Bad viewer settings, an unusable run directory, or an export that could not be written."""
 
@@ -392,7 +403,7 @@ def export(run_dirs: Sequence[Path | str], out: Path | str, *, stats: dict | Non
             tmp.mkdir()
             shutil.copyfile(client_page(), tmp / EXPORT_PAGE)
             (tmp / EXPORT_RECORDING).write_bytes(data)
-            page = _INDEX.format(title=f"dar view: {title}", page=EXPORT_PAGE, recording=EXPORT_RECORDING)
+            page = index_page(title)
             (tmp / "index.html").write_text(page, encoding="utf-8")
     except OSError as exc:
         from ..files import cannot_write
