@@ -173,6 +173,20 @@ def test_resolved_toml_round_trips(name):
     assert again == s
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=20), st.text(max_size=20))
+def test_any_text_in_a_scenario_round_trips_through_its_toml(description, value):
+    # multi-line descriptions, control characters, quotes, backslashes: written escaped, read back
+    import tomllib
+
+    s = with_overrides(load_scenario("paper"), ["time.duration=1"])
+    doc = s.to_dict()
+    doc["description"], doc["controller"]["params"] = description, {"mode": value, value or "k": 1}
+    s = from_dict(doc)
+    again = from_dict(tomllib.loads(to_toml(s)))
+    assert again.description == description and again.controller.params == s.controller.params
+
+
 _values = st.one_of(
     st.integers(-10, 10),
     st.floats(allow_nan=True, allow_infinity=True),

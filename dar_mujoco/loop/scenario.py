@@ -602,11 +602,29 @@ def _toml_key(key: str) -> str:
     return key if bare else _toml_value(key)
 
 
+# TOML's basic strings: a backslash, a quote and every control character escaped (a raw newline
+# or control character would end the string, or make the file one no reader takes)
+_TOML_ESCAPES = {"\\": "\\\\", '"': '\\"', "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+
+
+def _toml_string(text: str) -> str:
+    """text as a TOML basic string, escaped so that tomllib reads back exactly text."""
+    out = []
+    for c in text:
+        if c in _TOML_ESCAPES:
+            out.append(_TOML_ESCAPES[c])
+        elif ord(c) < 0x20 or ord(c) == 0x7F:
+            out.append(f"\\u{ord(c):04x}")
+        else:
+            out.append(c)
+    return '"' + "".join(out) + '"'
+
+
 def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return _toml_string(value)
     if isinstance(value, float):
         return repr(value)
     if isinstance(value, (list, tuple)):
