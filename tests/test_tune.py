@@ -170,6 +170,10 @@ def test_a_robot_param_changes_the_plant_alone(tmp_path):
         (["--param", "robot.payload_mass=uniform:1:4"], "both name robot.payload_mass"),
         (["--storage", "nosuch://x"], "--storage nosuch://x: cannot open it"),
         (
+            ["--set", "time.log_every=1", "--samples", "3000"],
+            "--samples 3000: a trial runs its draws as one batch, whose logs would take 1.32 GB",
+        ),
+        (
             ["--controller", "my_laws:Mine"],
             "--controller: 'my_laws:Mine' names a plugin controller; sweeps and dar tune run the built-in "
             "compiled controllers only: computed-torque, dsc, pd, rbfn-dsc (a plugin runs with dar run or "

@@ -41,7 +41,7 @@ from ..core.layouts import PHASES
 from ..errors import DarError, short_error
 from ..files import process_is_dead, process_record, write_text
 from ..loop.metrics import GRASP_KEYS
-from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
+from ..loop.scenario import MAX_LOG_BYTES, Scenario, ScenarioError, log_bytes, to_toml, with_overrides
 from . import sweep as sw
 
 SEARCH_KINDS = ("uniform", "loguniform", "int", "choice")
@@ -322,6 +322,13 @@ def check_plan(plan: TunePlan) -> None:
     if plan.phase is not None and plan.phase not in PHASES:
         raise TuneError(f"--phase: expected one of {', '.join(PHASES)}, got {plan.phase!r}")
     sw.draw_samples(plan.base, plan.specs, plan.samples, plan.seed)  # --vary and --samples
+    size = log_bytes(plan.base.time, plan.samples)
+    if size > MAX_LOG_BYTES:  # a trial's draws run as one batch, which holds every draw's log
+        raise TuneError(
+            f"--samples {plan.samples}: a trial runs its draws as one batch, whose logs would take "
+            f"{size / 1e9:.3g} GB, more than the {MAX_LOG_BYTES / 1e9:g} GB a batch may log; use fewer "
+            f"--samples or log less often (--set time.log_every=N, now {plan.base.time.log_every})"
+        )
 
 
 # -- one trial ------------------------------------------------------------------------------
