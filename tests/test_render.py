@@ -689,3 +689,19 @@ def test_an_unknown_video_setting_is_refused_in_one_line(tmp_path):
 
     with pytest.raises(RenderError, match=r"unknown video setting 'colour' \(the settings: fps, size"):
         render_run(tmp_path, colour="red")
+
+
+def test_a_video_onto_a_read_only_file_system_is_one_line(tmp_path, read_only_disk):
+    fast = [
+        "time.timestep=1e-3",
+        "time.control_period=1e-3",
+        "controller.filter_tau=1e-3",
+        "time.duration=0.1",
+    ]
+    run = dar(
+        "run", "paper-consistent", *[a for f in fast for a in ("--set", f)], "--out", str(tmp_path / "r")
+    )
+    assert run.returncode == 0, run.stderr
+    out = dar("render", str(tmp_path / "r"), "--out", str(read_only_disk / "v.gif"), "--size", "160x120")
+    assert out.returncode == 2 and len(out.stderr.splitlines()) == 1, out.stderr
+    assert "cannot write in" in out.stderr and "read-only or not writable" in out.stderr

@@ -269,6 +269,8 @@ def _check_output(out: Path) -> Path:
         raise RenderError(f"--out {out}: the folder {out.parent} does not exist")
     if out.is_dir():
         raise RenderError(f"--out {out}: is a directory")
+    if not os.access(out.parent, os.W_OK):  # a read-only file system, or no permission
+        raise RenderError(f"--out {out}: cannot write in {out.parent} (read-only or not writable)")
     return out
 
 
@@ -1310,7 +1312,10 @@ def render_compare(
         if writer is not None:
             writer.abort()
         if tmp is not None:
-            tmp.unlink(missing_ok=True)
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:  # a file system that refuses even that (read-only) holds no temporary
+                pass
         if scratch is not None:
             scratch.cleanup()
         for rep in replays:
