@@ -2,7 +2,9 @@
 checker, seeds, episode ends, the native vector env against Gymnasium's own sync vector env.
 Short, coarse runs; rendering runs in a subprocess (MUJOCO_GL is read at mujoco's import)."""
 
+import copy
 import json
+import pickle
 import subprocess
 import sys
 import warnings
@@ -389,3 +391,17 @@ def test_the_readme_section_runs_as_written(capsys):
     assert len(blocks) == 1
     exec(compile(blocks[0], "README.md, Gymnasium environments", "exec"), {"__name__": "__readme__"})
     assert capsys.readouterr().out.strip() == "(8, 20) (8,)"
+
+
+@pytest.mark.parametrize("copier", [copy.copy, copy.deepcopy, pickle.dumps])
+def test_an_environment_is_not_copied_but_refused_in_one_line(copier):
+    # a copy would share the MuJoCo memory of the original (stepping one moved the other); a
+    # shallow copy of gymnasium's wrapper shares the one environment inside, as shallow copies do
+    env = gymnasium.make(ENV_ID, overrides=COARSE)
+    env.reset(seed=0)
+    vec = gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode=VECTOR, overrides=COARSE)
+    targets = (env.unwrapped, vec) if copier is copy.copy else (env, env.unwrapped, vec)
+    for target in targets:
+        with pytest.raises(GymError, match="cannot be copied or pickled: its physics lives in MuJoCo's"):
+            copier(target)
+    env.step(np.zeros(4, np.float32))  # the original steps on

@@ -404,7 +404,22 @@ class _Shown:
     metrics: dict = dataclasses.field(default_factory=dict)
 
 
-class DualArmCarryEnv(gym.Env):
+class Uncopyable:
+    """Copying or pickling refused in one line: the environment's physics lives in MuJoCo's
+    C memory (an mjData, an mjBatch), which a copy would share with the original or, once that
+    one is closed, read after it was freed."""
+
+    def _refuse(self, *args: Any) -> None:
+        raise GymError(
+            f"{type(self).__name__} cannot be copied or pickled: its physics lives in MuJoCo's C memory, "
+            "which a copy would share; make another with gymnasium.make (the same seed gives the same "
+            "episode)"
+        )
+
+    __copy__ = __deepcopy__ = __reduce_ex__ = __getstate__ = _refuse
+
+
+class DualArmCarryEnv(Uncopyable, gym.Env):
     """The carry as a Gymnasium environment; see the module docstring (and README.md)."""
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 1000}

@@ -45,6 +45,7 @@ from .env import (
     TORQUE_SCALE,
     Carry,
     GymError,
+    Uncopyable,
     check_actions,
     make_settings,
     same_plant,
@@ -59,7 +60,7 @@ class _Cohort:
         self.live = np.ones(len(members), dtype=bool)  # members still in their episode here
 
 
-class DualArmCarryVectorEnv(VectorEnv):
+class DualArmCarryVectorEnv(Uncopyable, VectorEnv):
     """N carries on mujoco's batch engine; see the module docstring (and README.md)."""
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP, "render_fps": 1000}
