@@ -308,3 +308,11 @@ def test_draws_that_drop_the_payload_are_failed_draws(tmp_path):
     rows = read(out / "trials.csv")
     assert [r["failed_draws"] for r in rows] == ["2", "2"] and {r["feasible"] for r in rows} == {"False"}
     assert {r["draws"] for r in rows} == {"dropped:2"}
+
+
+@pytest.mark.parametrize("name", ["q?x", "p%41", "h#1"])
+def test_an_out_folder_with_url_characters_holds_its_own_study(tmp_path, name, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert dar("tune", *STUDY, "--trials", 1, "--out", name) == 0
+    assert (tmp_path / name / "study.db").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]  # nothing in ./q, ./pA or ./h

@@ -31,6 +31,7 @@ import re
 import socket
 import sys
 import time
+import urllib.parse
 import warnings
 from pathlib import Path
 from typing import Any
@@ -464,7 +465,8 @@ def tune(
         raise TuneError(f"--threads: must be >= 1, got {threads}")
     check_plan(plan)
     optuna = _optuna()
-    url = storage or f"sqlite:///{out / 'study.db'}"
+    # the path quoted, so that "?", "%" or "#" in --out stay in the file's name (SQLAlchemy unquotes it)
+    url = storage or f"sqlite:///{urllib.parse.quote(str(out / 'study.db'))}"
     store = _storage(optuna, url) if storage else None  # a bad URL before DIR is made
     _prepare(out, plan, url)
     store = store or _storage(optuna, url)
