@@ -1,6 +1,8 @@
 import os
 import signal
 import subprocess
+from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -59,37 +61,34 @@ def asym() -> RobotParams:
 FREE_BYTES = 40_000  # room for a run's small files, not for its log and figures
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 1 MiB tmpfs at tmp_path/disk (root only), filled up to FREE_BYTES; unmounted after."""
-    disk = tmp_path / "disk"
+@contextmanager
+def _tmpfs(disk: Path, options: str, why: str):
+    """A 1 MiB tmpfs mounted at disk with these mount options (root only: else the test is
+    skipped, saying why); unmounted after."""
     disk.mkdir()
     if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root (the fault-injected tests cover a full disk)")
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(disk)], capture_output=True)
+        pytest.skip(f"mounting a tmpfs needs root{why}")
+    mount = ["mount", "-t", "tmpfs", "-o", f"{options}size=1M", "tmpfs", str(disk)]
+    done = subprocess.run(mount, capture_output=True)
     if done.returncode != 0:
         pytest.skip(f"mount -t tmpfs is not permitted here: {done.stderr.decode().strip()}")
     try:
-        free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
-        (disk / "filler").write_bytes(b"\0" * (free - FREE_BYTES))
         yield disk
     finally:
         subprocess.run(["umount", str(disk)], check=True)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MiB tmpfs at tmp_path/disk (root only), filled up to FREE_BYTES; unmounted after."""
+    with _tmpfs(tmp_path / "disk", "", " (the fault-injected tests cover a full disk)") as disk:
+        free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
+        (disk / "filler").write_bytes(b"\0" * (free - FREE_BYTES))
+        yield disk
 
 
 @pytest.fixture
 def read_only_disk(tmp_path):
     """A read-only tmpfs at tmp_path/ro (root only); unmounted after."""
-    disk = tmp_path / "ro"
-    disk.mkdir()
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root")
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "ro,size=1M", "tmpfs", str(disk)], capture_output=True
-    )
-    if done.returncode != 0:
-        pytest.skip(f"mount -t tmpfs is not permitted here: {done.stderr.decode().strip()}")
-    try:
+    with _tmpfs(tmp_path / "ro", "ro,", "") as disk:
         yield disk
-    finally:
-        subprocess.run(["umount", str(disk)], check=True)
