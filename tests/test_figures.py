@@ -1,5 +1,6 @@
 """The figures (dar_mujoco.tools.figures) and the `dar figures` command, through a real subprocess."""
 
+import os
 import subprocess
 import sys
 import warnings
@@ -284,3 +285,38 @@ def test_a_long_line_is_drawn_through_each_bins_extremes():
     path = np.stack([np.cos(t), np.sin(t)], axis=1)
     thinned = F._thin_path(path)
     assert len(thinned) <= 2 * F.THIN_BINS + 1 and (thinned[[0, -1]] == path[[0, -1]]).all()
+
+
+NAMED = """
+from dar_mujoco.controllers.pd import PdController
+
+
+class Named(PdController):
+    name = {name!r}
+"""
+
+
+@pytest.mark.parametrize(
+    "name", ["控制器", "pd 🚀", "a\x00b\x07"], ids=["CJK", "emoji", "control characters"]
+)
+def test_a_controller_named_in_any_script_draws_its_figures_without_a_warning(name, tmp_path):
+    """A name whose characters the fonts lack is drawn with boxes there (or by an installed
+    fallback font), without matplotlib's warning per glyph and figure on stderr."""
+    (tmp_path / "named_law.py").write_text(NAMED.format(name=name))
+    done = dar("run", "paper-consistent", "--controller", "named_law:Named", "--out", "r", *SHORT,
+               "--set", "time.duration=0.3", cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    assert (tmp_path / "r" / "figures" / "joints.png").is_file()
+
+
+def test_a_read_only_home_gives_matplotlib_a_folder_without_a_word(read_only_disk, tmp_path):
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("MPLCONFIGDIR", "XDG_CONFIG_HOME", "XDG_CACHE_HOME")
+    }
+    done = subprocess.run(
+        [sys.executable, "-m", "dar_mujoco", "run", "paper-consistent", "--controller", "pd", "--out", "r",
+         *SHORT, "--set", "time.duration=0.3"],
+        capture_output=True, text=True, cwd=tmp_path, env={**env, "HOME": str(read_only_disk)},
+    )  # fmt: skip
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    assert (tmp_path / "r" / "figures" / "joints.png").is_file()

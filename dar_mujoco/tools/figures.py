@@ -13,7 +13,9 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+import warnings
 from collections.abc import Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,6 +87,29 @@ SIZES = {
     "screen": {"grid": (10, 6.5), "single": (8, 4), "tall": (10, 9.5), "paths": (10, 6.6)},
     "paper": {"grid": (7.16, 4.8), "single": (3.5, 2.3), "tall": (7.16, 6.6), "paths": (7.16, 4.9)},
 }
+
+
+# matplotlib's warning for a character its fonts lack (once per glyph and figure)
+GLYPH_WARNING = r"Glyph \d+ .*missing from"
+# fonts that cover scripts DejaVu lacks (CJK, emoji), used as fallbacks where installed
+FALLBACK_FONTS = ("Noto Sans CJK JP", "Noto Sans CJK SC", "WenQuanYi Zen Hei", "Droid Sans Fallback",
+                  "Noto Color Emoji", "Noto Emoji", "Symbola")  # fmt: skip
+
+
+@contextmanager
+def any_text():
+    """Figures whose labels may hold any text (a controller or scenario named in CJK, emoji, a
+    control character): the installed FALLBACK_FONTS after the style's own fonts (matplotlib
+    falls back glyph by glyph), and a character no font has drawn as a box without
+    matplotlib's warning per glyph and figure (40 to 80 lines for one name)."""
+    from matplotlib import font_manager
+
+    present = {f.name for f in font_manager.fontManager.ttflist}
+    extra = [name for name in FALLBACK_FONTS if name in present]
+    rc = {key: [*plt.rcParams[key], *extra] for key in ("font.sans-serif", "font.serif")} if extra else {}
+    with warnings.catch_warnings(), plt.rc_context(rc):
+        warnings.filterwarnings("ignore", message=GLYPH_WARNING, category=UserWarning)
+        yield
 
 
 class FigureError(DarError):
@@ -599,17 +624,8 @@ def write_figures(
         raise FigureError(f"{folder}: cannot write here ({exc.strerror})") from None
     names = []
     try:
-        # one figure at a time, closed once saved: a long log's figures are never all held at once
-        for figure in FIGURES:
-            for name, fig in draw_figures(results, settings.style, [figure]).items():
-                try:
-                    with plt.rc_context(STYLE_RC[settings.style]):
-                        for fmt in settings.formats:
-                            path = tmp / f"{name}.{fmt}"
-                            fig.savefig(path, dpi=settings.dpi, format=fmt, metadata=_metadata(fmt))
-                            names.append(f"{name}.{fmt}")
-                finally:
-                    plt.close(fig)
+        with any_text():
+            _write_each(results, tmp, settings, names)
         if folder.exists():
             for name in names:
                 os.replace(tmp / name, folder / name)
@@ -619,6 +635,21 @@ def write_figures(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return [folder / name for name in names]
+
+
+def _write_each(results: Sequence[RunResult], tmp: Path, settings: FigureSettings, names: list[str]) -> None:
+    """Each figure written in every format into tmp, its names appended to `names`."""
+    # one figure at a time, closed once saved: a long log's figures are never all held at once
+    for figure in FIGURES:
+        for name, fig in draw_figures(results, settings.style, [figure]).items():
+            try:
+                with plt.rc_context(STYLE_RC[settings.style]):
+                    for fmt in settings.formats:
+                        path = tmp / f"{name}.{fmt}"
+                        fig.savefig(path, dpi=settings.dpi, format=fmt, metadata=_metadata(fmt))
+                        names.append(f"{name}.{fmt}")
+            finally:
+                plt.close(fig)
 
 
 def _metadata(fmt: str) -> dict | None:

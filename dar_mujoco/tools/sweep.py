@@ -903,8 +903,11 @@ def _figures(out: Path, rows: list[dict[str, str]], plan: SweepPlan) -> None:
     folder = out / "figures"
     folder.mkdir(exist_ok=True)
     tmp = temporary_folder(folder)
+    from .figures import any_text
+
     try:
-        _draw(tmp, rows, plan)
+        with any_text():
+            _draw(tmp, rows, plan)
         for path in sorted(tmp.glob("*.png")):
             os.replace(path, folder / path.name)
     finally:
