@@ -62,13 +62,13 @@ FREE_BYTES = 40_000  # room for a run's small files, not for its log and figures
 
 
 @contextmanager
-def _tmpfs(disk: Path, options: str, why: str):
-    """A 1 MiB tmpfs mounted at disk with these mount options (root only: else the test is
-    skipped, saying why); unmounted after."""
+def _tmpfs(disk: Path, options: str, why: str, size: str = "1M"):
+    """A tmpfs of `size` (1 MiB) mounted at disk with these mount options (root only: else the
+    test is skipped, saying why); unmounted after."""
     disk.mkdir()
     if os.geteuid() != 0:
         pytest.skip(f"mounting a tmpfs needs root{why}")
-    mount = ["mount", "-t", "tmpfs", "-o", f"{options}size=1M", "tmpfs", str(disk)]
+    mount = ["mount", "-t", "tmpfs", "-o", f"{options}size={size}", "tmpfs", str(disk)]
     done = subprocess.run(mount, capture_output=True)
     if done.returncode != 0:
         pytest.skip(f"mount -t tmpfs is not permitted here: {done.stderr.decode().strip()}")
@@ -88,7 +88,30 @@ def small_disk(tmp_path):
 
 
 @pytest.fixture
+def empty_disk(tmp_path):
+    """An empty 16 MiB tmpfs at tmp_path/disk (root only), for a test to fill when it chooses;
+    unmounted after."""
+    with _tmpfs(tmp_path / "disk", "", " (the fault-injected tests cover a full disk)", "16M") as disk:
+        yield disk
+
+
+@pytest.fixture
 def read_only_disk(tmp_path):
     """A read-only tmpfs at tmp_path/ro (root only); unmounted after."""
     with _tmpfs(tmp_path / "ro", "ro,", "") as disk:
         yield disk
+
+
+def _needs(what: str, present: bool) -> None:
+    if present:
+        return
+    if os.environ.get("DAR_REQUIRE_SERVERS"):
+        pytest.fail(f"{what} (DAR_REQUIRE_SERVERS is set: .ci/run installs it)")
+    pytest.skip(what)
+
+
+@pytest.fixture(scope="session")
+def needs():
+    """needs(what, present): skip the test, saying what is missing, unless it is present;
+    .ci/run sets DAR_REQUIRE_SERVERS=1, under which a missing server package fails it instead."""
+    return _needs

@@ -374,6 +374,41 @@ def test_grasped_reference_adds_minus_tau_of_eq_8_10(name, ddpayload, asym, rng)
     assert np.allclose(u_held - u_free, expected, rtol=1e-12, atol=1e-9)
 
 
+# a changed value of every setting, from a base where each is live (sat switching with a wide
+# boundary layer reads it, the feed-forward reads the grasp margin)
+READ_BASE = dict(switching="sat", boundary_layer=1.0, rbfn_grasp_feedforward=True)
+CHANGED = dict(
+    lam=20.0, c1=100.0, c2=150.0, c3=120.0, filter_tau=2e-3, switching="tanh", boundary_layer=2.0,
+    kp=300.0, kd=30.0, rbf_neurons=9, rbf_centers="random", rbf_width=0.5, rbf_normalized=False,
+    rbf_sigma=0.1, rbf_gamma=60.0, rbfn_variant="delta", grasp_margin=1.5, squeeze_projection=True,
+    rbfn_grasp_feedforward=False,
+)  # fmt: skip
+
+
+def test_changed_settings_cover_every_built_in_setting():
+    fields = {f.name for f in dataclasses.fields(ControllerSettings)} - {"params"}
+    assert set(CHANGED) == fields
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_a_law_reads_exactly_the_settings_it_declares(name, params, rng):
+    """Changing a setting in `reads` changes the commands of a few control steps; changing any
+    other leaves them equal, bit for bit (dar tune refuses to tune those)."""
+    held = make_reference(grasped=True, ddpayload=(0.6, -0.9, 0.0), yaw=0.2)
+
+    times = (0.5, 0.5001, 0.5002)
+    states = [off_reference_states(rng, 2, held(t)) for t in times]
+
+    def commands(**change):
+        settings = ControllerSettings(**{**READ_BASE, **change})
+        law = started(name, params, n=2, reference=held, settings=settings)
+        return np.stack([law.compute(t, q, dq, held(t)) for t, (q, dq) in zip(times, states, strict=True)])
+
+    base = commands()
+    reads = {f for f, value in CHANGED.items() if not np.array_equal(commands(**{f: value}), base)}
+    assert reads == set(create(name).reads)
+
+
 def test_rbfn_has_no_grasp_model_unless_asked(params, rng):
     held = make_reference(grasped=True, ddpayload=(0.6, -0.9, 0.0))
     ref = held(0.5)

@@ -1,8 +1,18 @@
 """Sweeps: drawing samples, paired controllers, chunked and resumable results, the Ray engine."""
 
+import contextlib
 import csv
+import functools
+import importlib.util
+import os
+import shutil
+import signal
+import socket
 import subprocess
 import sys
+import tempfile
+import time
+from pathlib import Path
 
 import pytest
 
@@ -241,6 +251,98 @@ def test_the_ray_engine_gives_the_same_table(base, finished, tmp_path):
     out, _ = finished
     sw.sweep(plan(base), tmp_path / "r", engine="ray")
     assert (tmp_path / "r" / "results.csv").read_text() == (out / "results.csv").read_text()
+
+
+# -- a real Ray cluster: a head and a second node started with `ray start` on this machine --
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _processes() -> dict[int, tuple[int, str]]:
+    """pid: (parent pid, command line) of every process, from /proc."""
+    out = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+            line = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        out[int(stat.parent.name)] = (int(text[text.rindex(")") + 2 :].split()[1]), line)
+    return out
+
+
+def _descendants(pid: int, table: dict[int, tuple[int, str]]) -> list[int]:
+    children = [p for p, (parent, _) in table.items() if parent == pid]
+    return children + [d for c in children for d in _descendants(c, table)]
+
+
+def _stop_cluster(temp_dir: str) -> None:
+    """`ray stop --force`, for this cluster's processes only (their command lines name its
+    temporary folder) and what they started: another test's Ray on this machine is left alone."""
+    table = _processes()
+    ours = [pid for pid, (_, line) in table.items() if temp_dir in line and pid != os.getpid()]
+    for pid in {d for p in ours for d in [p, *_descendants(p, table)]}:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+
+
+@pytest.fixture
+def ray_cluster(needs):
+    """A head (1 CPU) and a second node (1 CPU, its raylet on a known port) started with `ray
+    start` on 127.0.0.1; yields (address, the second raylet's port); stopped in every outcome."""
+    needs("Ray is not installed (the ray extra)", importlib.util.find_spec("ray") is not None)
+    ray_cli = shutil.which("ray", path=str(Path(sys.executable).parent)) or shutil.which("ray")
+    needs("the ray command line is not installed", ray_cli is not None)
+    temp_dir = tempfile.mkdtemp(prefix="dar-ray-")
+    address, second = f"127.0.0.1:{_free_port()}", _free_port()
+    common = ["--num-cpus=1", "--disable-usage-stats", "--node-ip-address=127.0.0.1"]
+    start = functools.partial(subprocess.run, check=True, capture_output=True, text=True, timeout=120)
+    try:
+        start([ray_cli, "start", "--head", f"--port={address.rpartition(':')[2]}", f"--temp-dir={temp_dir}",
+               f"--ray-client-server-port={_free_port()}", "--include-dashboard=false", *common])  # fmt: skip
+        start([ray_cli, "start", f"--address={address}", f"--node-manager-port={second}", *common])
+        yield address, second
+    finally:
+        _stop_cluster(temp_dir)
+        shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+def test_a_sweep_on_a_ray_cluster_survives_killed_workers_and_equals_the_local_table(
+    base, ray_cluster, tmp_path
+):
+    """dar sweep --engine ray --address on a two-node cluster: the second node's task workers
+    are SIGKILLed mid-sweep (Ray retries their chunks) and the table equals the local engine's,
+    byte for byte."""
+    address, second = ray_cluster
+    args = ["uncertain", *[a for s in COARSE for a in ("--set", s)], "--set", "time.duration=1.0",
+            "--vary", "robot.payload_mass=uniform:2:4", "--samples", "12", "--chunk", "2",
+            "--controllers", "dsc", "--seed", "3"]  # fmt: skip
+    sweep = subprocess.Popen(
+        [sys.executable, "-m", "dar_mujoco", "sweep", *args, "--engine", "ray", "--address", address,
+         "--out", str(tmp_path / "ray")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    killed, deadline = set(), time.monotonic() + 240
+    while sweep.poll() is None and not killed and time.monotonic() < deadline:
+        table = _processes()
+        (raylet,) = [p for p, (_, line) in table.items() if f"--node_manager_port={second}" in line] or [None]
+        if raylet is not None:
+            for pid in _descendants(raylet, table):
+                if table[pid][1].startswith("ray::_ray_chunk"):  # a worker running a chunk
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(pid, signal.SIGKILL)
+                        killed.add(pid)
+        time.sleep(0.05)
+    out, err = sweep.communicate(timeout=300)
+    assert sweep.returncode == 0, err
+    assert killed, "no chunk ran on the second node"
+    local = dar("sweep", *args, "--out", "local", cwd=tmp_path)
+    assert local.returncode == 0, local.stderr
+    for name in ("results.csv", "summary.md"):
+        assert (tmp_path / "ray" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()
 
 
 def test_parquet_when_pyarrow_is_there(finished):

@@ -1,10 +1,19 @@
 """dar tune: Optuna studies over paired Monte Carlo samples, through the real command line."""
 
 import csv
+import functools
+import importlib.util
 import json
+import os
+import shutil
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
+import time
+import urllib.parse
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +22,7 @@ optuna = pytest.importorskip("optuna")
 
 from dar_mujoco.loop.scenario import load_scenario, with_overrides  # noqa: E402
 from dar_mujoco.tools import sweep as sw  # noqa: E402
+from dar_mujoco.tools import tune  # noqa: E402
 from dar_mujoco.tools.cli import main  # noqa: E402
 
 # A 1 s coarse scenario whose grasp (0.6 s), carry (0.3 s) and hold all happen.
@@ -163,12 +173,27 @@ def test_a_robot_param_changes_the_plant_alone(tmp_path):
         (["--objective", "e_nope"], "'e_nope': not a column of results.csv"),
         (["--objective", "e_rms"], "a per-joint metric; use max(e_rms)"),
         (["--param", "controller.nope=uniform:1:2"], "--param controller.nope:"),
+        (
+            ["--controller", "pd", "--param", "controller.c2=uniform:1:10"],
+            "--param controller.c2: pd never reads c2, so every trial would score the same; it reads kp, kd, "
+            "squeeze_projection",
+        ),
+        (
+            ["--param", "controller.params.gain=uniform:1:10"],
+            "--param controller.params.gain: dsc never reads a plugin's [controller.params]",
+        ),
         (["--param", "controller.lam=uniform:20:30"], "outside uniform[20.0, 30.0]"),
         (["--constraint", "grasp_hold_fraction>0.99"], "expected METRIC>=x or METRIC<=x"),
         (["--aggregate", "quantile:2"], "quantile:q"),
         (["--sampler", "cmaes", "--objective", "torque_peak"], "CMA-ES optimises one objective"),
         (["--param", "robot.payload_mass=uniform:1:4"], "both name robot.payload_mass"),
         (["--storage", "nosuch://x"], "--storage nosuch://x: cannot open it"),
+        (
+            ["--storage", "sqlite://"],
+            "--storage sqlite://: an in-memory database ends with this process, so the study could not be "
+            "continued or shared; give a file (sqlite:///PATH) or leave --storage out",
+        ),
+        (["--storage", "sqlite:///:memory:"], "an in-memory database ends with this process"),
         (
             ["--set", "time.log_every=1", "--samples", "3000"],
             "--samples 3000: a trial runs its draws as one batch, whose logs would take 1.32 GB",
@@ -187,6 +212,83 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, extra, fragm
     err = capsys.readouterr().err
     assert err.startswith("dar: error: ") and err.count("\n") == 1 and fragment in err, err
     assert not out.exists()
+
+
+def test_a_storage_url_is_printed_and_written_without_its_password(tmp_path, capsys):
+    url = "postgresql://bob:s3cr%40t@127.0.0.1:9/db"
+    assert dar("tune", *STUDY, "--storage", url, "--trials", 2, "--out", tmp_path / "x") == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "postgresql://bob:***@127.0.0.1:9/db: cannot open it" in err, err
+    assert "s3cr" not in err
+    assert tune.redacted("mysql://u:p@h/d?x=1") == "mysql://u:***@h/d?x=1"
+    assert tune.redacted("sqlite:///a:b@c/study.db") == "sqlite:///a:b@c/study.db"  # a path, not a password
+
+
+def test_a_creator_killed_before_queuing_the_baseline_leaves_a_study_the_rerun_completes(
+    study, tmp_path, monkeypatch
+):
+    """Killed between creating the study and queuing trial 0: the rerun queues trial 0 itself and
+    samples with --seed, so the study is the one an unbroken run makes."""
+
+    class Killed(BaseException):
+        pass
+
+    def killed(*args, **kwargs):
+        raise Killed
+
+    out = tmp_path / "k"
+    with monkeypatch.context() as m:
+        m.setattr(optuna.study.Study, "enqueue_trial", killed)
+        with pytest.raises(Killed):
+            dar("tune", *STUDY, "--trials", 3, "--out", out)
+    monkeypatch.setattr(tune, "BASELINE_WAIT_S", 0.2)
+    assert dar("tune", *STUDY, "--trials", 3, "--out", out) == 0
+    assert without_wall_time(read(out / "trials.csv")) == without_wall_time(read(study / "trials.csv"))
+
+
+FILL_AT_THE_SECOND_TRIAL = """
+import os, sys
+from pathlib import Path
+from dar_mujoco.tools import sweep as sw
+from dar_mujoco.tools.cli import main
+
+disk, calls, original = Path(sys.argv[1]), [], sw.run_metrics
+
+
+def fill_at_the_second_trial(*args, **kwargs):
+    calls.append(1)
+    if len(calls) == 2:
+        free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
+        (disk / "filler").write_bytes(b"\\0" * free)
+    return original(*args, **kwargs)
+
+
+sw.run_metrics = fill_at_the_second_trial
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def test_a_disk_that_fills_mid_study_is_one_line_and_the_same_command_continues(empty_disk):
+    """The disk fills in trial 1 (a worker of its own, which then exits): one line, exit 2; with
+    the space freed the same command continues the study to --trials complete trials."""
+    out = empty_disk / "s"
+    args = ["tune", *map(str, STUDY), "--trials", "3", "--out", str(out)]
+    done = subprocess.run(
+        [sys.executable, "-c", FILL_AT_THE_SECOND_TRIAL, str(empty_disk), *args],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert done.stderr.startswith(f"dar: error: --storage sqlite:///{out}/study.db: cannot write to it ("), (
+        done.stderr
+    )
+    assert "run the same command again to continue" in done.stderr
+    (empty_disk / "filler").unlink()
+    assert dar(*args) == 0
+    rows = read(out / "trials.csv")
+    assert (
+        sum(r["state"] == "complete" for r in rows) == 3 and sum(r["baseline"] == "True" for r in rows) == 1
+    )
 
 
 def test_another_study_in_the_same_output_is_refused(study, capsys):
@@ -294,6 +396,124 @@ def test_two_workers_share_one_study_and_lose_or_repeat_no_trial(tmp_path):
     assert len({tuple(sorted(t.params.items())) for t in complete}) == len(complete)
     pids = {str(w.pid) for w in workers}
     assert {t.user_attrs["worker"].rpartition(":")[2] for t in trials} <= pids  # each run by one of them
+
+
+# -- PostgreSQL: a throwaway server of Debian's postgresql package (.ci/run installs it) -----
+
+PG_PASSWORD = "s3cr%t@pw"  # quoted in the URL; it must appear in no file and no message
+
+
+def _pg_bin() -> Path | None:
+    found = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"))
+    if found:
+        return found[-1].parent
+    initdb = shutil.which("initdb")
+    return Path(initdb).parent if initdb else None
+
+
+@pytest.fixture(scope="module")
+def postgres(needs):
+    """A PostgreSQL server on 127.0.0.1 (a free port) with password authentication, its data
+    in a temporary folder; a function that makes a fresh database and returns its URL.
+    As root the server runs as the postgres user (it refuses root)."""
+    needs("the psycopg driver (the tune extra) is not installed", bool(importlib.util.find_spec("psycopg")))
+    bindir = _pg_bin()
+    needs("PostgreSQL is not installed (Debian's postgresql package)", bindir is not None)
+    as_user: list[str] = []
+    home = Path(tempfile.mkdtemp(prefix="dar-pg-"))
+    if os.geteuid() == 0:
+        as_user = ["runuser", "-u", "postgres", "--"]
+        shutil.chown(home, "postgres")
+    (home / "pw").write_text(PG_PASSWORD)
+    if as_user:
+        shutil.chown(home / "pw", "postgres")
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    data = home / "data"
+    run = functools.partial(subprocess.run, check=True, capture_output=True, text=True, timeout=120)
+    run([*as_user, str(bindir / "initdb"), "-D", str(data), "-U", "dar", f"--pwfile={home / 'pw'}",
+         "--auth=scram-sha-256"])  # fmt: skip
+    options = f"-c listen_addresses=127.0.0.1 -p {port} -k {home} -c fsync=off"
+    run([*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-o", options, "-l", str(home / "log"), "-w",
+         "start"])  # fmt: skip
+    import psycopg
+
+    admin = psycopg.connect(host="127.0.0.1", port=port, user="dar", password=PG_PASSWORD,
+                            dbname="postgres", autocommit=True)  # fmt: skip
+    made = []
+
+    def database() -> str:
+        name = f"study{len(made)}"
+        admin.execute(f"CREATE DATABASE {name}")
+        made.append(name)
+        return f"postgresql://dar:{urllib.parse.quote(PG_PASSWORD, safe='')}@127.0.0.1:{port}/{name}"
+
+    try:
+        yield database
+    finally:
+        admin.close()
+        subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "stop"],
+                       capture_output=True, timeout=120)  # fmt: skip
+        shutil.rmtree(home, ignore_errors=True)
+
+
+def _complete(storage: str) -> int:
+    """Complete trials of the one study in a storage (0 while there is none)."""
+    summaries = optuna.get_all_study_summaries(storage)
+    return sum(len(optuna.load_study(study_name=x.study_name, storage=storage).get_trials(
+        states=(optuna.trial.TrialState.COMPLETE,))) for x in summaries)  # fmt: skip
+
+
+def _no_password_in(folder: Path, *texts: str) -> None:
+    for secret in (PG_PASSWORD, urllib.parse.quote(PG_PASSWORD, safe="")):
+        for path in folder.rglob("*"):
+            assert not path.is_file() or secret.encode() not in path.read_bytes(), path
+        assert all(secret not in text for text in texts)
+
+
+def test_a_study_on_postgresql_is_the_same_study_as_on_sqlite(study, postgres, tmp_path, capfd):
+    url = postgres()
+    out = tmp_path / "pg"
+    assert dar("tune", *STUDY, "--trials", 3, "--storage", url, "--out", out) == 0
+    assert without_wall_time(read(out / "trials.csv")) == without_wall_time(read(study / "trials.csv"))
+    assert (out / "best.toml").read_text() == (study / "best.toml").read_text()
+    assert json.loads((out / "tune.json").read_text())["storage"].startswith(
+        "postgresql://dar:***@127.0.0.1:"
+    )
+    _no_password_in(out, *capfd.readouterr())
+
+
+def test_two_workers_on_postgresql_one_killed_and_restarted_end_with_exactly_trials(
+    study, postgres, tmp_path
+):
+    """Two workers share a study on PostgreSQL; one SIGKILLs itself in its second trial and is
+    started again. The study ends with exactly --trials complete trials, each number once, one
+    baseline whose objective is the SQLite study's, and the killed trial retried."""
+    url, trials = postgres(), 6
+    args = ["tune", *map(str, STUDY), "--trials", str(trials), "--storage", url]
+    worker = [sys.executable, "-m", "dar_mujoco", *args]
+    killer = [sys.executable, "-c", KILLED_IN_THE_SECOND_TRIAL, *args]
+    killed = subprocess.Popen([*killer, "--out", str(tmp_path / "a")], stderr=subprocess.PIPE, text=True)
+    storage, deadline = tune._with_driver(url), time.monotonic() + 300
+    while not _complete(storage) and killed.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)  # the other worker joins once trial 0 is done, as the first starts trial 1
+    other = subprocess.Popen([*worker, "--out", str(tmp_path / "b")], stderr=subprocess.PIPE, text=True)
+    assert killed.wait(timeout=300) == -signal.SIGKILL, killed.stderr.read()
+    again = subprocess.run([*worker, "--out", str(tmp_path / "a")],
+                           capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    assert other.wait(timeout=300) == 0, other.stderr.read()
+    name = json.loads((tmp_path / "b" / "tune.json").read_text())["study"]
+    all_trials = optuna.load_study(study_name=name, storage=storage).get_trials()
+    complete = [t for t in all_trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(complete) == trials
+    assert [t.number for t in all_trials] == list(range(len(all_trials)))
+    (baseline,) = [t for t in complete if t.user_attrs.get("baseline")]
+    assert baseline.value == float(read(study / "trials.csv")[0]["max(e_rms) [carry]"])
+    failed = [t for t in all_trials if t.state == optuna.trial.TrialState.FAIL]
+    assert failed and all(any(t.user_attrs.get("retry_of") == f.number for t in complete) for f in failed)
+    _no_password_in(tmp_path, again.stderr)
 
 
 def test_draws_that_drop_the_payload_are_failed_draws(tmp_path):

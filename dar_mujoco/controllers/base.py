@@ -29,6 +29,8 @@ if TYPE_CHECKING:
     from ..loop.reference import RefSample
 
 
+# the settings of eq. 16-23's front end, read by DSC and RBFN-DSC
+DSC_FRONT_END = ("lam", "c1", "c2", "c3", "filter_tau", "switching", "boundary_layer")
 SWITCHING = {kind.name.lower(): int(kind) for kind in Switching}  # ControllerSettings.switching
 
 
@@ -112,6 +114,9 @@ class ControllerBase:
     """Shared state and helpers of the built-in controllers; subclasses write compute."""
 
     name: ClassVar[str] = "base"
+    # the [controller] settings the law reads (the rest of ControllerSettings it never sees):
+    # `dar tune --param` refuses a field outside them, whose trials would all score the same
+    reads: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self) -> None:
         self._ready = False

@@ -16,6 +16,7 @@ class ComputedTorqueController(ControllerBase):
     """
 
     name: ClassVar[str] = "computed-torque"
+    reads: ClassVar[tuple[str, ...]] = ("kp", "kd", "squeeze_projection", "grasp_margin")
 
     def _on_reset(self) -> None:
         self._bind(LawId.COMPUTED_TORQUE)

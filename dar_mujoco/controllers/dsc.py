@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 from ..core.layouts import LawId
-from .base import ControllerBase
+from .base import DSC_FRONT_END, ControllerBase
 
 
 class DscController(ControllerBase):
@@ -22,6 +22,7 @@ class DscController(ControllerBase):
     """
 
     name: ClassVar[str] = "dsc"
+    reads: ClassVar[tuple[str, ...]] = (*DSC_FRONT_END, "squeeze_projection", "grasp_margin")
 
     def _on_reset(self) -> None:
         self.settings.validate_timing(self.control_period)

@@ -15,6 +15,7 @@ class PdController(ControllerBase):
     """
 
     name: ClassVar[str] = "pd"
+    reads: ClassVar[tuple[str, ...]] = ("kp", "kd", "squeeze_projection")
 
     def _on_reset(self) -> None:
         self._bind(LawId.PD)

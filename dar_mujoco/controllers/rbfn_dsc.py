@@ -16,7 +16,7 @@ import numpy as np
 
 from ..core.laws import rbf_layer
 from ..core.layouts import LawId
-from .base import ControllerBase
+from .base import DSC_FRONT_END, ControllerBase
 from .registry import ControllerError
 
 # Samples of the reference whose bounding box the "random" centres are drawn in.
@@ -56,6 +56,11 @@ class RbfnDscController(ControllerBase):
     """
 
     name: ClassVar[str] = "rbfn-dsc"
+    reads: ClassVar[tuple[str, ...]] = (
+        *DSC_FRONT_END, "squeeze_projection", "rbf_neurons", "rbf_centers", "rbf_width", "rbf_normalized",
+        "rbf_sigma", "rbf_gamma", "rbfn_variant", "rbfn_grasp_feedforward",
+        "grasp_margin",  # with rbfn_grasp_feedforward
+    )  # fmt: skip
 
     def _on_reset(self) -> None:
         self.settings.validate_timing(self.control_period)

@@ -23,6 +23,7 @@ mean(KEY) over the joints of a per-joint metric; a constraint is EXPR>=x or EXPR
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -30,6 +31,7 @@ import os
 import re
 import socket
 import sys
+import threading
 import time
 import urllib.parse
 import warnings
@@ -40,7 +42,7 @@ import numpy as np
 
 from ..core.layouts import PHASES
 from ..errors import DarError, short_error
-from ..files import process_is_dead, process_record, write_text
+from ..files import WRITE_ERRNOS, cannot_write, process_is_dead, process_record, write_text
 from ..loop.metrics import GRASP_KEYS
 from ..loop.scenario import MAX_LOG_BYTES, Scenario, ScenarioError, log_bytes, to_toml, with_overrides
 from . import sweep as sw
@@ -64,6 +66,7 @@ HEARTBEAT_S = 10  # a worker's heartbeat; a trial silent for GRACE_S is stale, f
 GRACE_S = 60
 RETRIES = 3  # times a stale trial is retried
 STORAGE_TRIES, STORAGE_RETRY_S = 5, 0.5  # opening a storage another worker is creating
+BASELINE_WAIT_S = 5.0  # how long a joiner waits for the creator's trial 0 before queuing it itself
 TOP = 10  # summary.md's table of the best trials
 HOLDOUT = 200  # fresh draws of the held-out sweep summary.md suggests
 WORKER = f"{socket.gethostname()}:{os.getpid()}"  # who ran a trial (trials.csv's worker)
@@ -290,9 +293,19 @@ def check_plan(plan: TunePlan) -> None:
     from ..controllers import create
     from ..controllers.base import ControllerBase
 
-    if not isinstance(create(plan.controller), ControllerBase):
+    law = create(plan.controller)
+    if not isinstance(law, ControllerBase):
         raise TuneError(f"--controller {plan.controller}: the batch engine runs the built-in laws only")
     fields = [s.field for s in plan.params]
+    for field in fields:  # a gain the law never reads: every trial would score the same
+        section, _, name = field.partition(".")
+        name = name.split(".")[0].split("[")[0]
+        if section == "controller" and name not in law.reads:
+            what = "a plugin's [controller.params]" if name == "params" else name
+            raise TuneError(
+                f"--param {field}: {plan.controller} never reads {what}, so every trial would score the "
+                f"same; it reads {', '.join(law.reads)}"
+            )
     if not fields:
         raise TuneError("dar tune: give at least one --param FIELD=SPEC")
     if len(set(fields)) != len(fields):
@@ -374,10 +387,69 @@ def _optuna():
     return optuna
 
 
+_PASSWORD = re.compile(r"(?P<head>://[^/?#@:]*):(?P<password>[^/?#@]*)@")
+
+
+def redacted(url: str) -> str:
+    """A storage URL as printed and written: its password (user:PASSWORD@host) as ***."""
+    return _PASSWORD.sub(lambda m: f"{m['head']}:***@", url)
+
+
+def _scrubbed(text: str, url: str) -> str:
+    """An error message about url without the URL's password, raw or percent-decoded."""
+    match = _PASSWORD.search(url)
+    if match and match["password"]:
+        for secret in {match["password"], urllib.parse.unquote(match["password"])}:
+            text = text.replace(secret, "***")
+    return text
+
+
+def _in_memory(url: str) -> bool:
+    """Whether an SQLite URL names a database held in this process's memory only."""
+    if not url.startswith("sqlite"):
+        return False
+    from sqlalchemy.engine import make_url
+
+    try:
+        parsed = make_url(url)
+    except Exception:  # SQLAlchemy's own refusal says more, when the storage is opened
+        return False
+    return parsed.database in (None, "", ":memory:") or parsed.query.get("mode") == "memory"
+
+
+def storage_failure(exc: BaseException, url: str) -> TuneError:
+    """A storage that failed mid-study (a full disk, a database gone away) as one line; what it
+    holds is kept, and the same command continues from there."""
+    cause = exc.__cause__ or exc.__context__ or exc
+    return TuneError(
+        f"--storage {redacted(url)}: cannot write to it ({_scrubbed(short_error(cause), url)}); the "
+        "trials it holds are kept: free the space (or restart the database) and run the same command "
+        "again to continue"
+    )
+
+
+def _with_driver(url: str) -> str:
+    """postgresql://... with the driver the tune extra installs (psycopg, version 3) where the
+    one SQLAlchemy picks for a bare postgresql:// (psycopg2) is absent."""
+    import importlib.util
+
+    scheme, sep, rest = url.partition("://")
+    if scheme in ("postgresql", "postgres") and sep and importlib.util.find_spec("psycopg2") is None:
+        if importlib.util.find_spec("psycopg") is not None:
+            return f"postgresql+psycopg://{rest}"
+    return url
+
+
 def _storage(optuna, url: str):
     """An RDB URL (sqlite:///, postgresql://, mysql://) with heartbeats, so the trial of a
     worker that died is retried, or journal:PATH (a journal file, for a shared file system).
     Workers that open a new database at once race to create its tables: the loser tries again."""
+    if _in_memory(url):
+        raise TuneError(
+            f"--storage {url}: an in-memory database ends with this process, so the study could not "
+            "be continued or shared; give a file (sqlite:///PATH) or leave --storage out"
+        )
+    driven = _with_driver(url)
     retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=RETRIES)
     for attempt in range(STORAGE_TRIES):
         try:
@@ -386,7 +458,7 @@ def _storage(optuna, url: str):
 
                 return optuna.storages.JournalStorage(JournalFileBackend(url[len("journal:") :]))
             return optuna.storages.RDBStorage(
-                url,
+                driven,
                 heartbeat_interval=HEARTBEAT_S,
                 grace_period=GRACE_S,
                 heartbeat_stale_trial_callback=retry,
@@ -396,7 +468,9 @@ def _storage(optuna, url: str):
 
             racing = isinstance(exc, sqlalchemy.exc.IntegrityError | sqlalchemy.exc.OperationalError)
             if not racing or attempt == STORAGE_TRIES - 1:
-                raise TuneError(f"--storage {url}: cannot open it ({short_error(exc)})") from None
+                raise TuneError(
+                    f"--storage {redacted(url)}: cannot open it ({_scrubbed(short_error(exc), url)})"
+                ) from None
             time.sleep(STORAGE_RETRY_S)
     raise AssertionError("unreachable")
 
@@ -440,7 +514,7 @@ def _prepare(out: Path, plan: TunePlan, storage: str) -> None:
     record = {
         "identity": plan.identity(),
         "study": plan.study_name,
-        "storage": storage,
+        "storage": redacted(storage),
         "dar_mujoco": __version__,
         **plan.describe(),
     }
@@ -470,23 +544,83 @@ def tune(
     store = _storage(optuna, url) if storage else None  # a bad URL before DIR is made
     _prepare(out, plan, url)
     store = store or _storage(optuna, url)
+    hook = threading.excepthook
+    threading.excepthook = functools.partial(_quiet_storage_threads, hook)
+    try:
+        return _optimize(optuna, plan, out, store, trials=trials, threads=threads, progress=progress)
+    except Exception as exc:
+        if _storage_failed(exc):  # a full disk, a database gone away
+            raise storage_failure(exc, url) from None
+        if isinstance(exc, OSError) and exc.errno in WRITE_ERRNOS:  # the report's files
+            raise TuneError(
+                f"{cannot_write(out, exc)}; the study keeps its trials: free the space and run the same "
+                "command again to write them"
+            ) from None
+        raise
+    finally:
+        threading.excepthook = hook
+        engine = getattr(store, "engine", None)
+        if engine is not None:  # its connections closed: the study's file is no longer held open
+            engine.dispose()
+
+
+def _storage_failed(exc: BaseException) -> bool:
+    """Whether the storage failed under exc (Optuna wraps the database's errors in
+    StorageInternalError, and its trial bookkeeping may raise again while handling one)."""
+    from optuna.exceptions import StorageInternalError
+    from sqlalchemy.exc import DBAPIError
+
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, StorageInternalError | DBAPIError):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def _quiet_storage_threads(hook, args) -> None:
+    """threading.excepthook while a study runs: a storage failure in Optuna's heartbeat thread
+    is left to the main thread, which meets it too and says it in one line."""
+    if args.exc_value is not None and _storage_failed(args.exc_value):
+        return
+    hook(args)
+
+
+def _open_study(optuna, plan: TunePlan, store):
+    """The study, created or loaded, with trial 0 (the baseline) queued exactly once.
+
+    The worker that creates the study seeds its sampler with --seed and queues trial 0. One
+    that finds it made but empty waits BASELINE_WAIT_S for the creator's trial 0; if none comes
+    (the creator was killed in between), it adopts the study: --seed and trial 0 are its own.
+    Any other joiner samples with a seed of its own."""
     directions = plan.directions * (len(plan.objectives) if len(plan.directions) == 1 else 1)
-    try:  # the worker that creates the study seeds its sampler with --seed and enqueues trial 0
+    try:
         study = optuna.create_study(
             storage=store, study_name=plan.study_name, sampler=_sampler(optuna, plan, plan.seed),
             directions=directions,
         )  # fmt: skip
-        created = True
-    except optuna.exceptions.DuplicatedStudyError:  # one continuing or joining it: its own seed
-        existing = len(store.get_all_trials(store.get_study_id_from_name(plan.study_name), deepcopy=False))
-        seed = int(np.random.SeedSequence([plan.seed, existing, os.getpid()]).generate_state(1)[0])
-        study = optuna.load_study(
-            study_name=plan.study_name, storage=store, sampler=_sampler(optuna, plan, seed)
-        )
-        created = False
+    except optuna.exceptions.DuplicatedStudyError:
+        study_id = store.get_study_id_from_name(plan.study_name)
+        deadline = time.monotonic() + BASELINE_WAIT_S
+        while not (existing := len(store.get_all_trials(study_id, deepcopy=False))):
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
+        own = plan.seed if not existing else None
+        if own is None:
+            own = int(np.random.SeedSequence([plan.seed, existing, os.getpid()]).generate_state(1)[0])
+        sampler = _sampler(optuna, plan, own)
+        study = optuna.load_study(study_name=plan.study_name, storage=store, sampler=sampler)
+        if existing:
+            return study, directions
+    study.enqueue_trial(plan.baseline(), user_attrs={"baseline": True})
+    return study, directions
+
+
+def _optimize(optuna, plan: TunePlan, out: Path, store, *, trials: int, threads: int, progress: bool):
+    study, directions = _open_study(optuna, plan, store)
     complete = (optuna.trial.TrialState.COMPLETE,)
-    if created:  # only the creator: a joiner's check and enqueue could race the creator's
-        study.enqueue_trial(plan.baseline(), user_attrs={"baseline": True})
 
     current: list[int] = []  # the trial this process runs (retried if Ctrl-C stops it)
     counted = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.RUNNING)
@@ -545,8 +679,14 @@ def tune(
     finally:
         if bar is not None:
             bar.close()
-        rows = _rows(study, plan)
-        report(plan, rows, out, study)
+        in_flight = sys.exc_info()[1]
+        try:
+            rows = _rows(study, plan)
+            report(plan, rows, out, study)
+        except Exception:
+            if in_flight is None:
+                raise
+            # the failure in flight (a storage gone, a disk full) says what went wrong first
     return rows
 
 
