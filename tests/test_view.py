@@ -1,11 +1,13 @@
 """`dar view`: the live viewer and its static export, driven in headless Chromium with Selenium
 (the system chromedriver, never Selenium Manager), and its refusals of bad run directories."""
 
+import contextlib
 import io
 import json
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -123,11 +125,12 @@ def loads_and_seeks(driver, slider_css: str, logs: list) -> None:
 
 
 class Viewer:
-    """`dar view RUN --no-browser --port 0` in a subprocess, with the address it printed."""
+    """`dar view RUN --no-browser --port 0` (or another port) in a subprocess, with the address it
+    printed."""
 
-    def __init__(self, *args, cwd, preexec_fn):
+    def __init__(self, *args, cwd, preexec_fn, port=0):
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "dar_mujoco", "view", *map(str, args), "--no-browser", "--port", "0"],
+            [sys.executable, "-m", "dar_mujoco", "view", *map(str, args), "--no-browser", f"--port={port}"],
             cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             preexec_fn=preexec_fn,
         )  # fmt: skip
@@ -248,6 +251,28 @@ def test_view_refuses_bad_options_in_one_line(run_dir, tmp_path, args, message):
     assert out.returncode == 2, out.stderr
     assert out.stderr.startswith(f"dar: error: {message}") and len(out.stderr.splitlines()) == 1, out.stderr
     assert [p.name for p in tmp_path.iterdir()] == ["site"] and not any((tmp_path / "site").iterdir())
+
+
+def test_a_taken_port_is_served_on_the_next_free_one_and_refused_at_the_top_in_one_line(run_dir, tmp_path):
+    with socket.socket() as held:
+        held.bind((LOCAL, 0))
+        held.listen()
+        port = held.getsockname()[1]
+        viewer = Viewer(run_dir, cwd=tmp_path, preexec_fn=None, port=port)
+        try:
+            assert urlparse(viewer.url).port > port
+        finally:
+            viewer.close()
+    with socket.socket() as top:
+        with contextlib.suppress(OSError):  # held by another already: taken all the same
+            top.bind((LOCAL, 65535))
+            top.listen()
+        out = dar("view", run_dir, "--no-browser", "--port", "65535", cwd=tmp_path, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr == (
+        "dar: error: --port 65535: taken, and no port above it is free; give another --port "
+        "(0: any free one)\n"
+    )
 
 
 def test_an_export_that_fails_while_written_leaves_nothing(run_dir, tmp_path, monkeypatch):

@@ -467,7 +467,7 @@ def serve(
     viser = _viser()
     if not (isinstance(port, int) and 0 <= port < 65536):
         raise ViewError(f"--port: expected a port number from 0 (any free one) to 65535, got {port!r}")
-    _check_listen(host, port)
+    port = _free_port(host, port)
     results = _load(run_dirs)
     server = viser.ViserServer(host=host, port=port, verbose=False)
     player = None
@@ -489,21 +489,30 @@ def serve(
         server.stop()
 
 
-def _check_listen(host: str, port: int) -> None:
-    """ViewError unless the server can listen at host (a port taken is fine: viser takes the next
-    free one; but viser retries forever on an address that is not this machine's)."""
+def _free_port(host: str, port: int) -> int:
+    """The port to serve on: `port`, or where it is taken the next free one above it (viser's
+    own search, done here so that it ends: past 65535 viser's thread raised and the viewer hung
+    serving nothing); 0 stays 0 (any free one). ViewError where the server cannot listen at
+    host at all (viser retries forever on an address that is not this machine's)."""
     import errno
     import socket
 
-    try:
-        family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
-        with socket.socket(family, kind, proto) as probe:
-            probe.bind(address)
-    except OSError as exc:
-        if getattr(exc, "errno", None) == errno.EADDRINUSE:
-            return
-        why = exc.strerror or str(exc)
-        raise ViewError(f"--host {host} --port {port}: cannot listen there ({why})") from None
+    first = port
+    while True:
+        try:
+            family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+            with socket.socket(family, kind, proto) as probe:
+                probe.bind(address)
+            return port
+        except OSError as exc:
+            if getattr(exc, "errno", None) != errno.EADDRINUSE:
+                why = exc.strerror or str(exc)
+                raise ViewError(f"--host {host} --port {first}: cannot listen there ({why})") from None
+        if port == 65535:
+            raise ViewError(
+                f"--port {first}: taken, and no port above it is free; give another --port (0: any free one)"
+            )
+        port += 1
 
 
 def _say_ready(url: str) -> None:
