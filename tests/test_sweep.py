@@ -4,6 +4,7 @@ import contextlib
 import csv
 import functools
 import importlib.util
+import json
 import os
 import shutil
 import signal
@@ -251,6 +252,45 @@ def test_the_ray_engine_gives_the_same_table(base, finished, tmp_path):
     out, _ = finished
     sw.sweep(plan(base), tmp_path / "r", engine="ray")
     assert (tmp_path / "r" / "results.csv").read_text() == (out / "results.csv").read_text()
+
+
+def test_a_running_sweeps_folder_is_locked_against_another_sweep_even_with_force(tmp_path):
+    args = ["sweep", "uncertain", *[a for s in COARSE for a in ("--set", s)], "--set", "time.duration=0.5",
+            "--vary", "robot.payload_mass=uniform:2:4", "--samples", "6", "--chunk", "1", "--controllers",
+            "pd", "--out", "s"]  # fmt: skip
+    first = subprocess.Popen([sys.executable, "-m", "dar_mujoco", *args], cwd=tmp_path,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not list((tmp_path / "s" / "chunks").glob("*.csv")) and time.monotonic() < deadline:
+        assert first.poll() is None, first.communicate()
+        time.sleep(0.05)
+    other = dar(*args, "--seed", "9", "--force", cwd=tmp_path)
+    running = first.poll() is None
+    out, err = first.communicate(timeout=300)
+    assert running, "the first sweep ended before the second was tried"
+    assert other.returncode == 2, other.stderr
+    assert other.stderr == (
+        f"dar: error: --out s: another dar sweep is running into it (pid {first.pid} on "
+        f"{socket.gethostname()}); "
+        "wait for it to end or use another --out (--force does not stop a running sweep)\n"
+    )
+    assert first.returncode == 0, err
+    rows = list(csv.DictReader((tmp_path / "s" / "results.csv").open()))
+    assert (
+        len(rows) == 6 and json.loads((tmp_path / "s" / "sweep.json").read_text())["seed"] == 0
+    )  # the first's
+    # the lock goes with its process however it ends: a sweep killed outright leaves the folder free
+    killer = [sys.executable, "-m", "dar_mujoco", *args, "--seed", "5", "--force"]
+    killed = subprocess.Popen(killer, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    lock = tmp_path / "s" / sw.LOCK_FILE
+    while (
+        not (lock.exists() and f"pid {killed.pid} " in lock.read_text()) and time.monotonic() < deadline + 120
+    ):
+        assert killed.poll() is None
+        time.sleep(0.05)
+    killed.kill()
+    killed.wait()
+    assert dar(*args, "--seed", "9", "--force", cwd=tmp_path).returncode == 0
 
 
 # -- a real Ray cluster: a head and a second node started with `ray start` on this machine --

@@ -20,6 +20,7 @@ A draw that makes an invalid scenario (a negative mass, say) is a row with statu
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -28,6 +29,7 @@ import json
 import math
 import os
 import shutil
+import socket
 import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -40,6 +42,7 @@ from ..files import WRITE_ERRNOS, atomic, cannot_write, long_name, temporary_fol
 from ..loop.scenario import Scenario, ScenarioError, to_toml, with_overrides
 
 SPEC_KINDS = ("uniform", "normal", "loguniform", "grid", "choice")
+LOCK_FILE = ".dar-sweep.lock"  # in a sweep folder: held (flock) by the sweep running into it
 # The most samples a sweep takes: its draws are held as arrays (8 bytes a sample and field) and
 # its table is assembled in memory at the end.
 MAX_SAMPLES = 10_000_000
@@ -404,50 +407,101 @@ def sweep(
     if not (connect_timeout > 0 and math.isfinite(connect_timeout)):
         raise SweepError(f"--connect-timeout: must be a finite number of seconds > 0, got {connect_timeout}")
     samples = draw_samples(plan.base, plan.specs, plan.samples, plan.seed)
-    _check_out(out, plan, force)
-    ray = _connect_ray(address, connect_timeout) if engine == "ray" else None  # before anything is written
-    try:
-        chunks_dir = _prepare(out, plan, force)
-        starts = range(0, plan.samples, plan.chunk)
-        finished = set(os.listdir(chunks_dir))  # one listing: a million-sample sweep has 10^5 chunks
-        jobs = [
-            (name, start, min(start + plan.chunk, plan.samples), controller)
-            for controller in plan.controllers
-            for start in starts
-            if (name := _chunk_name(controller, start)) not in finished
-        ]
-        total = len(plan.controllers) * plan.samples
-        done = total - sum(stop - start for _, start, stop, _ in jobs)
-        if on_start is not None:
-            on_start(total, done, len(jobs))
-        bar = _bar(total, done, progress)
+    with contextlib.ExitStack() as held:  # the lock on out, released as the sweep ends
+        _check_out(out, plan, force)
+        locked = out.is_dir()  # a folder new to this sweep is locked once made
+        if locked:
+            held.enter_context(_locked(out))
+            _check_out(out, plan, force)  # again, now that no other sweep can change it
+        ray = _connect_ray(address, connect_timeout) if engine == "ray" else None  # before writing
         try:
-            if engine == "ray":
-                _run_ray(ray, samples, chunks_dir, jobs, threads, bar)
-            else:
-                for name, start, stop, controller in jobs:
-                    write_text(
-                        chunks_dir / name, csv_text(run_chunk(samples[start:stop], controller, threads))
-                    )
-                    if bar is not None:
-                        bar.update(stop - start)
-        finally:
-            if bar is not None:
-                bar.close()
-        rows = []
-        for controller in plan.controllers:
-            for start in starts:
-                rows += _read_csv(chunks_dir / _chunk_name(controller, start))
-        write_text(out / "results.csv", csv_text(rows))
-        _write_parquet(out, rows)
-        write_text(out / "summary.md", summary_markdown(rows, plan))
-        _figures(out, rows, plan)
-        keep_logs(plan, rows, out, keep)
-    except OSError as exc:  # a disk full: one line, and every file complete or absent (atomic)
-        if exc.errno not in WRITE_ERRNOS:
-            raise
-        raise SweepError(cannot_write(out, exc)) from None
+            out.mkdir(parents=True, exist_ok=True)
+            if not locked:
+                held.enter_context(_locked(out))
+            chunks_dir = _prepare(out, plan, force)
+            starts = range(0, plan.samples, plan.chunk)
+            finished = set(os.listdir(chunks_dir))  # one listing: a million-sample sweep has 10^5 chunks
+            jobs = [
+                (name, start, min(start + plan.chunk, plan.samples), controller)
+                for controller in plan.controllers
+                for start in starts
+                if (name := _chunk_name(controller, start)) not in finished
+            ]
+            total = len(plan.controllers) * plan.samples
+            done = total - sum(stop - start for _, start, stop, _ in jobs)
+            if on_start is not None:
+                on_start(total, done, len(jobs))
+            bar = _bar(total, done, progress)
+            try:
+                if engine == "ray":
+                    _run_ray(ray, samples, chunks_dir, jobs, threads, bar)
+                else:
+                    for name, start, stop, controller in jobs:
+                        write_text(
+                            chunks_dir / name, csv_text(run_chunk(samples[start:stop], controller, threads))
+                        )
+                        if bar is not None:
+                            bar.update(stop - start)
+            finally:
+                if bar is not None:
+                    bar.close()
+            rows = []
+            for controller in plan.controllers:
+                for start in starts:
+                    rows += _read_csv(chunks_dir / _chunk_name(controller, start))
+            write_text(out / "results.csv", csv_text(rows))
+            _write_parquet(out, rows)
+            write_text(out / "summary.md", summary_markdown(rows, plan))
+            _figures(out, rows, plan)
+            keep_logs(plan, rows, out, keep)
+        except OSError as exc:  # a disk full: one line, and every file complete or absent (atomic)
+            if exc.errno not in WRITE_ERRNOS:
+                raise
+            raise SweepError(cannot_write(out, exc)) from None
     return rows
+
+
+@contextlib.contextmanager
+def _locked(out: Path):
+    """An exclusive lock on the sweep folder out for this sweep: fcntl.flock on out/LOCK_FILE,
+    which says who holds it, removed as the sweep ends (and the lock released by the system
+    when its process ends however it ends). SweepError when another sweep holds it: a second
+    sweep into a running one's folder, with --force or not, would mix its draws into the
+    other's table. A lock taken on a file another sweep removed meanwhile is taken again."""
+    try:
+        import fcntl
+    except ImportError:  # no flock (not a POSIX system): unlocked, as before
+        yield
+        return
+    path = out / LOCK_FILE
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise SweepError(f"--out {out}: cannot write here ({exc.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            os.close(fd)
+            raise SweepError(
+                f"--out {out}: another dar sweep is running into it ({holder}); wait for it to end or "
+                "use another --out (--force does not stop a running sweep)"
+            ) from None
+        try:
+            if os.stat(path).st_ino == os.fstat(fd).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)  # the file was removed by the sweep that held it: lock the new one
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(path)  # still held: no other sweep has it
+        os.close(fd)
 
 
 def _chunk_name(controller: str, start: int) -> str:
@@ -564,7 +618,7 @@ def _check_out(out: Path, plan: SweepPlan, force: bool) -> bool:
                 f"--out {out}: holds another sweep (other arguments); use --force to start afresh"
             )
         return same
-    if out.exists() and any(out.iterdir()) and not force:
+    if out.exists() and any(p.name != LOCK_FILE for p in out.iterdir()) and not force:
         raise SweepError(f"--out {out}: exists and is not a sweep directory; use --force or another --out")
     return False
 
