@@ -774,6 +774,22 @@ def _rewrite_log(change):
     return mutate
 
 
+def _rewrite_metrics(change):
+    def mutate(folder: Path) -> None:
+        metrics = json.loads((folder / "metrics.json").read_text())
+        change(metrics)
+        (folder / "metrics.json").write_text(json.dumps(metrics))
+
+    return mutate
+
+
+def _inf_from_halfway(arrays) -> None:
+    """The states and forces inf from the middle row on, as a run that blew up logs them."""
+    for key in ("q", "e", "u_applied", "tips", "grasp_force", "payload"):
+        arrays[key] = arrays[key].copy()
+        arrays[key][len(arrays["t"]) // 2 :] = np.inf
+
+
 def _cut_scenario(folder: Path) -> None:
     text = (folder / "scenario.toml").read_text()
     (folder / "scenario.toml").write_text(text[: text.index("[controller]")])
@@ -874,7 +890,64 @@ CORRUPTIONS = {
         _rewrite_log(lambda a: a.update(q=np.array([{"a": 1}], dtype=object))),
         "allow_pickle=False",
     ),
+    "log.npz misshapen": (
+        _rewrite_log(lambda a: a.update(q=a["q"][:, :3])),
+        r"corrupt run directory \(log.npz: q has shape \(\d+, 3\), not \(\d+, 4\)\)",
+    ),
+    "log.npz tips flattened": (
+        _rewrite_log(lambda a: a.update(tips=a["tips"].reshape(len(a["t"]), -1))),
+        r"log.npz: tips has shape \(\d+, 4\), not \(\d+, 2, 2\)",
+    ),
+    "log.npz text": (
+        _rewrite_log(lambda a: a.update(q=np.full(a["q"].shape, "a"))),
+        r"log.npz: q holds <U1 values, not real numbers",
+    ),
+    "log.npz complex": (
+        _rewrite_log(lambda a: a.update(q=a["q"] + 1j)),
+        r"log.npz: q holds complex128 values, not real numbers",
+    ),
+    "metrics.json drop_time text": (
+        _rewrite_metrics(lambda m: m.update(drop_time="soon")),
+        r"metrics.json: drop_time 'soon' is not a number of seconds",
+    ),
+    "metrics.json payload_dropped text": (
+        _rewrite_metrics(lambda m: m.update(payload_dropped="yes")),
+        r"metrics.json: payload_dropped 'yes' is not true or false",
+    ),
 }
+
+
+# Run directories that load but that an older version or a diverged run could leave: each
+# drawing command draws what it can (a figure a run cannot be in leaves it out, with a note).
+ODD_BUT_LOADABLE = {
+    "no tips_ref (an older log)": _rewrite_log(lambda a: a.pop("tips_ref")),
+    "no grasp_force (an older log)": _rewrite_log(lambda a: a.pop("grasp_force")),
+    "inf from halfway (a diverged run)": _rewrite_log(_inf_from_halfway),
+    "metrics.json with only a status": _rewrite_metrics(lambda m: [m.pop(k) for k in set(m) - {"status"}]),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("command", ["figures", "render", "view --export"])
+@pytest.mark.parametrize("case", list(ODD_BUT_LOADABLE))
+def test_odd_but_loadable_run_directories_are_drawn_by_every_drawing_command(
+    case, command, good_run, tmp_path
+):
+    import shutil
+
+    folder = tmp_path / "run"
+    shutil.copytree(good_run, folder)
+    ODD_BUT_LOADABLE[case](folder)
+    args = {
+        "figures": ["figures", "run", "--out", "f"],
+        "render": ["render", "run", "--out", "v.gif", "--fps", "4", "--size", "160x120"],
+        "view --export": ["view", "run", "--export", "site"],
+    }[command]
+    out = dar(*args, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "Traceback" not in out.stderr and "Warning" not in out.stderr, out.stderr
+    notes = [line for line in out.stderr.splitlines() if not line.startswith("dar: rendering with")]
+    expected = {"figures": 1 if "older log" in case else 0}.get(command, 0)
+    assert len(notes) == expected, out.stderr
 
 
 @pytest.mark.parametrize("case", list(CORRUPTIONS))

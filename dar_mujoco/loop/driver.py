@@ -33,7 +33,7 @@ from ..robot import analytic
 from . import logstore
 from .logstore import PAGE, Scratch
 from .reference import Reference, RefSample
-from .results import LOG_UNITS, RunResult
+from .results import DERIVED, DERIVED_TYPES, LOG_UNITS, RunResult
 from .scenario import Scenario, TimeSettings, check_batch_log, log_bytes
 from .uncertainty import Disturbance, Sensor
 
@@ -93,15 +93,6 @@ class Block:
     def sample(self, j: int) -> RefSample:
         """The reference at step j of the block."""
         return RefSample(**{f.name: getattr(self.refs, f.name)[j] for f in dataclasses.fields(RefSample)})
-
-
-# The columns `derived` computes from the logged state after the run, their shapes and types:
-# with the buffer, what a long run's scratch file holds (logstore; 8 bytes an element).
-DERIVED = {
-    "q_ref": (4,), "dq_ref": (4,), "e": (4,), "payload_ref": (3,), "tips": (2, 2), "tips_ref": (2, 2),
-    "mu_required": (2,), "phase": (),
-}  # fmt: skip
-DERIVED_TYPES = {"phase": np.int64}  # the others float64
 
 
 class Log:

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from ..core.layouts import LOG, LOG_EXTRAS
 from ..errors import DarError, short_error
 from . import logstore
 from .scenario import (
@@ -108,6 +109,17 @@ LOG_UNITS = {
     "payload_z": "m", "pad_force": "N",
 }  # fmt: skip
 LOG_KEYS = ("t", "q", "q_ref", "e", "u_applied")  # what every run logs, and the figures read
+# The columns `derived` computes from the logged state after the run, their shapes and types:
+# with the buffer, what a long run's scratch file holds (logstore; 8 bytes an element).
+DERIVED = {
+    "q_ref": (4,), "dq_ref": (4,), "e": (4,), "payload_ref": (3,), "tips": (2, 2), "tips_ref": (2, 2),
+    "mu_required": (2,), "phase": (),
+}  # fmt: skip
+DERIVED_TYPES = {"phase": np.int64}  # the others float64
+# Each column of a log the loop writes, as (shape of a row): what load_run checks a log against
+# (a column another version did not write may be absent; one that is there has its shape). The
+# laws' extras (s, w_norm, network_output) are a plugin's to log in any shape, as any extra is.
+LOG_SHAPES = {key: shape for key, shape in {**LOG.shapes, **DERIVED}.items() if key not in LOG_EXTRAS}
 
 
 def _run_dir_problem(doc: dict[str, Any], metrics: Any, log: dict[str, Any]) -> str | None:
@@ -119,6 +131,11 @@ def _run_dir_problem(doc: dict[str, Any], metrics: Any, log: dict[str, Any]) -> 
         return f"metrics.json is not a JSON object (it holds a {type(metrics).__name__})"
     if metrics.get("status") not in STATUSES:
         return f"metrics.json: status {metrics.get('status')!r} is not one of {', '.join(STATUSES)}"
+    dropped, drop = metrics.get("payload_dropped", False), metrics.get("drop_time")
+    if not isinstance(dropped, bool):  # what the video and the viewer label a run's frames by
+        return f"metrics.json: payload_dropped {dropped!r} is not true or false"
+    if drop is not None and (isinstance(drop, bool) or not isinstance(drop, int | float)):
+        return f"metrics.json: drop_time {drop!r} is not a number of seconds"
     if not log:  # a run that stopped before its first logged step
         return None
     absent = [key for key in LOG_KEYS if key not in log]
@@ -130,6 +147,13 @@ def _run_dir_problem(doc: dict[str, Any], metrics: Any, log: dict[str, Any]) -> 
     other = next((k for k, v in log.items() if len(v) != len(log["t"])), None)
     if other is not None:
         return f"log.npz: {other} has {len(log[other])} rows but t has {len(log['t'])}"
+    for key, value in log.items():  # what every reader of a log may count on
+        if value.dtype.kind not in "biuf":
+            return f"log.npz: {key} holds {value.dtype} values, not real numbers"
+        shape = LOG_SHAPES.get(key)
+        if shape is not None and value.shape[1:] != shape:
+            expected = ", ".join(map(str, (len(value), *shape)))
+            return f"log.npz: {key} has shape {value.shape}, not ({expected}{',' if not shape else ''})"
     return None
 
 

@@ -10,6 +10,7 @@ place. `dar run`, `dar compare` and `dar figures` all write their figures throug
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import sys
@@ -32,6 +33,7 @@ from ..files import WRITE_ERRNOS, release, temporary_folder  # noqa: E402
 from ..loop.results import RunResult  # noqa: E402
 from ..loop.uncertainty import Disturbance  # noqa: E402
 
+_LOG = logging.getLogger("dar_mujoco")
 FORMATS = ("png", "pdf", "svg")
 STYLES = ("screen", "paper")
 DEFAULT_DPI = 110  # PNG pixels per inch
@@ -39,6 +41,9 @@ MAX_DPI = 1200
 MIN_DPI = 10  # below about 6 matplotlib's font rasteriser fails (FreeType's "invalid ppem value")
 # The figures, in the paper's order; w_norm only when a run has an RBF network.
 FIGURES = ("disturbance", "joints", "errors", "tip_paths", "torques", "grasp_forces", "w_norm")
+# The log columns each figure draws beyond what every log has (results.LOG_KEYS): a run whose
+# log lacks them (one written by an older version) is left out of that figure, with a note.
+FIGURE_NEEDS = {"tip_paths": ("tips", "tips_ref"), "grasp_forces": ("grasp_force", "mu_required")}
 RUN_COLOURS = (
     "#1f77b4",
     "#ff7f0e",
@@ -365,8 +370,9 @@ def _joints(runs: Sequence[_Run], style: str):
             window = x <= INSET_WINDOW
             inset.plot(*_thin(x[window], y[window]), color=line.get_color(), ls=line.get_linestyle(),
                        lw=line.get_linewidth(), zorder=line.get_zorder())  # fmt: skip
-            if window.any():
-                lo, hi = min(lo, y[window].min()), max(hi, y[window].max())
+            shown = y[window][np.isfinite(y[window])]  # a diverged run's inf and nan are not drawn
+            if shown.size:
+                lo, hi = min(lo, shown.min()), max(hi, shown.max())
         if np.isfinite(lo):
             pad = 0.05 * (hi - lo) or 0.01
             inset.set_xlim(0.0, INSET_WINDOW)
@@ -578,6 +584,23 @@ def _runs(results: Sequence[RunResult]) -> list[_Run]:
     ]
 
 
+def _members(runs: Sequence[_Run], figure: str) -> list[_Run]:
+    """The runs whose logs hold what `figure` draws (FIGURE_NEEDS); each run left out is noted
+    once on the dar_mujoco logger (stderr in the dar command)."""
+    needs = FIGURE_NEEDS.get(figure, ())
+    members = []
+    for run in runs:
+        lacks = [key for key in needs if key not in run.log]
+        if lacks:
+            _LOG.warning(
+                "note: %s: the log lacks %s (written by an older version?): left out of %s",
+                run.label, ", ".join(lacks), figure,
+            )  # fmt: skip
+        else:
+            members.append(run)
+    return members
+
+
 def draw_figures(
     results: Sequence[RunResult], style: str = "screen", names: Sequence[str] = FIGURES
 ) -> dict[str, plt.Figure]:
@@ -592,7 +615,8 @@ def draw_figures(
     try:
         with plt.rc_context(STYLE_RC[style]):
             for name in (n for n in FIGURES if n in names):
-                fig = _DRAW[name](runs, style)
+                members = _members(runs, name)
+                fig = _DRAW[name](members, style) if members else None
                 if fig is not None:
                     out[name] = fig
     except BaseException:

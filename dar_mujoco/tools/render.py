@@ -609,13 +609,14 @@ def project(model, data, camera: int, points: np.ndarray, size: tuple[int, int])
 
     w, h = size
     rot = data.cam_xmat[camera].reshape(3, 3)
-    local = (np.asarray(points, dtype=float) - data.cam_xpos[camera]) @ rot  # camera frame
-    fovy = float(model.cam_fovy[camera])
-    if model.cam_projection[camera] == mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC:
-        scale = np.full(len(local), h / fovy)  # fovy is the view's height, m
-    else:
-        scale = (h / 2) / math.tan(math.radians(fovy) / 2) / -local[:, 2]  # looking along -z
-    return np.column_stack([w / 2 + local[:, 0] * scale, h / 2 + local[:, 1] * scale])
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):  # a diverged state: nan, not drawn
+        local = (np.asarray(points, dtype=float) - data.cam_xpos[camera]) @ rot  # camera frame
+        fovy = float(model.cam_fovy[camera])
+        if model.cam_projection[camera] == mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC:
+            scale = np.full(len(local), h / fovy)  # fovy is the view's height, m
+        else:
+            scale = (h / 2) / math.tan(math.radians(fovy) / 2) / -local[:, 2]  # looking along -z
+        return np.column_stack([w / 2 + local[:, 0] * scale, h / 2 + local[:, 1] * scale])
 
 
 def pixels_per_metre(model, data, camera: int, size: tuple[int, int], z: float) -> float:
@@ -655,9 +656,11 @@ def workspace_box(result, model) -> np.ndarray:
     data = mujoco.MjData(model)
     ix = Indices(model)
     held = contact_pose(model, log)
-    rows = np.unique(np.linspace(0, len(log["t"]) - 1, min(len(log["t"]), WORKSPACE_SAMPLES)).round())
+    # the states a diverged run logged as inf or nan frame nothing (they would make the camera nan)
+    finite = np.flatnonzero(np.isfinite(log["q"]).all(axis=1) & np.isfinite(log["payload"]).all(axis=1))
+    picks = np.unique(np.linspace(0, len(finite) - 1, min(len(finite), WORKSPACE_SAMPLES)).round())
     points = []
-    for k in rows.astype(int):
+    for k in finite[picks.astype(int)] if len(finite) else ():
         data.qpos[ix.arm_qpos] = log["q"][k]
         data.qpos[ix.payload_qpos] = log["payload"][k]
         if held is not None:
@@ -725,6 +728,9 @@ def frame_camera(model, result, camera: int, size: tuple[int, int]) -> bool:
     return True
 
 
+FAR_PX = 1e5  # a trail point further off the frame than this (px) is not drawn (a diverged state)
+
+
 class _Brush:
     """Anti-aliased round strokes of a given radius (px) painted onto RGB frames with numpy."""
 
@@ -738,6 +744,11 @@ class _Brush:
         """Discs at centres (m, 2) px with opacity alpha (m,), the strongest cover per pixel wins."""
         h, w = frame.shape[:2]
         reach = self._reach
+        near = np.isfinite(centres).all(axis=1) & (np.abs(centres) < FAR_PX).all(axis=1)
+        if not near.all():  # a diverged run's inf, nan or far-off states: nothing to paint there
+            centres, alpha = centres[near], np.asarray(alpha)[near]
+            if not len(centres):
+                return
         x0, y0 = (max(int(v) - reach, 0) for v in np.floor(centres.min(axis=0)))
         x1, y1 = (int(v) + reach + 1 for v in np.floor(centres.max(axis=0)))
         x1, y1 = min(x1, w), min(y1, h)
@@ -757,14 +768,21 @@ class _Brush:
         region[mask] = (old + (np.asarray(rgb, dtype=np.float32) * 255.0 - old) * a + 0.5).astype(np.uint8)
 
     def polyline(self, frame: np.ndarray, points: np.ndarray, rgb, alpha: np.ndarray) -> None:
-        """A stroke through points (n, 2) px; segment j with opacity alpha[j]."""
-        seg = np.diff(points, axis=0)
+        """A stroke through points (n, 2) px; segment j with opacity alpha[j]. A segment with an
+        end that is not finite or lies FAR_PX away (a diverged run's state) is left out."""
+        alpha = np.asarray(alpha, dtype=float)
+        near = np.isfinite(points).all(axis=1) & (np.abs(points) < FAR_PX).all(axis=1)
+        good = np.flatnonzero(near[:-1] & near[1:])  # the segments whose both ends are drawable
+        if not len(good):
+            return
+        start, seg = points[good], points[good + 1] - points[good]
         steps = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / 0.8).astype(int))
         which = np.repeat(np.arange(len(seg)), steps)
         frac = (np.arange(len(which)) - np.repeat(np.cumsum(steps) - steps, steps)) / steps[which]
-        centres = points[which] + seg[which] * frac[:, None]
-        centres = np.vstack([centres, points[-1:]])
-        self._paint(frame, centres, np.append(np.asarray(alpha, dtype=float)[which], alpha[-1]), rgb)
+        centres = start[which] + seg[which] * frac[:, None]
+        centres = np.vstack([centres, points[good[-1] + 1 : good[-1] + 2]])
+        ends = alpha[good]
+        self._paint(frame, centres, np.append(ends[which], alpha[-1] if near.all() else ends[-1]), rgb)
 
     def dot(self, frame: np.ndarray, centre: np.ndarray, rgb) -> None:
         """A filled disc at centre (2,) px."""

@@ -119,6 +119,8 @@ def grasp_margin(result) -> np.ndarray:
     from ..robot import analytic
 
     log = result.log
+    if "grasp_force" not in log:  # a log of an older version: no margin to show
+        return np.full((len(log["t"]), 2), np.nan)
     forces = np.asarray(log["grasp_force"], dtype=float).reshape(-1, 4)
     vertical = np.asarray(log["pad_force"])[..., 2] if "pad_force" in log else None
     margin = analytic.friction_margin(forces, result.scenario.robot, vertical)
