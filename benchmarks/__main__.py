@@ -1,13 +1,15 @@
 """Run the benchmarks, print one Markdown report, write results/REPORT.md and results/*.json.
 
 Each benchmark's section is kept in results/NAME.md, so that `--only NAME` refreshes its own
-section and REPORT.md still holds every benchmark (each section says its versions)."""
+section and REPORT.md still holds every benchmark (each section says its versions). A --quick
+run never touches the committed results: it writes to runs/bench-quick/ (or --out DIR)."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
 import time
+from pathlib import Path
 
 from dar_mujoco.files import write_text
 
@@ -23,30 +25,38 @@ def main() -> int:
     parser.add_argument(
         "--gl", default="auto", help="OpenGL backend of the render benchmark (auto, egl, osmesa)"
     )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="where the results go (default benchmarks/results; --quick: runs/bench-quick)",
+    )
     args = parser.parse_args()
     names = args.only or BENCHMARKS
     if "render" in names:
         from dar_mujoco.tools.gl import select_backend
 
         select_backend(args.gl)
-    from .common import RESULTS, environment
+    from .common import QUICK_RESULTS, RESULTS, environment, set_out
+
+    results = args.out or (QUICK_RESULTS if args.quick else RESULTS)
+    set_out(results)
 
     env = environment()
     machine = (
         f"{env['cpu']}, {env['cores']} cores; dar-mujoco {env['dar_mujoco']}, mujoco {env['mujoco']}, "
         f"numpy {env['numpy']}{', quick' if args.quick else ''}"
     )
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    results.mkdir(parents=True, exist_ok=True)
     printed = []
     for name in names:
         module = importlib.import_module(f".{name}", __package__)
         start = time.perf_counter()
         section = f"{module.run(quick=args.quick)}\n\n({time.perf_counter() - start:.1f} s; {machine})\n"
-        write_text(RESULTS / f"{name}.md", section)
+        write_text(results / f"{name}.md", section)
         printed.append(section)
     print("\n".join(printed))
-    kept = [(RESULTS / f"{name}.md").read_text() for name in BENCHMARKS if (RESULTS / f"{name}.md").is_file()]
-    write_text(RESULTS / "REPORT.md", "# dar-mujoco benchmark report\n\n" + "\n".join(kept))
+    kept = [(results / f"{name}.md").read_text() for name in BENCHMARKS if (results / f"{name}.md").is_file()]
+    write_text(results / "REPORT.md", "# dar-mujoco benchmark report\n\n" + "\n".join(kept))
     return 0
 
 

@@ -14,7 +14,19 @@ import numpy as np
 import dar_mujoco
 from dar_mujoco.files import write_text
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results"  # the committed results of full runs
+QUICK_RESULTS = Path("runs") / "bench-quick"  # a --quick run's, unless --out says otherwise
+_out = [RESULTS]  # where this run writes (set_out)
+
+
+def set_out(folder: Path) -> None:
+    """Where this run's results go: RESULTS for a full run, QUICK_RESULTS for a quick one."""
+    _out[0] = Path(folder)
+
+
+def out() -> Path:
+    """The folder this run writes its results to."""
+    return _out[0]
 
 
 def cpu_model() -> str:
@@ -39,9 +51,9 @@ def environment() -> dict[str, Any]:
 
 
 def write_result(name: str, figures: dict[str, Any]) -> Path:
-    """RESULTS/NAME.json with the figures and the environment, written atomically."""
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"{name}.json"
+    """out()/NAME.json with the figures and the environment, written atomically."""
+    out().mkdir(parents=True, exist_ok=True)
+    path = out() / f"{name}.json"
     write_text(
         path, json.dumps({"benchmark": name, "environment": environment(), **figures}, indent=2) + "\n"
     )

@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -334,3 +335,39 @@ def test_an_environment_the_loop_cannot_run_in_is_one_line(variable, value, mess
     out = subprocess.run([*args, "--out", "r"], capture_output=True, text=True, cwd=tmp_path, env=env)
     assert out.returncode == 2 and out.stderr.startswith(message) and len(out.stderr.splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
+
+
+def test_bench_refuses_another_package_called_benchmarks(tmp_path):
+    """A `benchmarks` package on PYTHONPATH, or a folder that is not a dar-mujoco checkout, is
+    not run: one line, exit 2, and the other package's code never runs."""
+    other = tmp_path / "elsewhere" / "benchmarks"
+    other.mkdir(parents=True)
+    (other / "__init__.py").write_text("")
+    (other / "__main__.py").write_text("open('ran', 'w').write('yes')\n")
+    here = tmp_path / "not-a-checkout"
+    here.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(tmp_path / "elsewhere")}
+    out = subprocess.run([sys.executable, "-m", "dar_mujoco", "bench", "--quick"], capture_output=True,
+                         text=True, cwd=here, env=env)  # fmt: skip
+    assert out.returncode == 2 and out.stderr.count("\n") == 1 and "root of a checkout" in out.stderr
+    (other.parent / "pyproject.toml").write_text('[project]\nname = "another"\n')
+    out = subprocess.run([sys.executable, "-m", "dar_mujoco", "bench", "--quick"], capture_output=True,
+                         text=True, cwd=other.parent)  # fmt: skip
+    assert out.returncode == 2 and "root of a checkout of dar-mujoco" in out.stderr
+    assert not (here / "ran").exists() and not (other.parent / "ran").exists()
+
+
+def test_a_quick_bench_leaves_the_committed_results_alone(tmp_path):
+    """dar bench --quick writes runs/bench-quick/ (its REPORT.md and the benchmark's JSON), and
+    benchmarks/results/ stays byte for byte the committed one (a checkout copied to tmp_path)."""
+    root = Path(__file__).resolve().parents[1]
+    skip = shutil.ignore_patterns("__pycache__")
+    shutil.copytree(root / "benchmarks", tmp_path / "benchmarks", ignore=skip)
+    shutil.copy(root / "pyproject.toml", tmp_path)
+    before = {p.name: p.read_bytes() for p in (tmp_path / "benchmarks" / "results").iterdir()}
+    out = dar("bench", "--quick", "--only", "agreement", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert {p.name: p.read_bytes() for p in (tmp_path / "benchmarks" / "results").iterdir()} == before
+    quick = tmp_path / "runs" / "bench-quick"
+    assert {"REPORT.md", "agreement.md", "agreement.json"} <= {p.name for p in quick.iterdir()}
+    assert "quick" in (quick / "agreement.md").read_text()

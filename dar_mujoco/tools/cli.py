@@ -308,20 +308,39 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    """python -m benchmarks, from a checkout of the repository (the benchmarks are not installed)."""
-    import importlib.util
+    """python -m benchmarks, from the root of a checkout of this repository (the benchmarks are
+    not installed); no other package called benchmarks (one on PYTHONPATH, another project's)."""
     import subprocess
 
     root = Path.cwd()
-    if importlib.util.find_spec("benchmarks") is None and not (root / "benchmarks" / "__main__.py").is_file():
+    if not _checkout(root):
         raise DarError(
             "dar bench: the benchmarks live in the repository, not in the installed package; run it "
-            "from the root of a checkout (where benchmarks/ is)"
+            f"from the root of a checkout of dar-mujoco (where benchmarks/ and pyproject.toml are), "
+            f"not {root}"
         )
     extra = ["--quick"] if args.quick else []
+    if args.out is not None:
+        extra += ["--out", str(args.out)]
     for name in args.only or []:
         extra += ["--only", name]
-    return subprocess.run([sys.executable, "-m", "benchmarks", *extra, "--gl", args.gl], cwd=root).returncode
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
+    }
+    command = [sys.executable, "-m", "benchmarks", *extra, "--gl", args.gl]
+    return subprocess.run(command, cwd=root, env=env).returncode
+
+
+def _checkout(root: Path) -> bool:
+    """Whether root is a checkout of dar-mujoco: its benchmarks and its pyproject.toml."""
+    import tomllib
+
+    try:
+        project = tomllib.loads((root / "pyproject.toml").read_text()).get("project", {})
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+    return project.get("name") == "dar-mujoco" and (root / "benchmarks" / "__main__.py").is_file()
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
@@ -596,6 +615,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench_p.add_argument("--quick", action="store_true", help="fewer states and repeats (under a minute)")
     bench_p.add_argument("--only", action="append", help="run only this benchmark (repeatable)")
     bench_p.add_argument("--gl", default="auto", help="OpenGL backend of the render benchmark")
+    bench_p.add_argument(
+        "--out", help="where the results go (default benchmarks/results; with --quick runs/bench-quick)"
+    )
     bench_p.set_defaults(func=_cmd_bench)
 
     scen_p = sub.add_parser("scenarios", help="list the bundled scenario presets")
