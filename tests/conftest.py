@@ -10,6 +10,26 @@ import pytest
 from dar_mujoco import RobotParams
 from dar_mujoco.robot.model import load_model
 
+# Compiles (or loads from numba's cache) what every run loads, once, before the workers start:
+# otherwise each xdist worker compiles it at once on a fresh machine (tens of seconds each), and
+# the runs that compile say so on stderr (driver.COMPILE_NOTE_S), which tests of quiet runs see.
+WARM_UP = """
+from dar_mujoco.loop.runner import simulate
+from dar_mujoco.loop.scenario import load_scenario, with_overrides
+
+scenario = with_overrides(load_scenario("paper-consistent"), ["time.duration=0.01"])
+for plant in ("mujoco", "analytic", "paper"):  # one law_step and one segment serve every law
+    simulate(scenario, "dsc", plant)
+"""
+
+
+def pytest_configure(config) -> None:
+    if hasattr(config, "workerinput"):  # an xdist worker: the controller has warmed the cache up
+        return
+    import sys
+
+    subprocess.run([sys.executable, "-c", WARM_UP], check=True, capture_output=True, timeout=900)
+
 
 def _default_sigint() -> None:
     """In a child process: Ctrl-C's default, as in a terminal. A shell's background job (a CI

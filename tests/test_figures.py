@@ -307,6 +307,10 @@ def test_a_controller_named_in_any_script_draws_its_figures_without_a_warning(na
                "--set", "time.duration=0.3", cwd=tmp_path)  # fmt: skip
     assert done.returncode == 0 and done.stderr == "", done.stderr
     assert (tmp_path / "r" / "figures" / "joints.png").is_file()
+    # the table, printed and in summary.md, shows the name with its control characters escaped
+    for text in (done.stdout, (tmp_path / "r" / "summary.md").read_text()):
+        assert all(c.isprintable() for line in text.splitlines() for c in line)
+        assert name.encode("unicode_escape").decode() in text or name in text
 
 
 def test_a_read_only_home_gives_matplotlib_a_folder_without_a_word(read_only_disk, tmp_path):

@@ -326,3 +326,33 @@ def test_a_residual_torque_is_added_to_the_laws_command_before_the_actuator(monk
     np.testing.assert_array_equal(np.abs(residual.log["u_applied"][-1]), [6.0, 2.5, 0.0, 0.0])
     for key in ("q", "dq", "u_applied", "payload"):
         np.testing.assert_array_equal(residual.log[key], plugin.log[key], err_msg=key)
+
+
+def test_a_load_that_compiles_says_so_once(monkeypatch, caplog):
+    """A load still going after driver.COMPILE_NOTE_S is numba compiling the loop: one note on
+    the dar_mujoco logger, once per process however many runs compile; a quick load says nothing."""
+    from dar_mujoco.loop import driver
+
+    scenario = with_overrides(load_scenario("paper-consistent"), ["time.duration=0.01"])
+    monkeypatch.setattr(driver, "_compile_noted", [])
+    simulate(scenario, "pd", "mujoco")  # loaded from the cache, well within the threshold
+    assert not [r for r in caplog.records if "compiling" in r.getMessage()]
+    import time
+
+    from dar_mujoco.core.laws import CompiledLaw
+
+    original = CompiledLaw.load
+
+    def compiling(self):  # a load that takes 0.4 s, as a compile would take tens of seconds
+        time.sleep(0.4)
+        return original(self)
+
+    monkeypatch.setattr(CompiledLaw, "load", compiling)
+    monkeypatch.setattr(driver, "COMPILE_NOTE_S", 0.1)
+    for law in ("pd", "dsc"):
+        simulate(scenario, law, "mujoco")
+    notes = [r.getMessage() for r in caplog.records if "compiling" in r.getMessage()]
+    assert notes == [
+        "note: compiling the control loop for this machine (once, about half a minute; numba caches it "
+        "for the runs after)"
+    ]

@@ -15,6 +15,8 @@ become reasons in one place, `stop_reason`; `outcomes` turns what happened into 
 from __future__ import annotations
 
 import dataclasses
+import logging
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -36,6 +38,8 @@ from .reference import Reference, RefSample
 from .results import DERIVED, DERIVED_TYPES, LOG_UNITS, RunResult
 from .scenario import Scenario, TimeSettings, check_batch_log, log_bytes
 from .uncertainty import Disturbance, Sensor
+
+_LOG = logging.getLogger("dar_mujoco")
 
 # Control steps whose references, sensor noise and disturbances are computed in one go: large
 # enough that the per-block numpy work is negligible, small enough to keep memory flat.
@@ -475,14 +479,37 @@ def stop_reason(
     return f"non-finite torque or controller state at t = {t:.6g} s"
 
 
+# A load still going after this many seconds is numba compiling the loop (the first run on a
+# machine, or after an upgrade; later runs load it from numba's cache in well under a second):
+# said once per process, in one line on the dar_mujoco logger (stderr in the dar command).
+COMPILE_NOTE_S = 5.0
+_compile_noted: list[bool] = []
+
+
+def _say_compiling() -> None:
+    if not _compile_noted:
+        _compile_noted.append(True)
+        _LOG.warning(
+            "note: compiling the control loop for this machine (once, about half a minute; numba "
+            "caches it for the runs after)"
+        )
+
+
 def load(loop: Loop, plant) -> None:
     """Before a run's first step: the law loaded, the plant at the initial state and ready (its
-    compiled segment loaded, if it has one); loop.load_time the seconds that took."""
+    compiled segment loaded, if it has one); loop.load_time the seconds that took. A load that
+    compiles says so (COMPILE_NOTE_S)."""
     start = time.perf_counter()
-    if loop.law is not None:
-        loop.law.load()
-    plant.reset(loop.q0, loop.dq0)
-    plant.prepare(loop)  # loads its compiled segment, if it has one
+    note = threading.Timer(COMPILE_NOTE_S, _say_compiling)
+    note.daemon = True
+    note.start()
+    try:
+        if loop.law is not None:
+            loop.law.load()
+        plant.reset(loop.q0, loop.dq0)
+        plant.prepare(loop)  # loads its compiled segment, if it has one
+    finally:
+        note.cancel()
     loop.load_time = time.perf_counter() - start
 
 

@@ -380,6 +380,14 @@ def _fmt(value: Any) -> str:
     return "" if value is None else str(value)
 
 
+def _shown(text: Any, cell: bool = False) -> str:
+    """Text from a run (a name, a description) as one printable line of Markdown: control
+    characters and line breaks as escapes (\\n, \\x00), and in a table cell "|" escaped, so
+    that no name breaks the table or the terminal it is printed on."""
+    out = "".join(c if c.isprintable() else c.encode("unicode_escape").decode() for c in str(text))
+    return out.replace("|", "\\|") if cell else out
+
+
 def summary_markdown(results: list[RunResult]) -> str:
     """A Markdown metrics table, one row per run, its columns labelled with their window and
     unit (metrics.LABELS), the carry's first."""
@@ -387,19 +395,20 @@ def summary_markdown(results: list[RunResult]) -> str:
 
     head = "| controller | plant | status | " + " | ".join(LABELS.values()) + " |"
     lines = [
-        f"# {results[0].scenario.name}: {results[0].scenario.description}".rstrip(": "),
+        f"# {_shown(results[0].scenario.name)}: {_shown(results[0].scenario.description)}".rstrip(": "),
         "",
         head,
         "|" + "---|" * (len(LABELS) + 3),
     ]
     for r in results:
         cells = [_fmt(metric(r.metrics, key)) for key in LABELS]
+        status = r.metrics.get("status", r.status)
         lines.append(
-            f"| {r.controller} | {r.plant} | {r.metrics.get('status', r.status)} | "
+            f"| {_shown(r.controller, True)} | {_shown(r.plant, True)} | {status} | "
             + " | ".join(cells)
             + " |"
         )
-    notes = [f"- {r.controller}: {r.status}: {r.reason}" for r in results if r.status != "ok"]
+    notes = [f"- {_shown(r.controller)}: {r.status}: {_shown(r.reason)}" for r in results if r.status != "ok"]
     lines += ["", "Per-joint values are [joint 1, 2, 3, 4]; phases, settle times and more in metrics.json."]
     beliefs = dict.fromkeys(line for r in results if (line := mismatch(r.scenario)))
     lines += [f"\n{line}" for line in beliefs]
