@@ -396,11 +396,13 @@ def redacted(url: str) -> str:
 
 
 def _scrubbed(text: str, url: str) -> str:
-    """An error message about url without the URL's password, raw or percent-decoded."""
+    """An error message about url without the URL's password, raw or percent-decoded (one of
+    fewer than 4 characters is left: it would blank out common letters of the message)."""
     match = _PASSWORD.search(url)
     if match and match["password"]:
         for secret in {match["password"], urllib.parse.unquote(match["password"])}:
-            text = text.replace(secret, "***")
+            if len(secret) >= 4:
+                text = text.replace(secret, "***")
     return text
 
 
