@@ -353,6 +353,6 @@ def test_a_load_that_compiles_says_so_once(monkeypatch, caplog):
         simulate(scenario, law, "mujoco")
     notes = [r.getMessage() for r in caplog.records if "compiling" in r.getMessage()]
     assert notes == [
-        "note: compiling the control loop for this machine (once, about half a minute; numba caches it "
+        "note: compiling the control loop for this machine (once, up to a minute; numba caches it "
         "for the runs after)"
     ]

@@ -490,7 +490,7 @@ def _say_compiling() -> None:
     if not _compile_noted:
         _compile_noted.append(True)
         _LOG.warning(
-            "note: compiling the control loop for this machine (once, about half a minute; numba "
+            "note: compiling the control loop for this machine (once, up to a minute; numba "
             "caches it for the runs after)"
         )
 
