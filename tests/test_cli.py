@@ -266,8 +266,8 @@ def test_set_on_robot_changes_the_plant_alone_in_every_command(tmp_path):
         "Plant and nominal differ: robot.payload_mass 3.0 (nominal 1.5)."
         in (tmp_path / "r" / "summary.md").read_text()
     )
+    from dar_mujoco.loop.sampling import draw_samples, parse_vary
     from dar_mujoco.loop.scenario import load_scenario
-    from dar_mujoco.tools.sweep import draw_samples, parse_vary
 
     (sample,) = draw_samples(
         load_scenario("paper-consistent"), [parse_vary("robot.payload_mass=choice:3")], 1, 0

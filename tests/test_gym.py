@@ -294,7 +294,7 @@ def test_a_terminated_env_restarts_alone_and_the_others_go_on():
 
 
 def test_vary_draws_each_episode_from_its_seed_as_the_sweep_does():
-    from dar_mujoco.tools.sweep import Samples, parse_spec
+    from dar_mujoco.loop.sampling import Samples, parse_spec
 
     vary = {"robot.payload_mass": "uniform:0.5:4"}
     native = gymnasium.make_vec(

@@ -25,6 +25,7 @@ from hypothesis import strategies as st
 
 import dar_mujoco
 from dar_mujoco import DarError, ModelError
+from dar_mujoco.loop import sampling  # noqa: E402
 from dar_mujoco.loop.driver import LOG_COLUMNS
 from dar_mujoco.loop.results import RunDirError, load_run
 from dar_mujoco.loop.runner import RunResult, simulate
@@ -1699,7 +1700,7 @@ def test_a_sweep_figure_that_fails_to_write_is_absent(tmp_path, monkeypatch):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     base = with_overrides(load_scenario("paper-consistent"), [*COARSE, "time.duration=0.05"])
-    plan = sw.SweepPlan(base, [sw.parse_vary("robot.payload_mass=uniform:1:2")], 2, ["pd"], 0, 64)
+    plan = sw.SweepPlan(base, [sampling.parse_vary("robot.payload_mass=uniform:1:2")], 2, ["pd"], 0, 64)
     monkeypatch.setattr(Figure, "savefig", savefig)
     with pytest.raises(sw.SweepError, match=r": cannot write \(No space left on device; .* free\)$"):
         sw.sweep(plan, tmp_path / "s")

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from dar_mujoco.loop import sampling  # noqa: E402
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
 from dar_mujoco.tools import sweep as sw
 
@@ -30,8 +31,8 @@ def base():
 
 def plan(base, samples=4, chunk=2, seed=7, controllers=("dsc", "pd")):
     specs = [
-        sw.parse_vary("robot.payload_mass=uniform:2:4"),
-        sw.parse_vary("disturbance.amplitude=choice:5,20"),
+        sampling.parse_vary("robot.payload_mass=uniform:2:4"),
+        sampling.parse_vary("disturbance.amplitude=choice:5,20"),
     ]
     return sw.SweepPlan(base, specs, samples, list(controllers), seed, chunk)
 
@@ -47,7 +48,7 @@ def plan(base, samples=4, chunk=2, seed=7, controllers=("dsc", "pd")):
     ],
 )
 def test_specs_parse(text, kind, args):
-    spec = sw.parse_vary(text)
+    spec = sampling.parse_vary(text)
     assert (spec.kind, spec.args) == (kind, args)
 
 
@@ -65,14 +66,14 @@ def test_specs_parse(text, kind, args):
     ],
 )
 def test_bad_specs_say_what_is_wrong(text, fragment):
-    with pytest.raises(sw.SweepError, match=fragment):
-        sw.parse_vary(text)
+    with pytest.raises(sampling.SamplingError, match=fragment):
+        sampling.parse_vary(text)
 
 
 def test_the_same_seed_draws_the_same_samples_and_robot_fields_keep_the_belief(base):
     specs = plan(base).specs
-    a, b = sw.draw_samples(base, specs, 5, 3), sw.draw_samples(base, specs, 5, 3)
-    c = sw.draw_samples(base, specs, 5, 4)
+    a, b = sampling.draw_samples(base, specs, 5, 3), sampling.draw_samples(base, specs, 5, 3)
+    c = sampling.draw_samples(base, specs, 5, 4)
     assert [s.values for s in a] == [s.values for s in b] and [s.seed for s in a] == [s.seed for s in b]
     assert [s.values for s in a] != [s.values for s in c]
     for s in a:
@@ -82,7 +83,7 @@ def test_the_same_seed_draws_the_same_samples_and_robot_fields_keep_the_belief(b
 
 
 def test_grid_values_go_to_the_samples_in_turn(base):
-    samples = sw.draw_samples(base, [sw.parse_vary("robot.payload_mass=grid:1:3:3")], 6, 0)
+    samples = sampling.draw_samples(base, [sampling.parse_vary("robot.payload_mass=grid:1:3:3")], 6, 0)
     assert [s.values["robot.payload_mass"] for s in samples] == [1.0, 2.0, 3.0, 1.0, 2.0, 3.0]
 
 
@@ -90,7 +91,7 @@ def test_grid_values_go_to_the_samples_in_turn(base):
 def test_a_grid_gives_linspace_values_without_making_the_grid(base, count):
     import numpy as np
 
-    samples = sw.draw_samples(base, [sw.parse_vary(f"robot.payload_mass=grid:1:3:{count}")], 6, 0)
+    samples = sampling.draw_samples(base, [sampling.parse_vary(f"robot.payload_mass=grid:1:3:{count}")], 6, 0)
     if count <= 10**6:
         made = np.linspace(1, 3, count)
         expected = [float(made[i % count]) for i in range(6)]
@@ -102,8 +103,8 @@ def test_a_grid_gives_linspace_values_without_making_the_grid(base, count):
 def test_samples_are_the_draws_of_one_generator_and_spawned_seeds(base):
     import numpy as np
 
-    specs = [*plan(base).specs, sw.parse_vary("robot.link_mass=loguniform:1:2")]
-    samples = sw.draw_samples(base, specs, 5, 3)
+    specs = [*plan(base).specs, sampling.parse_vary("robot.link_mass=loguniform:1:2")]
+    samples = sampling.draw_samples(base, specs, 5, 3)
     rng = np.random.default_rng(3)
     mass, pick = rng.uniform(2, 4, 5).tolist(), rng.integers(0, 2, 5)
     link = np.exp(rng.uniform(np.log(1), np.log(2), 5)).tolist()
@@ -117,14 +118,14 @@ def test_samples_are_the_draws_of_one_generator_and_spawned_seeds(base):
 
 def test_a_million_samples_are_drawn_without_building_their_scenarios(base, monkeypatch):
     built = []
-    real = sw.with_overrides
+    real = sampling.with_overrides
 
     def counting(*args):
         built.append(1)
         return real(*args)
 
-    monkeypatch.setattr(sw, "with_overrides", counting)
-    samples = sw.draw_samples(base, plan(base).specs, 1_000_000, 7)
+    monkeypatch.setattr(sampling, "with_overrides", counting)
+    samples = sampling.draw_samples(base, plan(base).specs, 1_000_000, 7)
     assert len(samples) == 1_000_000 and len(built) == 1  # sample 0, to know the draws make a scenario
     last = samples[-1]
     assert last.index == 999_999 and last.scenario.robot.payload_mass == last.values["robot.payload_mass"]
@@ -132,12 +133,12 @@ def test_a_million_samples_are_drawn_without_building_their_scenarios(base, monk
 
 
 def test_invalid_draws_are_rows_and_all_invalid_is_bad_input(base, tmp_path):
-    specs = [sw.parse_vary("robot.payload_mass=normal:0.02:1")]
-    samples = sw.draw_samples(base, specs, 8, 1)
+    specs = [sampling.parse_vary("robot.payload_mass=normal:0.02:1")]
+    samples = sampling.draw_samples(base, specs, 8, 1)
     bad = [s for s in samples if s.scenario is None]
     assert bad and all("payload_mass" in s.error for s in bad)
-    with pytest.raises(sw.SweepError, match="every sample is an invalid scenario"):
-        sw.draw_samples(base, [sw.parse_vary("robot.payload_mass=uniform:-3:-1")], 3, 0)
+    with pytest.raises(sampling.SamplingError, match="every sample is an invalid scenario"):
+        sampling.draw_samples(base, [sampling.parse_vary("robot.payload_mass=uniform:-3:-1")], 3, 0)
 
 
 @pytest.fixture(scope="module")

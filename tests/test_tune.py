@@ -20,6 +20,7 @@ import pytest
 
 optuna = pytest.importorskip("optuna")
 
+from dar_mujoco.loop import sampling  # noqa: E402
 from dar_mujoco.loop.scenario import load_scenario, with_overrides  # noqa: E402
 from dar_mujoco.tools import sweep as sw  # noqa: E402
 from dar_mujoco.tools import tune  # noqa: E402
@@ -67,7 +68,7 @@ def test_trial_0_is_the_baseline_on_the_paired_draws(study):
     assert (float(rows[0]["controller.c2"]), rows[0]["controller.switching"]) == (122.0, "sign")
     # its objective is the scenario itself on the sweep's draws: the carry's worst joint, mean of 2
     base = with_overrides(load_scenario("uncertain"), COARSE)
-    samples = sw.draw_samples(base, [sw.parse_vary(VARY[1])], 2, 1)
+    samples = sampling.draw_samples(base, [sampling.parse_vary(VARY[1])], 2, 1)
     runs = sw.run_metrics(samples, "dsc", 1)
     expected = np.mean([max(r["phases"]["carry"]["e_rms"]) for r in runs])
     assert float(rows[0]["max(e_rms) [carry]"]) == pytest.approx(expected, rel=1e-12)

@@ -108,7 +108,7 @@ class Settings:
 
     def scenario(self, seed: int) -> Scenario:
         """The episode's scenario for a seed: the vary fields drawn from it, and seed = seed."""
-        from ..tools.sweep import Samples, drawn_scenario
+        from ..loop.sampling import Samples, drawn_scenario
 
         values = Samples(self.base, self.specs, 1, seed).values(0) if self.specs else {}
         try:
@@ -147,7 +147,7 @@ def make_settings(
     reward_weights: Mapping[str, float] | None,
 ) -> Settings:
     """The checked Settings of an environment (GymError, or ScenarioError for a bad scenario)."""
-    from ..tools.sweep import SweepError, parse_spec
+    from ..loop.sampling import SamplingError, parse_spec
 
     if residual is not None and residual not in RESIDUALS:
         raise GymError(f"residual: expected None or one of {', '.join(RESIDUALS)}, got {residual!r}")
@@ -184,7 +184,7 @@ def make_settings(
             )
         try:
             specs.append(parse_spec(f"{field}={spec}", option="vary"))
-        except SweepError as exc:
+        except SamplingError as exc:
             raise GymError(str(exc)) from None
     out = Settings(
         base, residual or "pd", tuple(specs), int(steps), float(torque_scale), weights,

@@ -243,7 +243,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from .sweep import SweepError, SweepPlan, batch_controller_problem, parse_vary, sweep
+    from ..loop.sampling import parse_vary
+    from .sweep import SweepError, SweepPlan, batch_controller_problem, sweep
 
     scenario = _scenario_from(args)
     specs = [parse_vary(v) for v in args.vary]
@@ -272,7 +273,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from .sweep import batch_controller_problem, parse_spec, parse_vary
+    from ..loop.sampling import parse_spec, parse_vary
+    from .sweep import batch_controller_problem
     from .tune import (
         DIRECTIONS,
         NOT_SEARCH_SPACES,

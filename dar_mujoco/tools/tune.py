@@ -2,8 +2,8 @@
 
 `dar tune SCENARIO --controller NAME --param FIELD=SPEC ... --objective EXPR ... --trials N
 --out DIR`. Each trial is the scenario (with --set) and one value of every --param field; it
-runs the same --samples draws of the --vary fields, with the same seeds (dar_mujoco.tools.sweep:
-draw_samples, run_metrics: one batch per trial, since a batch shares the controller's
+runs the same --samples draws of the --vary fields, with the same seeds (loop.sampling's
+draw_samples, tools.sweep's run_metrics: one batch per trial, since a batch shares the controller's
 settings), so trials differ only in their gains. Each objective is aggregated over the draws
 (--aggregate), each constraint is an Optuna constraint (Trial.set_constraint: infeasible
 trials are kept and marked), and a draw that diverged, dropped the payload or is an invalid
@@ -44,6 +44,7 @@ from ..core.layouts import PHASES
 from ..errors import DarError, short_error
 from ..files import WRITE_ERRNOS, cannot_write, process_is_dead, process_record, write_text
 from ..loop.metrics import GRASP_KEYS
+from ..loop.sampling import Spec, draw_samples
 from ..loop.scenario import MAX_LOG_BYTES, Scenario, ScenarioError, log_bytes, to_toml, with_overrides
 from . import sweep as sw
 
@@ -216,12 +217,12 @@ class TunePlan:
 
     base: Scenario
     controller: str
-    params: list[sw.Spec]
+    params: list[Spec]
     objectives: list[Measure]
     directions: list[str]
     constraints: list[Constraint]
     aggregate: tuple[str, float | None]
-    specs: list[sw.Spec]
+    specs: list[Spec]
     samples: int
     seed: int
     sampler: str
@@ -278,7 +279,7 @@ class TunePlan:
         return out
 
 
-def _inside(spec: sw.Spec, value: Any) -> bool:
+def _inside(spec: Spec, value: Any) -> bool:
     if spec.kind == "choice":
         return value in spec.args
     if isinstance(value, bool) or not isinstance(value, int | float):
@@ -335,7 +336,7 @@ def check_plan(plan: TunePlan) -> None:
         raise TuneError("--sampler cmaes: CMA-ES optimises one objective; use tpe or random for several")
     if plan.phase is not None and plan.phase not in PHASES:
         raise TuneError(f"--phase: expected one of {', '.join(PHASES)}, got {plan.phase!r}")
-    sw.draw_samples(plan.base, plan.specs, plan.samples, plan.seed)  # --vary and --samples
+    draw_samples(plan.base, plan.specs, plan.samples, plan.seed)  # --vary and --samples
     size = log_bytes(plan.base.time, plan.samples)
     if size > MAX_LOG_BYTES:  # a trial's draws run as one batch, which holds every draw's log
         raise TuneError(
@@ -354,7 +355,7 @@ def evaluate(plan: TunePlan, params: dict[str, Any], threads: int) -> dict[str, 
     n = plan.samples
     try:
         scenario = with_overrides(plan.base, [f"{f}={json.dumps(v)}" for f, v in params.items()])
-        samples = sw.draw_samples(scenario, plan.specs, n, plan.seed)
+        samples = draw_samples(scenario, plan.specs, n, plan.seed)
         runs = sw.run_metrics(samples, plan.controller, threads)
     except DarError as exc:  # gains that make an invalid scenario: every draw fails, the study goes on
         runs = [{"status": "invalid", "reason": str(exc)}] * n
@@ -491,7 +492,7 @@ def _sampler(optuna, plan: TunePlan, seed: int):
     return optuna.samplers.TPESampler(seed=seed)
 
 
-def _suggest(trial, spec: sw.Spec) -> Any:
+def _suggest(trial, spec: Spec) -> Any:
     a = spec.args
     if spec.kind == "choice":
         return trial.suggest_categorical(spec.field, list(a))
@@ -823,7 +824,7 @@ def report(plan: TunePlan, rows: list[dict[str, Any]], out: Path, study) -> None
     _figures(study, plan, out)
 
 
-def _spec_text(spec: sw.Spec) -> str:
+def _spec_text(spec: Spec) -> str:
     """FIELD=SPEC as --vary reads it back."""
     if spec.kind == "choice":
         return f"{spec.field}=choice:{','.join(json.dumps(v) for v in spec.args)}"
