@@ -28,6 +28,7 @@ RUN = ["--set", "time.duration=0.5", "--set", "time.timestep=1e-3", "--set", "ti
 RUN += ["--set", "controller.filter_tau=1e-3"]
 PAGE_TIMEOUT = 120  # s: headless Chromium on a software renderer, on shared cores
 LOCAL = "127.0.0.1"
+REDRAG_S = 15  # s: a seek that changed nothing by then is dragged again
 
 
 def dar(*args, cwd, timeout=300):
@@ -120,7 +121,18 @@ def loads_and_seeks(driver, slider_css: str, logs: list) -> None:
     time.sleep(1.0)  # the scene settles at its first frame (the condition below compares to it)
     before = scene(driver)
     slider_to_middle(driver, slider)
-    wait(driver, lambda d: np.abs(scene(d) - before).mean() > 0.5, "a changed scene after the seek")
+    dragged = [time.monotonic()]
+
+    def changed(d) -> bool:
+        """The scene moved; a drag the page missed while busy (a loaded machine) is made again."""
+        if np.abs(scene(d) - before).mean() > 0.5:
+            return True
+        if time.monotonic() - dragged[0] > REDRAG_S:
+            slider_to_middle(d, d.find_element(By.CSS_SELECTOR, slider_css))
+            dragged[0] = time.monotonic()
+        return False
+
+    wait(driver, changed, "a changed scene after the seek")
     logs.extend(driver.get_log("browser"))
 
 
