@@ -731,6 +731,11 @@ def frame_camera(model, result, camera: int, size: tuple[int, int]) -> bool:
 FAR_PX = 1e5  # a trail point further off the frame than this (px) is not drawn (a diverged state)
 
 
+def _drawable(points: np.ndarray) -> np.ndarray:
+    """Which points (m, 2) px can be drawn: finite and within FAR_PX (not a diverged state)."""
+    return np.isfinite(points).all(axis=1) & (np.abs(points) < FAR_PX).all(axis=1)
+
+
 class _Brush:
     """Anti-aliased round strokes of a given radius (px) painted onto RGB frames with numpy."""
 
@@ -744,7 +749,7 @@ class _Brush:
         """Discs at centres (m, 2) px with opacity alpha (m,), the strongest cover per pixel wins."""
         h, w = frame.shape[:2]
         reach = self._reach
-        near = np.isfinite(centres).all(axis=1) & (np.abs(centres) < FAR_PX).all(axis=1)
+        near = _drawable(centres)
         if not near.all():  # a diverged run's inf, nan or far-off states: nothing to paint there
             centres, alpha = centres[near], np.asarray(alpha)[near]
             if not len(centres):
@@ -771,7 +776,7 @@ class _Brush:
         """A stroke through points (n, 2) px; segment j with opacity alpha[j]. A segment with an
         end that is not finite or lies FAR_PX away (a diverged run's state) is left out."""
         alpha = np.asarray(alpha, dtype=float)
-        near = np.isfinite(points).all(axis=1) & (np.abs(points) < FAR_PX).all(axis=1)
+        near = _drawable(points)
         good = np.flatnonzero(near[:-1] & near[1:])  # the segments whose both ends are drawable
         if not len(good):
             return
