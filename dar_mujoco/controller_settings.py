@@ -1,8 +1,9 @@
 """The controllers' settings: the scenario's [controller] section (Table 1 plus documented choices).
 
-Per-joint gains accept one number (all four joints) or four (joints 1..4) and are stored as
-tuples of four floats. Everything the paper never gives (the filter constant, the network's
-layout, the boundary layer) has a default chosen and documented here; see ERRATA.md.
+Per-joint gains accept one number (every joint) or one per joint of the robot (joints 1..4 of
+planar-2x2) and are stored as tuples of floats, one per joint (`for_joints`). Everything the
+paper never gives (the filter constant, the network's layout, the boundary layer) has a default
+chosen and documented here; see ERRATA.md.
 """
 
 from __future__ import annotations
@@ -108,13 +109,21 @@ class ControllerSettings:
     # value) pairs, arrays as tuples, so that settings stay hashable.
     params: tuple[tuple[str, Any], ...] = ()
 
+    def for_joints(self, joints: int) -> ControllerSettings:
+        """These settings for a robot of `joints` joints: each per-joint gain one per joint (a
+        list of equal gains counts as one gain); ParamsError where a list has another length."""
+        values = {name: _per_link(name, getattr(self, name), joints, "joint") for name in PER_JOINT_FIELDS}
+        if all(values[name] == getattr(self, name) for name in PER_JOINT_FIELDS):
+            return self
+        return dataclasses.replace(self, **values)
+
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             name, value = f.name, getattr(self, f.name)
             if name == "params":
                 value = _frozen_params(value)
             elif name in PER_JOINT_FIELDS:
-                value = _per_link(name, value)
+                value = _per_link(name, value, None, "joint")
             elif name in _CHOICES:
                 if name == "rbfn_variant" and value in RBFN_VARIANT_ALIASES:
                     value = _deprecated_variant(value)

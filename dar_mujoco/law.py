@@ -35,7 +35,6 @@ from .controllers.law import (
     state_layout,
 )
 from .core.laws import (
-    JOINTS,
     mass_solve,
     mass_times,
     model_k,
@@ -46,7 +45,7 @@ from .core.laws import (
     subtract_k,
     switch,
 )
-from .core.layouts import REF
+from .core.layouts import JOINTS, REF
 
 OK = 0  # what a step returns when it computed its command
 

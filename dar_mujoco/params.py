@@ -2,6 +2,7 @@
 
 Indexing follows the paper: entries 0..3 of every per-link tuple belong to links 1..4
 (links 1, 2 form arm 1, whose base is at (+d2/2, 0); links 3, 4 form arm 2, at (-d2/2, 0)).
+`model` names the robot (dar_mujoco.robots): a per-link field has one entry per link of it.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ParamsError
+from .robots import DEFAULT, Robot, RobotError, load_robot
 
 PER_LINK_FIELDS = ("link_mass", "link_inertia", "link_length", "com_distance", "damping")
 # m/s^2: the most gravity a robot may have (about 100 g; Jupiter's is 25 m/s^2): far beyond any
@@ -21,13 +23,22 @@ PER_LINK_FIELDS = ("link_mass", "link_inertia", "link_length", "com_distance", "
 MAX_GRAVITY = 1000.0
 
 
-def _per_link(name: str, value: Any) -> tuple[float, float, float, float]:
-    """A scalar (the same for all four links) or four numbers, as a tuple of floats."""
+def _per_link(name: str, value: Any, links: int | None, what: str = "link") -> tuple[float, ...]:
+    """A scalar (the same for every link) or one number per link, as a tuple of floats; a list
+    of equal numbers counts as that number (so a robot of another link count takes it). With
+    links None, a list keeps its length and a scalar takes the default robot's."""
     arr = np.asarray(value, dtype=float) if _is_number_like(value) else None
-    if arr is None or arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != 4):
-        raise ParamsError(f"{name}: expected a number or a list of 4 numbers, got {value!r}")
-    arr = np.broadcast_to(arr, (4,))
-    return tuple(float(v) for v in arr)  # type: ignore[return-value]
+    if links is None and arr is not None:
+        links = arr.shape[0] if arr.ndim == 1 and arr.shape[0] > 0 else load_robot(DEFAULT).dof
+    if arr is not None and arr.ndim == 1 and arr.shape[0] > 0 and np.all(arr == arr[0]):
+        arr = arr[:1]
+    if arr is None or arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] not in (1, links)):
+        raise ParamsError(
+            f"{name}: expected a number or a list of {links or 'some'} numbers (one per {what}), "
+            f"got {value!r}"
+        )
+    arr = np.broadcast_to(arr, (links,))
+    return tuple(float(v) for v in arr)
 
 
 def _is_number_like(value: Any) -> bool:
@@ -53,33 +64,48 @@ def _scalar(name: str, value: Any) -> float:
 class RobotParams:
     """Physical parameters of the two arms and the payload (Table 1 defaults, SI units).
 
-    Per-link fields accept one number (all four links) or four (links 1..4).
+    `model` is the robot (a built-in name or a robot file, dar_mujoco.robots). Per-link fields
+    accept one number (every link) or one per link of the robot (links 1..4 of planar-2x2).
     `payload_inertia` is not in Table 1: the default is a thin bar of length d1,
     m d1^2 / 12, about the payload's vertical axis through its centre.
     """
 
-    link_mass: tuple[float, float, float, float] = (1.5, 1.5, 1.5, 1.5)  # m_i, kg
-    link_inertia: tuple[float, float, float, float] = (0.18, 0.18, 0.18, 0.18)  # I_i, kg m^2
-    link_length: tuple[float, float, float, float] = (1.2, 1.2, 1.2, 1.2)  # l_i, m
-    com_distance: tuple[float, float, float, float] = (0.48, 0.48, 0.48, 0.48)  # k_i, m
-    damping: tuple[float, float, float, float] = (110.0, 110.0, 110.0, 110.0)  # b_i, N m s/rad
+    link_mass: tuple[float, ...] = (1.5, 1.5, 1.5, 1.5)  # m_i, kg
+    link_inertia: tuple[float, ...] = (0.18, 0.18, 0.18, 0.18)  # I_i, kg m^2
+    link_length: tuple[float, ...] = (1.2, 1.2, 1.2, 1.2)  # l_i, m
+    com_distance: tuple[float, ...] = (0.48, 0.48, 0.48, 0.48)  # k_i, m
+    damping: tuple[float, ...] = (110.0, 110.0, 110.0, 110.0)  # b_i, N m s/rad
     payload_length: float = 0.25  # d1, m
     base_distance: float = 1.2  # d2, m
     payload_mass: float = 1.5  # m, kg
     payload_inertia: float = 1.5 * 0.25**2 / 12  # kg m^2, about z
     friction_coefficient: float = 0.35  # mu, dry grasp
     gravity: float = 9.8  # g, m/s^2
+    model: str = DEFAULT  # the robot: a built-in name (dar robots) or a robot file's path
 
     def __post_init__(self) -> None:
+        try:
+            robot = load_robot(self.model)
+        except RobotError as exc:
+            raise ParamsError(f"model: {exc}") from None
+        if (
+            not robot.builtin
+        ):  # a robot file by its absolute path: a run dir's scenario finds it from anywhere
+            object.__setattr__(self, "model", str(robot.source))
+        links = robot.dof
         for name in PER_LINK_FIELDS:
-            object.__setattr__(self, name, _per_link(name, getattr(self, name)))
+            object.__setattr__(self, name, _per_link(name, getattr(self, name), links))
         for f in dataclasses.fields(self):
+            if f.name == "model":
+                continue
             if f.name not in PER_LINK_FIELDS:
                 object.__setattr__(self, f.name, _scalar(f.name, getattr(self, f.name)))
         self._validate()
 
     def _validate(self) -> None:
         for f in dataclasses.fields(self):
+            if f.name == "model":
+                continue
             values = np.atleast_1d(getattr(self, f.name))
             if not np.all(np.isfinite(values)):
                 raise ParamsError(f"{f.name}: must be finite, got {getattr(self, f.name)!r}")
@@ -110,12 +136,18 @@ class RobotParams:
                     f"com_distance: link {i + 1}'s centre of mass must lie on the link "
                     f"(0 <= k <= l = {length}), got {k}"
                 )
-        reach = (self.link_length[0] + self.link_length[1], self.link_length[2] + self.link_length[3])
+        n = self.robot.joints_per_arm
+        reach = tuple(sum(self.link_length[a * n : (a + 1) * n]) for a in range(len(self.robot.arms)))
         if self.payload_length >= sum(reach) + self.base_distance:
             raise ParamsError(
                 f"payload_length: {self.payload_length} m is longer than the two arms can hold "
                 f"(bases {self.base_distance} m apart, reaches {reach[0]} m and {reach[1]} m)"
             )
+
+    @property
+    def robot(self) -> Robot:
+        """The robot `model` names (its description: names and dimensions)."""
+        return load_robot(self.model)
 
     def replace(self, **changes: Any) -> RobotParams:
         """A copy with some fields changed (validated again)."""

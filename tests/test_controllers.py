@@ -150,7 +150,7 @@ def test_settings_broadcast_scalars_and_keep_four_numbers():
 )
 def test_settings_reject_bad_values_naming_the_field_first(change, start):
     with pytest.raises(ParamsError) as info:
-        ControllerSettings(**change)
+        ControllerSettings(**change).for_joints(4)  # a per-joint list's length is the robot's
     assert str(info.value).startswith(start), str(info.value)
 
 

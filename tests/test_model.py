@@ -9,13 +9,13 @@ import pytest
 from dar_mujoco import ModelError, RobotParams, analytic
 from dar_mujoco.robot.check import check_model
 from dar_mujoco.robot.model import (
-    REQUIRED_NAMES,
     Indices,
     activate_grasp,
     compile_raw,
     default_model_path,
     load_model,
     missing_names,
+    required_names,
 )
 
 
@@ -124,7 +124,7 @@ def test_friction_coefficient_is_not_a_mujoco_quantity():
 
 def test_every_field_is_covered_here():
     fields = {f.name for f in dataclasses.fields(RobotParams)}
-    assert fields == set(CHANGES) | {"friction_coefficient"}
+    assert fields == set(CHANGES) | {"friction_coefficient", "model"}  # model: tests/test_robots.py
 
 
 def test_model_is_found_from_any_working_directory(tmp_path):
@@ -166,7 +166,8 @@ def test_missing_names_are_listed(tmp_path):
 
 
 def test_required_names_are_the_documented_ones():
-    assert REQUIRED_NAMES["joint"] == (
+    names = required_names()
+    assert names["joint"] == (
         "theta1",
         "theta2",
         "theta3",
@@ -175,7 +176,13 @@ def test_required_names_are_the_documented_ones():
         "payload_y",
         "payload_yaw",
     )
-    assert REQUIRED_NAMES["equality"] == ("grasp1", "grasp2")
+    assert names["equality"] == ("grasp1", "grasp2")
+    assert names["actuator"] == ("u1", "u2", "u3", "u4") and names["site"] == (
+        "tip1",
+        "tip2",
+        "payload_end1",
+        "payload_end2",
+    )
 
 
 def _near_grasp_state(model, params, offset):

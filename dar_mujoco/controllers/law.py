@@ -37,8 +37,8 @@ from numba.core.dispatcher import Dispatcher
 
 from ..controller_settings import ControllerSettings
 from ..core.arm import geometry
-from ..core.laws import JOINTS, compile_entry, law_call, model_vector, reference_rows
-from ..core.layouts import IO, REF, Layout
+from ..core.laws import compile_entry, law_call, model_vector, reference_rows
+from ..core.layouts import IO, JOINTS, REF, Layout
 from ..core.loop import loop_io
 from ..errors import short_error, user_traceback
 from ..params import RobotParams

@@ -32,7 +32,7 @@ from numba import carray, cfunc, types
 from numba.extending import intrinsic
 
 from .arm import coriolis_entries, inline, jacobian_rows, jit, mass_solve, mass_times, tips
-from .layouts import GEO, IO, MODEL, REF, Stop
+from .layouts import GEO, IO, JOINTS, MODEL, REF, Stop
 from .loop import BAD_COMMAND, all_finite, failed, finish, skip
 
 __all__ = [
@@ -46,7 +46,6 @@ I_STATUS = IO.at.status
 OK, LAW_RAISED, LAW_FAILED = int(Stop.OK), int(Stop.LAW_RAISED), int(Stop.LAW_FAILED)
 SIGN, SAT = 0, 1  # sw(s)'s kinds, as controller_settings.Switching
 RAISED = -(2**31)  # what a step's C entry returns when the step raised
-JOINTS = 4  # the robot's joints, as the kernels see them (dar_mujoco.core.arm: two planar 2-link arms)
 
 
 def model_vector(geo: np.ndarray) -> np.ndarray:

@@ -88,22 +88,39 @@ class DropCause(IntEnum):
 AFTER_PHYSICS = (Stop.GRASP_TORN, Stop.MUJOCO_WARNING, Stop.PLANT_STATE)
 
 
+# -- the robot as the compiled core sees it ------------------------------------------------------
+
+# The arms' joints the kernels are compiled for: two planar 2-link arms (the robot planar-2x2 and
+# any robot file of its shape; dar_mujoco.robots describes a robot, and the scenario refuses one
+# of another shape). Per-grasp planar quantities (a tip's x, y; a grasp's [squeeze, tangential])
+# are 2 x 2 below: two grasps, two axes.
+JOINTS = 4
+ARMS, PLANE = 2, 2
+
 # -- the law's inputs --------------------------------------------------------------------------
 
 # The robot as the kernels see it: dynamic coefficients a1..a6 (arm 1, then arm 2), damping (4),
 # link lengths (4), base x, y of arm 1 then arm 2, half the payload length.
-GEO = Layout("geo", {"coef": (6,), "damping": (4,), "length": (4,), "base": (4,), "half": ()})
+GEO = Layout(
+    "geo", {"coef": (6,), "damping": (JOINTS,), "length": (JOINTS,), "base": (ARMS * PLANE,), "half": ()}
+)
 
 # One reference sample: q, dq, ddq (rad, rad/s, rad/s^2), the reference grasp forces
 # F_ref = [F1, Fs1y, F2, Fs2y] (N, zero before the grasp), the payload's reference yaw (rad),
 # and 1.0 once grasped (0.0 before).
-REF = Layout("ref", {"q": (4,), "dq": (4,), "ddq": (4,), "force": (4,), "yaw": (), "grasped": ()})
+REF = Layout(
+    "ref",
+    {"q": (JOINTS,), "dq": (JOINTS,), "ddq": (JOINTS,), "force": (ARMS * PLANE,), "yaw": (), "grasped": ()},
+)
 
 # What a law's step is given as its `model` argument, per simulation: the nominal robot (GEO)
 # and the work space of the model functions (dar_mujoco.core.laws: the tips, the squeeze
 # direction, a joint torque, the tips' Jacobian d(x1, y1, x2, y2)/dq as 4 x 4), so that they
 # allocate nothing at a step.
-MODEL = Layout("model", {**GEO.shapes, "tip": (4,), "g": (4,), "tau": (4,), "jac": (16,)})
+MODEL = Layout(
+    "model",
+    {**GEO.shapes, "tip": (ARMS * PLANE,), "g": (JOINTS,), "tau": (JOINTS,), "jac": (ARMS * PLANE * JOINTS,)},
+)
 
 # The closed loop's own slots, one row per simulation: the previous command (N m), the
 # chattering sum and the count of commands, the actuator's dead zone and saturation (N m, 0 =
@@ -116,8 +133,8 @@ MODEL = Layout("model", {**GEO.shapes, "tip": (4,), "g": (4,), "tau": (4,), "jac
 IO = Layout(
     "io",
     {
-        "prev": (4,), "chatter": (), "count": (), "deadzone": (), "saturation": (), "status": (),
-        "lag": (), "lag_mean": (), "torque": (4,), "residual": (4,),
+        "prev": (JOINTS,), "chatter": (), "count": (), "deadzone": (), "saturation": (), "status": (),
+        "lag": (), "lag_mean": (), "torque": (JOINTS,), "residual": (JOINTS,),
     },
 )  # fmt: skip
 
@@ -130,9 +147,10 @@ IO = Layout(
 LOG = Layout(
     "log",
     {
-        "t": (), "q": (4,), "dq": (4,), "u_cmd": (4,), "u_applied": (4,), "disturbance": (4,),
-        "payload": (3,), "grasp_force": (2, 2), "grasp_violation": (), "squeeze_envelope": (2, 2),
-        "mu_required_envelope": (2, 2), "payload_z": (), "payload_tilt": (2,), "pad_force": (2, 3),
+        "t": (), "q": (JOINTS,), "dq": (JOINTS,), "u_cmd": (JOINTS,), "u_applied": (JOINTS,),
+        "disturbance": (JOINTS,), "payload": (3,), "grasp_force": (ARMS, 2), "grasp_violation": (),
+        "squeeze_envelope": (ARMS, 2), "mu_required_envelope": (ARMS, 2), "payload_z": (),
+        "payload_tilt": (2,), "pad_force": (ARMS, 3),
     },
 )  # fmt: skip
 # logged only with the contact grasp: the payload's height (m, from the grasp height), its tilt
@@ -160,8 +178,8 @@ SETTLE_THRESHOLDS = (0.1, 0.01, 0.001)  # rad: the reach's settle times are meas
 TALLY = Layout(
     "tally",
     {
-        "count": (len(WINDOWS),), "e_sq": (len(WINDOWS), 4), "e_max": (len(WINDOWS), 4),
-        "settle": (len(SETTLE_THRESHOLDS), 4), "reach_end": (), "last_t": (), "torque": (3,),
+        "count": (len(WINDOWS),), "e_sq": (len(WINDOWS), JOINTS), "e_max": (len(WINDOWS), JOINTS),
+        "settle": (len(SETTLE_THRESHOLDS), JOINTS), "reach_end": (), "last_t": (), "torque": (3,),
         "grasp_steps": (len(PHASES),), "held": (len(PHASES),), "squeeze_min": (len(PHASES),),
         "squeeze_max": (len(PHASES),), "mu_required_max": (len(PHASES),), "margin_min": (len(PHASES),),
         "first_slip": (len(PHASES),), "violation_max": (),
@@ -171,8 +189,8 @@ TALLY = Layout(
         # point at its first touch in the payload frame and the last time it touched (s; -1:
         # never); while held (up to the drop), the largest displacement of a contact point
         # across the payload's face (m) and the payload's largest |roll| and |pitch| (rad)
-        "grasp_start": (), "z_min": (), "drop_time": (), "drop_cause": (), "contact_origin": (2, 3),
-        "contact_last": (2,), "slip_max": (), "tilt_max": (2,),
+        "grasp_start": (), "z_min": (), "drop_time": (), "drop_cause": (), "contact_origin": (ARMS, 3),
+        "contact_last": (ARMS,), "slip_max": (), "tilt_max": (2,),
     },
 )  # fmt: skip
 
@@ -232,6 +250,8 @@ RESULT = Layout("result", {"done": (), "stop": (), "residual": ()})
 # The closed chain's geometry: GEO, then the payload's mass (kg) and inertia about z (kg m^2).
 CHAIN = Layout("chain", {**GEO.shapes, "payload_mass": (), "payload_inertia": ()})
 # The analytic plant's state: joint angles, payload pose (x, y, yaw), their rates.
-ANALYTIC_STATE = Layout("analytic_state", {"theta": (4,), "pose": (3,), "dtheta": (4,), "rate": (3,)})
+ANALYTIC_STATE = Layout(
+    "analytic_state", {"theta": (JOINTS,), "pose": (3,), "dtheta": (JOINTS,), "rate": (3,)}
+)
 # The paper plant's state: joint angles and rates.
-PAPER_STATE = Layout("paper_state", {"theta": (4,), "dtheta": (4,)})
+PAPER_STATE = Layout("paper_state", {"theta": (JOINTS,), "dtheta": (JOINTS,)})

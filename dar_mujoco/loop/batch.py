@@ -106,7 +106,8 @@ class BatchPlant(CompiledSegments, Plant):
                 model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
                 compiled[key] = model
             self.models.append(copy.copy(compiled[key]))  # each its own: grasp() writes eq_data
-        self.ix = ix = Indices(self.models[0])
+        self.robot = first.robot.robot
+        self.ix = ix = Indices(self.models[0], self.robot)
         self._default_eq = [m.eq_data.copy() for m in self.models]
         try:
             self.batch = b = native.MjBatch(self.models[0], self.n, threads)
@@ -120,7 +121,7 @@ class BatchPlant(CompiledSegments, Plant):
         self.eq_active = b.component(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
         self.geos = np.stack([geometry(sc.robot) for sc in self.scenarios])
         self.anchors = np.zeros((self.n, 2, 2))
-        self.payload_body = self.models[0].body("payload").id
+        self.payload_body = ix.payload_body
         self.contact = self.scenarios[0].grasp.model == "contact"
         if self.contact:
             self.set_contact_names(self.models[0])
@@ -164,7 +165,7 @@ class BatchPlant(CompiledSegments, Plant):
         for i, model in enumerate(self.models):
             self.batch.get_data(i, data)
             mujoco.mj_forward(model, data)
-            activate_grasp(model, data)
+            activate_grasp(model, data, self.robot)
             self.anchors[i] = model.eq_data[self.ix.welds, 0:2]
         self.batch.set_models(self.models)
         self.eq_active[:, self.ix.welds] = 1.0

@@ -273,7 +273,7 @@ class CompiledSegments:
     def set_contact_names(self, model: mujoco.MjModel) -> None:
         """The contact grasp's ids in the model: pads, the payload's geom, payload_z, the fixture."""
         self.pad_geoms = np.array([model.geom(name).id for name in CONTACT_NAMES["geom"]])
-        self.payload_geom = model.geom("payload").id
+        self.payload_geom = self.ix.payload_geom
         self.payload_z = model.joint("payload_z").qposadr[0]
         consecutive(np.array([model.joint(name).qposadr[0] for name in CONTACT_NAMES["joint"]]))
         self.fixture = model.equality("fixture").id
@@ -303,8 +303,8 @@ class MujocoPlant(CompiledSegments, Plant):
         self.model = scenario_model(scenario)
         self.model.opt.timestep = self.dt
         self.data = mujoco.MjData(self.model)
-        self.ix = Indices(self.model)
-        self.payload_body = self.model.body("payload").id
+        self.ix = Indices(self.model, scenario.robot.robot)
+        self.payload_body = self.ix.payload_body
         self.contact = scenario.grasp.model == "contact"
         if self.contact:
             self.set_contact_names(self.model)
@@ -411,7 +411,7 @@ class MujocoPlant(CompiledSegments, Plant):
             self.grasped = True
             return
         if self.scenario.grasp.anchor == "current":
-            activate_grasp(self.model, self.data)
+            activate_grasp(self.model, self.data, self.scenario.robot.robot)
         else:
             self.data.eq_active[self.ix.welds] = 1
         mujoco.mj_forward(self.model, self.data)  # the welds' constraint rows exist from now on

@@ -21,9 +21,10 @@ from typing import Any
 import numpy as np
 
 from ..controller_settings import ControllerSettings
-from ..core.layouts import LOG
+from ..core.layouts import ARMS, JOINTS, LOG
 from ..errors import DarError, ParamsError
 from ..params import RobotParams, TaskGeometry
+from ..robots import Robot
 from .reference_spec import ReferenceSpec
 
 
@@ -457,19 +458,45 @@ def from_dict(doc: dict[str, Any], *, base: Scenario | None = None, document: bo
                 if getattr(base.nominal, f.name) != getattr(base.robot, f.name)
             }
         )
-    nominal = _build(RobotParams, "nominal", doc.get("nominal", {}), nominal_base)
+    nominal_doc = doc.get("nominal", {})
+    if isinstance(nominal_doc, dict) and nominal_doc.get("model", robot.model) != robot.model:
+        raise ScenarioError(
+            f"nominal.model: the controllers' model is built from the plant's robot "
+            f"(robot.model = {robot.model!r}), got {nominal_doc['model']!r}: set robot.model instead"
+        )
+    nominal = _build(RobotParams, "nominal", nominal_doc, nominal_base)
+    if nominal.model != robot.model:  # the controllers believe in the plant's robot
+        nominal = _build(RobotParams, "nominal", {"model": robot.model}, nominal)
     sections = {
         name: _build(cls, name, doc.get(name, {}), getattr(base, name))
         for name, cls in SECTIONS.items()
         if name not in ("robot", "nominal")
     }
+    try:
+        sections["controller"] = sections["controller"].for_joints(robot.robot.dof)
+    except ParamsError as exc:
+        raise ScenarioError(f"controller.{exc}, for robot {robot.model!r}") from None
     scenario = dataclasses.replace(base, **top, robot=robot, nominal=nominal, **sections)
     _cross_check(scenario)
     return scenario
 
 
+def robot_refusal(robot: Robot) -> str | None:
+    """Why this version cannot run the robot (None where it can): its compiled core runs two
+    planar arms of JOINTS / ARMS joints each (dar_mujoco.core.layouts)."""
+    if robot.planar and robot.dof == JOINTS and len(robot.arms) == ARMS:
+        return None
+    return (
+        f"{robot.name!r} has {len(robot.arms)} {robot.kind} arms of {robot.joints_per_arm} joints; this "
+        f"version's compiled core runs two planar arms of {JOINTS // ARMS} joints (planar-2x2's shape)"
+    )
+
+
 def _cross_check(s: Scenario) -> None:
     """Checks that need more than one section."""
+    refusal = robot_refusal(s.robot.robot)
+    if refusal:
+        raise ScenarioError(f"robot.model: {refusal}")
     try:
         s.controller.validate_timing(s.time.control_period)
     except ParamsError as exc:

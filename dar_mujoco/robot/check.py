@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from ..params import RobotParams
+from ..robots import Robot
 from . import analytic
 from .model import Indices, load_model
 
@@ -44,8 +45,8 @@ class CheckRow:
 class MujocoProbe:
     """Sets arm and payload states on an MjData and reads what the comparisons need."""
 
-    def __init__(self, model: mujoco.MjModel):
-        self.model, self.data, self.ix = model, mujoco.MjData(model), Indices(model)
+    def __init__(self, model: mujoco.MjModel, robot: Robot | None = None):
+        self.model, self.data, self.ix = model, mujoco.MjData(model), Indices(model, robot)
         self._full_m = np.zeros((model.nv, model.nv))
 
     def set_state(self, theta, dtheta, u, *, pose=None, pose_rate=None, grasped=False) -> None:
@@ -139,7 +140,7 @@ def check_model(params: RobotParams | None = None, *, states: int = 1000, seed: 
     """Compare MuJoCo with dar_mujoco.robot.analytic over `states` seeded random states per row."""
     params = params or RobotParams()
     model = load_model(params)
-    probe = MujocoProbe(model)
+    probe = MujocoProbe(model, params.robot)
     ix, rng = probe.ix, np.random.default_rng(seed)
 
     names = (

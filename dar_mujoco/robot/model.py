@@ -6,7 +6,6 @@ package (dar_mujoco/models/dual_arm.xml in the wheel, models/ at the repository'
 
 from __future__ import annotations
 
-import importlib.resources
 import logging
 import warnings
 from pathlib import Path
@@ -16,22 +15,29 @@ import numpy as np
 
 from ..errors import ModelError, short_error
 from ..params import RobotParams, TaskGeometry
+from ..robots import Robot, load_robot
 
-#: Names other code and users rely on, by MuJoCo object type.
-REQUIRED_NAMES: dict[str, tuple[str, ...]] = {
-    "joint": ("theta1", "theta2", "theta3", "theta4", "payload_x", "payload_y", "payload_yaw"),
-    "actuator": ("u1", "u2", "u3", "u4"),
-    "site": ("tip1", "tip2", "payload_end1", "payload_end2"),
-    "body": ("payload",),
-    "equality": ("grasp1", "grasp2"),
-    "camera": ("overview", "oblique"),
-    "geom": ("obstacle", "table"),
-}
-ARM_JOINTS = REQUIRED_NAMES["joint"][:4]
-PAYLOAD_JOINTS = REQUIRED_NAMES["joint"][4:]
-# Bodies and geoms of the links, in the paper's link order 1..4.
-LINK_BODIES = ("arm1_link1", "arm1_link2", "arm2_link1", "arm2_link2")
-BASE_BODIES = ("arm1_base", "arm2_base")
+#: Names of the task's scene every robot's MJCF provides, by MuJoCo object type (the robot's own
+#: names come from its description: required_names).
+SCENE_NAMES: dict[str, tuple[str, ...]] = {"camera": ("overview", "oblique"), "geom": ("obstacle", "table")}
+
+
+def required_names(robot: Robot | None = None) -> dict[str, tuple[str, ...]]:
+    """Names other code and users rely on, by MuJoCo object type: the robot's (its description,
+    dar_mujoco.robots; planar-2x2 by default) and the scene's (SCENE_NAMES). The payload's geom
+    has its body's name."""
+    robot = robot or load_robot()
+    return {
+        "joint": robot.joints + robot.payload.joints,
+        "actuator": robot.motors,
+        "site": robot.tips + robot.payload.grasp_sites,
+        "body": (*robot.bases, *robot.links, robot.payload.body),
+        "equality": robot.welds,
+        "camera": SCENE_NAMES["camera"],
+        "geom": (robot.payload.body, *SCENE_NAMES["geom"]),
+    }
+
+
 # Out-of-plane inertia of a link as a share of its in-plane one: it never enters the planar
 # dynamics, it only has to make a valid (triangle-inequality) inertia.
 _OUT_OF_PLANE_SHARE = 0.01
@@ -67,18 +73,9 @@ NOSLIP_ITERATIONS = 10
 
 
 def default_model_path() -> Path:
-    """The bundled MJCF, found through importlib.resources from any working directory.
-
-    From a source checkout imported directly (python -m dar_mujoco in the repository's root,
-    where the wheel's dar_mujoco.models is the top-level models/), the checkout's own file.
-    """
-    try:
-        return Path(str(importlib.resources.files("dar_mujoco.models").joinpath("dual_arm.xml")))
-    except ModuleNotFoundError:
-        checkout = Path(__file__).resolve().parents[2] / "models" / "dual_arm.xml"
-        if checkout.is_file():
-            return checkout
-        raise
+    """The default robot's MJCF (planar-2x2's, bundled: dar_mujoco/models/dual_arm.xml in the
+    wheel, models/ at the repository's top), found from any working directory."""
+    return load_robot().mjcf
 
 
 def _spec_from(path: Path | str) -> mujoco.MjSpec:
@@ -91,10 +88,10 @@ def _spec_from(path: Path | str) -> mujoco.MjSpec:
         raise ModelError(f"cannot parse model {path}: {short_error(exc, named=False, limit=None)}") from exc
 
 
-def missing_names(spec_or_model: mujoco.MjSpec | mujoco.MjModel) -> list[str]:
-    """'type name' for each required name the model lacks (empty when complete)."""
+def missing_names(spec_or_model: mujoco.MjSpec | mujoco.MjModel, robot: Robot | None = None) -> list[str]:
+    """'type name' for each required name (required_names) the model lacks (empty when complete)."""
     missing = []
-    for kind, names in REQUIRED_NAMES.items():
+    for kind, names in required_names(robot).items():
         for name in names:
             if isinstance(spec_or_model, mujoco.MjModel):
                 found = (
@@ -108,12 +105,49 @@ def missing_names(spec_or_model: mujoco.MjSpec | mujoco.MjModel) -> list[str]:
     return missing
 
 
+def check_robot(robot: Robot) -> None:
+    """The robot's MJCF against its description, as written: it compiles, has every required
+    name (required_names), each arm joint is a hinge or slide of the link the description gives
+    it, driven by its motor, each tip site sits on its arm's last link, and each weld joins that
+    link to the payload. ModelError naming the first thing wrong, in one line."""
+    model = compile_raw(robot.mjcf)
+    missing = missing_names(model, robot)
+    if missing:
+        raise ModelError(f"model {robot.mjcf} lacks names robot {robot.name!r} gives: {', '.join(missing)}")
+    payload = model.body(robot.payload.body).id
+
+    def fail(what: str) -> ModelError:
+        return ModelError(f"robot {robot.name!r} ({robot.source}): {what}")
+
+    movable = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    for arm in robot.arms:
+        for joint, motor, link in zip(arm.joints, arm.motors, arm.links, strict=True):
+            j = model.joint(joint)
+            if int(j.type[0]) not in movable:
+                raise fail(f"joint {joint} must be a hinge or a slide")
+            if model.body(link).id != j.bodyid[0]:
+                raise fail(f"joint {joint} moves body {model.body(j.bodyid[0]).name}, not {link}")
+            m = model.actuator(motor)
+            if int(m.trntype[0]) != int(mujoco.mjtTrn.mjTRN_JOINT) or m.trnid[0] != j.id:
+                raise fail(f"motor {motor} must drive joint {joint}")
+        last = model.body(arm.links[-1]).id
+        if model.site(arm.tip).bodyid[0] != last:
+            raise fail(f"tip site {arm.tip} must sit on the arm's last link {arm.links[-1]}")
+        weld = model.equality(arm.weld)
+        ends = {int(weld.obj1id[0]), int(weld.obj2id[0])}
+        if int(weld.type[0]) != int(mujoco.mjtEq.mjEQ_WELD) or ends != {last, payload}:
+            raise fail(f"equality {arm.weld} must weld {arm.links[-1]} to the payload {robot.payload.body}")
+
+
 def apply_params(spec: mujoco.MjSpec, params: RobotParams, task: TaskGeometry) -> None:
-    """Write every RobotParams and TaskGeometry number into the spec, in place."""
+    """Write every RobotParams and TaskGeometry number into the spec, in place: each arm a planar
+    chain of its links along their x axes (link i's body, its geom of the same name from its
+    joint to the next, the next link's body and at the last the tip site at its length)."""
+    robot = params.robot
     half_d2, half_d1 = params.base_distance / 2, params.payload_length / 2
-    for body, x in zip(BASE_BODIES, (half_d2, -half_d2), strict=True):
+    for body, x in zip(robot.bases, (half_d2, -half_d2), strict=True):
         spec.body(body).pos = [x, 0.0, 0.0]
-    for i, name in enumerate(LINK_BODIES):
+    for i, name in enumerate(robot.links):
         body = spec.body(name)
         length, inertia = params.link_length[i], params.link_inertia[i]
         body.explicitinertial = True
@@ -122,30 +156,36 @@ def apply_params(spec: mujoco.MjSpec, params: RobotParams, task: TaskGeometry) -
         body.iquat = [1.0, 0.0, 0.0, 0.0]
         body.inertia = [_OUT_OF_PLANE_SHARE * inertia, inertia, inertia]
         spec.geom(name).fromto = [0.0, 0.0, 0.0, length, 0.0, 0.0]
-        spec.joint(ARM_JOINTS[i]).damping = [params.damping[i], 0.0, 0.0]  # linear; no polynomial terms
-        if i % 2 == 0:  # a forearm starts where its upper arm ends
-            spec.body(LINK_BODIES[i + 1]).pos = [length, 0.0, 0.0]
+        spec.joint(robot.joints[i]).damping = [params.damping[i], 0.0, 0.0]  # linear; no polynomial terms
+        arm, k = divmod(i, robot.joints_per_arm)
+        if k < robot.joints_per_arm - 1:  # the next link starts where this one ends
+            spec.body(robot.links[i + 1]).pos = [length, 0.0, 0.0]
         else:
-            spec.site(f"tip{i // 2 + 1}").pos = [length, 0.0, 0.0]
+            spec.site(robot.arms[arm].tip).pos = [length, 0.0, 0.0]
 
-    payload = spec.body("payload")
+    payload = spec.body(robot.payload.body)
     centre = task.grasp_center
     payload.pos = [centre[0], centre[1], 0.0]
-    spec.joint("payload_x").ref = centre[0]
-    spec.joint("payload_y").ref = centre[1]
+    spec.joint(robot.payload.joints[0]).ref = centre[0]
+    spec.joint(robot.payload.joints[1]).ref = centre[1]
     payload.explicitinertial = True
     payload.mass = params.payload_mass
     payload.ipos = [0.0, 0.0, 0.0]
     payload.inertia = [params.payload_inertia] * 3
-    geom = spec.geom("payload")
+    geom = spec.geom(robot.payload.body)
     geom.size = [half_d1, geom.size[1], geom.size[2]]
-    spec.site("payload_end1").pos = [half_d1, 0.0, 0.0]
-    spec.site("payload_end2").pos = [-half_d1, 0.0, 0.0]
-    for k, (eq_name, anchor) in enumerate((("grasp1", half_d1), ("grasp2", -half_d1))):
+    ends = (half_d1, -half_d1)  # arm 1 holds the payload's +x end, arm 2 its -x end
+    for site, end in zip(robot.payload.grasp_sites, ends, strict=True):
+        spec.site(site).pos = [end, 0.0, 0.0]
+    for k, (eq_name, anchor) in enumerate(zip(robot.welds, ends, strict=True)):
         eq = spec.equality(eq_name)
         data = np.array(eq.data, dtype=float)
         data[0:3] = [anchor, 0.0, 0.0]  # grasp point in the payload's frame
-        data[3:6] = [params.link_length[2 * k + 1], 0.0, 0.0]  # the tip in the forearm's frame
+        data[3:6] = [
+            params.link_length[(k + 1) * robot.joints_per_arm - 1],
+            0.0,
+            0.0,
+        ]  # the tip, forearm frame
         data[6:10] = [1.0, 0.0, 0.0, 0.0]
         data[10] = 0.0  # torquescale: a point grasp
         eq.data = data
@@ -187,13 +227,15 @@ def apply_contact(spec: mujoco.MjSpec, params: RobotParams, torsional_friction: 
         condim=4 if torsional_friction > 0 else 3, friction=[mu, torsional_friction, 0.0],
         solref=list(CONTACT_SOLREF), solimp=list(CONTACT_SOLIMP),
     )  # fmt: skip
-    for k, body in enumerate(("arm1_link2", "arm2_link2")):
-        spec.body(body).add_geom(
-            name=f"pad{k + 1}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PAD_RADIUS, 0.0, 0.0],
-            pos=[params.link_length[2 * k + 1], 0.0, 0.0], contype=PAD_BIT, conaffinity=0,
+    robot = params.robot
+    for k, arm in enumerate(robot.arms):
+        last = (k + 1) * robot.joints_per_arm - 1  # the arm's last link: the pad sits on its tip
+        spec.body(arm.links[-1]).add_geom(
+            name=CONTACT_NAMES["geom"][k], type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[PAD_RADIUS, 0.0, 0.0],
+            pos=[params.link_length[last], 0.0, 0.0], contype=PAD_BIT, conaffinity=0,
             rgba=[0.1, 0.1, 0.1, 1.0], **contact,
         )  # fmt: skip
-    geom = spec.geom("payload")
+    geom = spec.geom(robot.payload.body)
     half = [params.payload_length / 2, geom.size[1], geom.size[2]]
     geom.size = [half[0] - PAD_RADIUS, half[1], half[2]]
     geom.contype, geom.conaffinity = FLOOR_BIT, PAD_BIT
@@ -203,7 +245,7 @@ def apply_contact(spec: mujoco.MjSpec, params: RobotParams, torsional_friction: 
     table.contype, table.conaffinity, table.condim = 0, FLOOR_BIT, 3
     table.friction = [FLOOR_FRICTION, 0.0, 0.0]
     table.solref, table.solimp = list(CONTACT_SOLREF), list(CONTACT_SOLIMP)
-    body = spec.body("payload")
+    body = spec.body(robot.payload.body)
     m, (a, b, c) = params.payload_mass, (2 * h for h in half)
     roll, pitch = m * (b * b + c * c) / 12, m * (a * a + c * c) / 12
     yaw = params.payload_inertia  # a valid inertia: each at most the sum of the others
@@ -232,12 +274,14 @@ def load_spec(
     torsional_friction: float = 0.0,
 ) -> mujoco.MjSpec:
     """The MJCF as an MjSpec with params and task applied, and for grasp "contact" the friction
-    grasp (apply_contact, with the pads' torsional_friction, m); raises ModelError on a bad file."""
-    spec = _spec_from(path if path is not None else default_model_path())
-    missing = missing_names(spec)
-    if missing:
-        raise ModelError(f"model {path or default_model_path()} lacks required names: {', '.join(missing)}")
+    grasp (apply_contact, with the pads' torsional_friction, m); raises ModelError on a bad file.
+    The MJCF is params.model's robot's (path: another file with its names)."""
     params = params or RobotParams()
+    path = path if path is not None else params.robot.mjcf
+    spec = _spec_from(path)
+    missing = missing_names(spec, params.robot)
+    if missing:
+        raise ModelError(f"model {path} lacks required names: {', '.join(missing)}")
     apply_params(spec, params, task or TaskGeometry())
     if grasp == "contact":
         apply_contact(spec, params, torsional_friction)
@@ -262,7 +306,8 @@ def load_model(
 
 
 def compile_raw(path: Path | str | None = None) -> mujoco.MjModel:
-    """Compile the MJCF exactly as written, with no parameters applied (for consistency checks)."""
+    """Compile the MJCF exactly as written, with no parameters applied (for consistency checks;
+    the default robot's by default)."""
     return compile_spec(_spec_from(path if path is not None else default_model_path()))
 
 
@@ -286,18 +331,22 @@ def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
 
 
 class Indices:
-    """qpos / qvel / ctrl addresses of the named joints and motors of a compiled model."""
+    """qpos / qvel / ctrl addresses of the named joints and motors of a model compiled from
+    robot (its description; planar-2x2 by default)."""
 
-    def __init__(self, model: mujoco.MjModel):
+    def __init__(self, model: mujoco.MjModel, robot: Robot | None = None):
+        robot = robot or load_robot()
         jnt = lambda n: model.joint(n)  # noqa: E731
-        self.arm_qpos = np.array([jnt(n).qposadr[0] for n in ARM_JOINTS])
-        self.arm_dof = np.array([jnt(n).dofadr[0] for n in ARM_JOINTS])
-        self.payload_qpos = np.array([jnt(n).qposadr[0] for n in PAYLOAD_JOINTS])
-        self.payload_dof = np.array([jnt(n).dofadr[0] for n in PAYLOAD_JOINTS])
-        self.actuators = np.array([model.actuator(f"u{i}").id for i in range(1, 5)])
-        self.tip_sites = np.array([model.site(n).id for n in ("tip1", "tip2")])
-        self.end_sites = np.array([model.site(n).id for n in ("payload_end1", "payload_end2")])
-        self.welds = np.array([model.equality(n).id for n in ("grasp1", "grasp2")])
+        self.arm_qpos = np.array([jnt(n).qposadr[0] for n in robot.joints])
+        self.arm_dof = np.array([jnt(n).dofadr[0] for n in robot.joints])
+        self.payload_qpos = np.array([jnt(n).qposadr[0] for n in robot.payload.joints])
+        self.payload_dof = np.array([jnt(n).dofadr[0] for n in robot.payload.joints])
+        self.actuators = np.array([model.actuator(n).id for n in robot.motors])
+        self.tip_sites = np.array([model.site(n).id for n in robot.tips])
+        self.end_sites = np.array([model.site(n).id for n in robot.payload.grasp_sites])
+        self.welds = np.array([model.equality(n).id for n in robot.welds])
+        self.payload_body = model.body(robot.payload.body).id
+        self.payload_geom = model.geom(robot.payload.body).id
 
 
 def set_contacts(model: mujoco.MjModel, on: bool) -> None:
@@ -310,7 +359,7 @@ def set_contacts(model: mujoco.MjModel, on: bool) -> None:
         model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
 
-def activate_grasp(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+def activate_grasp(model: mujoco.MjModel, data: mujoco.MjData, robot: Robot | None = None) -> np.ndarray:
     """Switch the grasp welds on where the tips are now, so that activation does not snap.
 
     Each weld's payload-side anchor (eq_data[0:3]) is set to the tip's current position in
@@ -319,8 +368,8 @@ def activate_grasp(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
     (2, 3) in the payload's frame. With eq_data[11] = 0 (relpose given in the MJCF),
     mj_setConst leaves these anchors alone.
     """
-    ix = Indices(model)
-    payload = model.body("payload").id
+    ix = Indices(model, robot)
+    payload = ix.payload_body
     rot = data.xmat[payload].reshape(3, 3)
     anchors = np.empty((2, 3))
     for k, (weld, tip) in enumerate(zip(ix.welds, ix.tip_sites, strict=True)):

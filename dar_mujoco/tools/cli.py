@@ -598,6 +598,30 @@ def _controllers_parser(sub) -> None:
     p.set_defaults(func=_cmd_controllers)
 
 
+def _cmd_robots(args: argparse.Namespace) -> int:
+    from ..loop.scenario import robot_refusal
+    from ..robot.model import check_robot
+    from ..robots import builtin_names, load_robot
+
+    robots = [load_robot(args.file)] if args.file else [load_robot(name) for name in builtin_names()]
+    for robot in robots:
+        check_robot(robot)  # its MJCF holds what its mapping names
+        refusal = robot_refusal(robot)
+        print(f"{robot.name:18s} {robot.line()}" + (f" [cannot run yet: {refusal}]" if refusal else ""))
+    if args.file:
+        print(f"{args.file}: the mapping and its MJCF {robots[0].mjcf.name} agree")
+    return 0
+
+
+def _robots_parser(sub) -> None:
+    """`dar robots`'s arguments."""
+    p = sub.add_parser(
+        "robots", help="list the built-in robots, or check a robot file (an MJCF and its mapping)"
+    )
+    p.add_argument("file", nargs="?", help="a robot file (.toml) to check against its MJCF")
+    p.set_defaults(func=_cmd_robots)
+
+
 MAX_CHECK_STATES = 10**6  # random states per row of dar check-model: about 10 minutes here
 
 
@@ -685,6 +709,7 @@ COMMANDS = (
     _bench_parser,
     _scenarios_parser,
     _controllers_parser,
+    _robots_parser,
     _show_parser,
 )
 

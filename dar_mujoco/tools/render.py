@@ -654,7 +654,7 @@ def workspace_box(result, model) -> np.ndarray:
 
     log = result.log
     data = mujoco.MjData(model)
-    ix = Indices(model)
+    ix = Indices(model, result.scenario.robot.robot)
     held = contact_pose(model, log)
     # the states a diverged run logged as inf or nan frame nothing (they would make the camera nan)
     finite = np.flatnonzero(np.isfinite(log["q"]).all(axis=1) & np.isfinite(log["payload"]).all(axis=1))
@@ -854,7 +854,7 @@ class _Replay:
         model.vis.global_.offheight = max(int(model.vis.global_.offheight), h)
         model.vis.quality.offsamples = settings.multisamples
         self.data = mujoco.MjData(model)
-        self.ix = Indices(model)
+        self.ix = Indices(model, scenario.robot.robot)
         self.held = contact_pose(model, log)  # the contact grasp's payload height and tilt
         label = f"{result.controller} on {result.plant}"
         self.label = label if len(label) <= 40 else label[:37] + "..."

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from ..controllers.law import log_width
-from ..core.layouts import LOG, PHASES
+from ..core.layouts import JOINTS, LOG, PHASES
 from ..errors import DarError, short_error
 from ..files import WRITE_ERRNOS, cannot_write, process_is_dead, process_record, write_text
 from ..loop.metrics import GRASP_KEYS
@@ -58,9 +58,8 @@ AGGREGATES = ("mean", "max", "quantile")
 DIRECTIONS = ("minimize", "maximize")
 SAMPLERS = ("tpe", "cmaes", "random")
 JOINT_REDUCERS = {"max": np.max, "mean": np.mean}
-# The per-joint metrics of a results.csv row (KEY_1 .. KEY_4) and of a phase (metrics["phases"]).
+# The per-joint metrics of a results.csv row (KEY_1 .. KEY_<JOINTS>) and of a phase (metrics["phases"]).
 JOINT_METRICS = ("e_max", "e_rms", "e_max_carry", "e_rms_carry")
-JOINTS = 4
 PHASE_KEYS = ("e_max", "e_rms", *GRASP_KEYS, "grasp_margin_min")
 FAILED_DRAWS = "failed_draws"  # the constraint every study has: draws diverged, dropped or invalid
 STUDY_PREFIX = "dar-tune-"

@@ -203,7 +203,7 @@ class _RunScene:
         s = self.scenario
         self.model = scenario_spec(s).compile()
         self.data = mujoco.MjData(self.model)
-        self.ix = Indices(self.model)
+        self.ix = Indices(self.model, s.robot.robot)
         self.held = contact_pose(self.model, log)  # the contact grasp's payload height and tilt
         self.server, self.root = server, f"/run{index}"
         self.title, self.k = title, -1

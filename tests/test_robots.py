@@ -1,0 +1,226 @@
+"""A robot as data (dar_mujoco.robots), its check against its MJCF, robot.model and `dar robots`."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dar_mujoco.errors import ModelError
+from dar_mujoco.loop import runner
+from dar_mujoco.loop.results import run_difference
+from dar_mujoco.loop.scenario import ScenarioError, load_scenario, with_overrides
+from dar_mujoco.params import RobotParams
+from dar_mujoco.robot.model import check_robot, default_model_path
+from dar_mujoco.robots import RobotError, builtin_names, load_robot
+
+BUILTIN = load_robot("planar-2x2")
+
+
+def dar(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "dar_mujoco", *args], capture_output=True, text=True, cwd=cwd
+    )
+
+
+def mapping(robot, mjcf: str, prefix: str = "", **changes) -> str:
+    """A robot file's text for `robot`'s names (each with `prefix`), its MJCF at `mjcf`."""
+    p = lambda names: "[" + ", ".join(f'"{prefix}{n}"' for n in names) + "]"  # noqa: E731
+    top = {"name": "my-robot", "summary": "a test robot", "mjcf": mjcf, "planar": "true", **changes}
+    lines = [f"{k} = {v if k == 'planar' else repr(v).replace(chr(39), chr(34))}" for k, v in top.items()]
+    lines += ["[payload]", f'body = "{prefix}{robot.payload.body}"', f"joints = {p(robot.payload.joints)}"]
+    lines += [f"grasp_sites = {p(robot.payload.grasp_sites)}"]
+    for arm in robot.arms:
+        lines += [
+            "[[arms]]",
+            f"joints = {p(arm.joints)}",
+            f"motors = {p(arm.motors)}",
+            f"links = {p(arm.links)}",
+        ]
+        lines += [f'{key} = "{prefix}{getattr(arm, key)}"' for key in ("base", "tip", "weld")]
+    return "\n".join(lines) + "\n"
+
+
+def renamed_robot(tmp_path, prefix="my_"):
+    """planar-2x2 with every robot name changed (the scene's names stay): its MJCF and mapping."""
+    robot = BUILTIN
+    names = {*robot.joints, *robot.motors, *robot.links, *robot.bases, *robot.tips, *robot.welds}
+    names |= {robot.payload.body, *robot.payload.joints, *robot.payload.grasp_sites}
+    text = default_model_path().read_text()
+    text = re.sub(r'"([A-Za-z0-9_]+)"', lambda m: f'"{prefix}{m[1]}"' if m[1] in names else m[0], text)
+    (tmp_path / "mine.xml").write_text(text)
+    path = tmp_path / "mine.toml"
+    path.write_text(mapping(robot, "mine.xml", prefix))
+    return path
+
+
+def test_the_builtin_robot_is_the_papers():
+    assert "planar-2x2" in builtin_names()
+    assert BUILTIN.builtin and BUILTIN.planar and BUILTIN.joints_per_arm == 2 and BUILTIN.dof == 4
+    assert BUILTIN.joints == ("theta1", "theta2", "theta3", "theta4")
+    assert BUILTIN.mjcf == default_model_path() and BUILTIN.tips == ("tip1", "tip2")
+    check_robot(BUILTIN)
+    assert RobotParams().model == "planar-2x2" and RobotParams().robot == BUILTIN
+
+
+def test_dar_robots_lists_the_builtin_ones():
+    out = dar("robots")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0].startswith("planar-2x2") and "2 joints per arm, planar" in out.stdout
+
+
+def _swap(old, new):
+    return lambda text: text.replace(old, new)
+
+
+WRONG_FILES = [
+    (_swap('name = "my-robot"', 'nmae = "my-robot"'), "nmae: unknown key (did you mean 'name'?)"),
+    (_swap("planar = true", 'planar = "yes"'), "planar: expected true or false"),
+    (_swap('"mine.xml"', '"gone.xml"'), "mjcf: file not found"),
+    (
+        _swap('motors = ["my_u1", "my_u2"]', 'motors = ["my_u1"]'),
+        "arms[1].motors: expected one per joint (2), got 1",
+    ),
+    (
+        _swap('joints = ["my_theta3", "my_theta4"]', 'joints = ["my_theta3"]'),
+        "arms[2].motors: expected one per joint (1)",
+    ),
+    (
+        _swap('"my_payload_end1", "my_payload_end2"]', '"my_payload_end1"]'),
+        "payload.grasp_sites: expected 2 sites",
+    ),
+    (_swap('tip = "my_tip2"', "tip = 3"), "arms[2].tip: expected a name, got 3"),
+    (_swap("[payload]", "[payload]\nextra = 1"), "payload.extra: unknown key"),
+    (
+        _swap('"my_arm2_link1", "my_arm2_link2"]', '"my_arm2_link1", "my_arm1_link1"]'),
+        "body 'my_arm1_link1' is named twice",
+    ),
+    (lambda t: t + "[[arms]]\n", "arms: expected 2 [[arms]] tables"),
+    (lambda t: t + "= broken", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("change, message", WRONG_FILES)
+def test_a_wrong_robot_file_is_refused_in_one_line(tmp_path, change, message):
+    path = renamed_robot(tmp_path)
+    path.write_text(change(path.read_text()))
+    with pytest.raises(RobotError) as err:
+        load_robot(str(path))
+    assert message in str(err.value) and str(path) in str(err.value) and "\n" not in str(err.value)
+    out = dar("robots", str(path))
+    assert out.returncode == 2 and message in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+WRONG_MJCFS = [
+    (_swap('joint="my_theta2"', 'joint="my_theta1"'), "motor my_u2 must drive joint my_theta2"),
+    (_swap('name="my_tip2"', 'name="elsewhere"'), "lacks names robot 'my-robot' gives: site my_tip2"),
+    (_swap('name="overview"', 'name="cam"'), "camera overview"),
+]
+
+
+@pytest.mark.parametrize("change, message", WRONG_MJCFS)
+def test_a_robot_file_is_checked_against_its_mjcf(tmp_path, change, message):
+    path = renamed_robot(tmp_path)
+    xml = tmp_path / "mine.xml"
+    xml.write_text(change(xml.read_text()))
+    with pytest.raises(ModelError, match=re.escape(message)):
+        check_robot(load_robot(str(path)))
+    out = dar("robots", str(path))
+    assert out.returncode == 2 and message in out.stderr
+
+
+def test_a_robot_of_its_own_names_runs_as_the_builtin_one(tmp_path):
+    """Every name a run uses comes from the robot's description: planar-2x2 renamed throughout
+    runs with no code, and gives the built-in robot's log and metrics bit for bit."""
+    path = renamed_robot(tmp_path)
+    out = dar("robots", str(path))
+    assert out.returncode == 0 and "agree" in out.stdout and "cannot run" not in out.stdout, out.stderr
+    base = with_overrides(load_scenario("paper-consistent"), ["time.duration=2.3"])
+    mine = with_overrides(base, [f"robot.model={path}"])
+    assert mine.robot.model == mine.nominal.model == str(path.resolve())  # recorded absolute
+    for grasp in ("weld", "contact"):
+        a, b = (
+            runner.simulate(with_overrides(s, [f"grasp.model={grasp}"]), "dsc", "mujoco")
+            for s in (base, mine)
+        )
+        assert a.status == b.status == "ok" and run_difference(a, b) is None
+
+
+def test_a_robot_of_another_shape_is_described_and_refused_in_one_line(tmp_path):
+    """A robot file of three joints per arm is read and listed; this version's compiled core
+    runs planar-2x2's shape, so a run refuses it in one line."""
+    path = renamed_robot(tmp_path)
+    text = path.read_text().replace(
+        'joints = ["my_theta1", "my_theta2"]', 'joints = ["my_theta1", "my_theta2", "x"]'
+    )
+    path.write_text(text.replace('motors = ["my_u1", "my_u2"]', 'motors = ["my_u1", "my_u2", "y"]').replace(
+        'links = ["my_arm1_link1", "my_arm1_link2"]', 'links = ["my_arm1_link1", "my_arm1_link2", "z"]'
+    ))  # fmt: skip
+    with pytest.raises(RobotError, match="the arms must have as many joints each"):
+        load_robot(str(path))
+    path.write_text(renamed_robot(tmp_path).read_text().replace("planar = true", "planar = false"))
+    assert load_robot(str(path)).kind == "spatial"
+    with pytest.raises(
+        ScenarioError, match="robot.model: 'my-robot' has 2 spatial arms of 2 joints; this version"
+    ):
+        with_overrides(load_scenario("paper"), [f"robot.model={path}"])
+    out = dar("run", "paper", "--set", f"robot.model={path}", "--out", str(tmp_path / "run"))
+    assert out.returncode == 2 and "this version's compiled core runs two planar arms" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
+
+
+def test_robot_model_sets_the_per_link_and_per_joint_lengths():
+    s = load_scenario("paper")
+    with pytest.raises(
+        ScenarioError, match="robot.model: unknown robot 'planar-2x3' .did you mean 'planar-2x2'"
+    ):
+        with_overrides(s, ["robot.model=planar-2x3"])
+    with pytest.raises(
+        ScenarioError, match="nominal.model: the controllers' model is built from the plant's robot"
+    ):
+        with_overrides(s, ["nominal.model=other.toml"])
+    with pytest.raises(
+        ScenarioError, match=r"controller.kp: expected a number or a list of 4 numbers \(one per joint\)"
+    ):
+        with_overrides(s, ["controller.kp=[1, 2, 3]"])
+    with pytest.raises(
+        ScenarioError, match=r"robot.link_mass: expected a number or a list of 4 numbers \(one per link\)"
+    ):
+        with_overrides(s, ["robot.link_mass=[1, 2]"])
+    assert with_overrides(s, ["controller.kp=7"]).controller.kp == (7.0,) * 4
+
+
+def test_the_robot_file_of_the_docs_checks_against_its_mjcf(tmp_path):
+    """docs/robots.md's file written from scratch, with an MJCF of its names (planar-2x2's,
+    renamed role by role), passes dar robots and runs."""
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "robots.md").read_text()
+    block = docs.split("```toml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "my_robot.toml").write_text(block)
+    (tmp_path / "my_robot.xml").write_text("<mujoco/>")  # the mapping alone first: its names
+    mine = load_robot(str(tmp_path / "my_robot.toml"))
+    roles = lambda r: (*r.joints, *r.motors, *r.links, *r.bases, *r.tips, *r.welds, r.payload.body,  # noqa: E731
+                       *r.payload.joints, *r.payload.grasp_sites)  # fmt: skip
+    names = dict(zip(roles(BUILTIN), roles(mine), strict=True))
+    text = re.sub(
+        r'"([A-Za-z0-9_]+)"', lambda m: f'"{names.get(m[1], m[1])}"', default_model_path().read_text()
+    )
+    (tmp_path / "my_robot.xml").write_text(text)
+    out = dar("robots", "my_robot.toml", cwd=tmp_path)
+    assert out.returncode == 0 and "my-robot" in out.stdout and "agree" in out.stdout, out.stderr
+    run = dar(
+        "run",
+        "paper",
+        "--set",
+        "robot.model=my_robot.toml",
+        "--set",
+        "time.duration=0.3",
+        "--out",
+        "r",
+        cwd=tmp_path,
+    )
+    assert run.returncode == 0, run.stderr
+    assert (
+        f'model = "{(tmp_path / "my_robot.toml").resolve()}"'
+        in (tmp_path / "r" / "scenario.toml").read_text()
+    )
