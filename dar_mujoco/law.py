@@ -7,9 +7,10 @@ A law is a class: its `Settings` (a dataclass), its `state` (name -> shape), the
 native vector environment. Everything here is the same API the built-in laws
 (dar_mujoco.controllers.pd, computed_torque, dsc, rbfn_dsc) are written in.
 
-The step's arguments, one simulation's flat float64 vectors:
-  settings: the law's settings vector (settings_layout(Settings), or its settings_vector)
-  state:    its state vector (its `state` declaration; kept from one call to the next)
+The step's arguments, one simulation's; settings, state and ref are records of named fields
+(settings.kp[j], state.started, ref.q[j]) over the flat float64 vectors the loop keeps:
+  settings: the law's settings (its Settings fields, then what its settings_layout adds)
+  state:    its state (its `state` declaration; kept from one call to the next)
   ref:      the reference row (REF: q, dq, ddq (rad, rad/s, rad/s^2), the reference grasp
             forces F_ref = [F1, Fs1y, F2, Fs2y] (N, zero before the grasp), the payload's yaw
             (rad), 1.0 once grasped)

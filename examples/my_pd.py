@@ -24,15 +24,13 @@ class Settings:
     kd: tuple = law.per_joint(40.0)  # N m s/rad
 
 
-S, R = law.settings_layout(Settings).at, law.REF.at  # where each field sits in the vectors
-
-
 @law.compiled
 def step(settings, state, ref, q, dq, model, out):
-    """out = -kp (q - q_ref) - kd (dq - dq_ref), N m; returns law.OK."""
+    """out = -kp (q - q_ref) - kd (dq - dq_ref), N m; returns law.OK. settings, state and ref
+    are records: their fields by name (settings.kp[j], ref.q[j])."""
     for j in range(q.shape[0]):
-        e, de = q[j] - ref[R.q + j], dq[j] - ref[R.dq + j]
-        out[j] = -settings[S.kp + j] * e - settings[S.kd + j] * de
+        e, de = q[j] - ref.q[j], dq[j] - ref.dq[j]
+        out[j] = -settings.kp[j] * e - settings.kd[j] * de
     return law.OK
 
 

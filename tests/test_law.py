@@ -146,7 +146,6 @@ class Settings:
     kp: tuple = law.per_joint(400.0)
     gain: float = 1.0
 
-S, R = law.settings_layout(Settings).at, law.REF.at
 """
 BODIES = {
     "wrong_signature": "@law.compiled\ndef step(settings, q, out):\n    return 0\n",
@@ -156,20 +155,20 @@ BODIES = {
     ),
     "raises": (
         "@law.compiled\ndef step(settings, state, ref, q, dq, model, out):\n"
-        "    if ref[R.grasped] != 0.0:\n        raise ValueError('my law cannot carry')\n    return 0\n"
+        "    if ref.grasped != 0.0:\n        raise ValueError('my law cannot carry')\n    return 0\n"
     ),
     "nan": (
         "@law.compiled\ndef step(settings, state, ref, q, dq, model, out):\n"
-        "    out[0] = math.nan if ref[R.grasped] != 0.0 else 0.0\n    return 0\n"
+        "    out[0] = math.nan if ref.grasped != 0.0 else 0.0\n    return 0\n"
     ),
     "fails": (
         "@law.compiled\ndef step(settings, state, ref, q, dq, model, out):\n"
-        "    return 7 if ref[R.grasped] != 0.0 else 0\n"
+        "    return 7 if ref.grasped != 0.0 else 0\n"
     ),
     "good": (
         "@law.compiled\ndef step(settings, state, ref, q, dq, model, out):\n"
         "    for j in range(q.shape[0]):\n"
-        "        out[j] = -settings[S.gain] * settings[S.kp + j] * (q[j] - ref[R.q + j])\n    return 0\n"
+        "        out[j] = -settings.gain * settings.kp[j] * (q[j] - ref.q[j])\n    return 0\n"
     ),
 }
 CLASS = "\nclass Mine(law.Law):\n    name = 'mine'\n    Settings = Settings\n    step = step\n"
@@ -188,14 +187,14 @@ FAST = [
 @pytest.mark.parametrize(
     "kind, exit_code, message",
     [
-        ("wrong_signature", 2, "dar: error: controller mine: its step (law_wrong_signature.py:13) takes 3 "
+        ("wrong_signature", 2, "dar: error: controller mine: its step (law_wrong_signature.py:12) takes 3 "
          "arguments (settings, q, out); a step is step(settings, state, ref, q, dq, model, out) -> int"),
-        ("does_not_compile", 2, "dar: error: controller mine: its step (law_does_not_compile.py:13) does not "
+        ("does_not_compile", 2, "dar: error: controller mine: its step (law_does_not_compile.py:12) does not "
          "compile as step(settings, state, ref, q, dq, model, out) -> int: TypingError: Failed in nopython "
          "mode pipeline"),
         ("raises", 3, "dar: mine on mujoco: controller error: the controller's step raised ValueError: "
          "my law cannot carry at t = 0.6 s (the log is kept)"),
-        ("nan", 3, "dar: mine on mujoco: controller error: the controller's step (law_nan.py:13) gave a "
+        ("nan", 3, "dar: mine on mujoco: controller error: the controller's step (law_nan.py:12) gave a "
          "non-finite torque or state at t = 0.6 s (the log is kept)"),
         ("fails", 3, "dar: mine on mujoco: controller error: the controller's step returned a failure code "
          "(not 0) at t = 0.6 s (the log is kept)"),
@@ -210,7 +209,7 @@ def test_a_badly_written_compiled_plugin_gets_one_line(tmp_path, kind, exit_code
     if kind != "does_not_compile":  # that one goes on with numba's own words (cut at 300 characters)
         assert lines == [message]
     if kind == "raises":  # the plugin's own traceback, from its Python source, above the line
-        assert f'law_{kind}.py", line 15, in step' in out.stderr
+        assert f'law_{kind}.py", line 14, in step' in out.stderr
     else:
         assert "Traceback" not in out.stderr
     if exit_code == 3:  # the run stands, its status says whose fault

@@ -1,7 +1,7 @@
 """Dynamic surface control, eq. 16-28, on the nominal model (the paper's "certain" DSC).
 
 The front end (errors, virtual control, filter, sliding surface, eq. 16-23) is `surface`,
-which RBFN-DSC shares: its settings begin with DscSettings' fields, in the same places.
+which RBFN-DSC shares: its settings have DscSettings' fields and the filter's decay.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import numpy as np
 from ..controller_settings import SWITCHING
 from ..core.arm import inline, jit
 from ..core.laws import mass_times, project_feedback, subtract_k, switch
-from ..core.layouts import REF
-from .law import Law, choice, per_joint, settings_layout, settings_values, state_layout
+from ..core.layouts import JOINTS
+from .law import Law, choice, per_joint, settings_layout, settings_values
 
 
 @dataclass(frozen=True)
@@ -35,16 +35,14 @@ SETTINGS = settings_layout(DscSettings, decay=())
 # the state: the sliding surface s (logged), the filter state alpha_2f (rad/s), 1.0 once it
 # started, and work (the surface's acceleration term, K)
 LOG = {"s": "rad/s"}
-STATE = {"s": (4,), "alpha_f": (4,), "started": (), "acc": (4,), "k": (4,)}
-S, R, X = SETTINGS.at, REF.at, state_layout(STATE, LOG).at
+STATE = {"s": (JOINTS,), "alpha_f": (JOINTS,), "started": (), "acc": (JOINTS,), "k": (JOINTS,)}
 
 
-def dsc_settings_vector(law: Law, config, layout, tail=(), **more) -> np.ndarray:
-    """The settings vector of a DSC front end: the Settings, the filter's decay and `more` in
-    the layout, then `tail` (values past the layout's end)."""
+def dsc_settings_vector(law: Law, config, layout, **more) -> np.ndarray:
+    """The settings vector of a DSC front end: the Settings, the filter's decay and `more`, in
+    the layout."""
     decay = -math.expm1(-law.control_period / config.filter_tau)  # 1 - exp(-T/tau)
-    head = layout.fill(layout.zeros(), **settings_values(config), decay=decay, **more)
-    return np.concatenate([head, np.asarray(tail, dtype=float).ravel()])
+    return layout.fill(layout.zeros(), **settings_values(config), decay=decay, **more)
 
 
 @inline
@@ -52,31 +50,29 @@ def surface(q, dq, ref, settings, decay, alpha_f, started, s, acc):
     """Eq. 16-23 for one simulation: s (sliding surface) and acc = c2 sw(s) + c3 s + lam z1_dot
     - alpha_2f_dot; then the filter alpha_2f advanced one control period (alpha held), taken as
     alpha at the first call (started False)."""
-    for j in range(4):
-        z1 = q[j] - ref[R.q + j]
-        alpha = ref[R.dq + j] - settings[S.c1 + j] * z1
+    for j in range(q.shape[0]):
+        z1 = q[j] - ref.q[j]
+        alpha = ref.dq[j] - settings.c1[j] * z1
         if not started:
             alpha_f[j] = alpha
-        alpha_dot = (alpha - alpha_f[j]) / settings[S.filter_tau]
-        s[j] = settings[S.lam + j] * z1 + (dq[j] - alpha_f[j])
-        sw = switch(s[j], settings[S.switching], settings[S.boundary_layer])
-        lam_dz1 = settings[S.lam + j] * (dq[j] - ref[R.dq + j])
-        acc[j] = settings[S.c2 + j] * sw + settings[S.c3 + j] * s[j] + lam_dz1 - alpha_dot
+        alpha_dot = (alpha - alpha_f[j]) / settings.filter_tau
+        s[j] = settings.lam[j] * z1 + (dq[j] - alpha_f[j])
+        sw = switch(s[j], settings.switching, settings.boundary_layer)
+        lam_dz1 = settings.lam[j] * (dq[j] - ref.dq[j])
+        acc[j] = settings.c2[j] * sw + settings.c3[j] * s[j] + lam_dz1 - alpha_dot
         alpha_f[j] += decay * (alpha - alpha_f[j])
 
 
 @jit
 def dsc_step(settings, state, ref, q, dq, model, out):
     """Eq. 28: out = -M (c2 sw(s) + c3 s + lam z1_dot - alpha_2f_dot) - K, nominal M and K."""
-    s, alpha_f = state[X.s : X.s + 4], state[X.alpha_f : X.alpha_f + 4]
-    acc, k = state[X.acc : X.acc + 4], state[X.k : X.k + 4]
-    surface(q, dq, ref, settings, settings[S.decay], alpha_f, state[X.started] != 0.0, s, acc)
-    state[X.started] = 1.0
-    mass_times(q, acc, model, out)
-    for j in range(4):
+    surface(q, dq, ref, settings, settings.decay, state.alpha_f, state.started != 0.0, state.s, state.acc)
+    state.started = 1.0
+    mass_times(q, state.acc, model, out)
+    for j in range(q.shape[0]):
         out[j] = -out[j]
-    project_feedback(out, q, ref, settings[S.squeeze_projection], model)
-    subtract_k(out, q, dq, ref, model, k)
+    project_feedback(out, q, ref, settings.squeeze_projection, model)
+    subtract_k(out, q, dq, ref, model, state.k)
     return 0
 
 
@@ -99,6 +95,9 @@ class DscController(Law):
 
     def on_reset(self) -> None:
         self.settings.validate_timing(self.control_period)
+
+    def settings_layout(self, config):
+        return SETTINGS
 
     def settings_vector(self, config):
         return dsc_settings_vector(self, config, SETTINGS)

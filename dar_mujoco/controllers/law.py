@@ -12,12 +12,12 @@ computed-torque, dsc, rbfn-dsc) are written on it, each in its own module. A law
   `initial_state` for other values); `log`: the names of those logged at every log row, with
   their units (they lead the state vector, in that order); `finals`: metrics.json keys taken
   from scalar state fields at the run's end;
-- `step`: a numba function step(settings, state, ref, q, dq, model, out) -> int on flat
-  float64 vectors (dar_mujoco.core.laws), compiled by the framework into a C entry that the
-  closed loop calls by its address.
+- `step`: a numba function step(settings, state, ref, q, dq, model, out) -> int, its settings,
+  state and reference row records of named fields (dar_mujoco.core.laws), compiled by the
+  framework into a C entry that the closed loop calls by its address.
 
-Its Python side (`settings_vector`, `state_layout`, `initial_state`, `on_reset`) runs once per
-run; nothing of it runs at a step.
+Its Python side (`settings_layout`, `settings_vector`, `state_layout`, `initial_state`,
+`on_reset`) runs once per run; nothing of it runs at a step.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from numba.core.dispatcher import Dispatcher
 
 from ..controller_settings import ControllerSettings
 from ..core.arm import geometry
-from ..core.laws import compile_entry, law_call, model_vector, reference_rows
+from ..core.laws import compile_entry, entry_key, law_call, model_vector, reference_rows
 from ..core.layouts import IO, JOINTS, REF, Layout
 from ..core.loop import loop_io
 from ..errors import short_error, user_traceback
@@ -76,8 +76,8 @@ def _joints(name: str, value: Any) -> tuple[float, ...]:
 
 
 def settings_layout(settings_class: type, **derived: tuple[int, ...]) -> Layout:
-    """The flat layout of a Settings dataclass (a per_joint field (JOINTS,), every other field
-    one float), then the `derived` fields (name -> shape) its law adds in settings_vector."""
+    """The layout of a Settings dataclass (a per_joint field (JOINTS,), every other field one
+    float), then the `derived` fields (name -> shape) its law fills in settings_vector."""
     shapes = {
         f.name: (JOINTS,) if f.metadata.get("per_joint") else () for f in dataclasses.fields(settings_class)
     }
@@ -107,13 +107,24 @@ class NoSettings:
 
 
 class BoundLaw:
-    """A law bound to one run of n simulations: its C entry's address, its settings vector, the
-    nominal robot (GEO), its state rows (n, layout.size) and how many leading floats of a state
-    row a log row ends with. The plants and the compiled segment consume it."""
+    """A law bound to one run of n simulations: its C entry's address, its settings vector (of
+    settings_layout), the nominal robot (GEO), its state rows (n, layout.size) and how many
+    leading floats of a state row a log row ends with. The plants and the compiled segment
+    consume it."""
 
-    def __init__(self, compile_entry: Callable, settings, geo, layout: Layout, n: int, logged: int):
+    def __init__(
+        self,
+        compile_entry: Callable,
+        settings,
+        settings_layout: Layout,
+        geo,
+        layout: Layout,
+        n: int,
+        logged: int,
+    ):
         self._compile, self._entry = compile_entry, None  # compiled (or loaded) at load or first use
         self.settings = np.ascontiguousarray(settings, dtype=float)
+        self.settings_layout = settings_layout
         self.geo = np.ascontiguousarray(geo, dtype=float)
         self.layout, self.logged = layout, logged
         self.state = np.zeros((n, layout.size))
@@ -149,7 +160,7 @@ class BoundLaw:
         return law_call(self.address, self.settings, self.state, rows, j, q, dq, self._model, u, io, ctrl)
 
 
-_ENTRIES: dict[tuple, Any] = {}  # (step, settings size, state size) -> its compiled C entry
+_ENTRIES: dict[tuple, Any] = {}  # (step, settings record, state record) -> its compiled C entry
 
 
 def _where(obj: Any) -> str:
@@ -173,15 +184,15 @@ def _check_arity(owner: type, step: Any) -> None:
         )
 
 
-def _compiled(owner: type, step: Any, settings_size: int, state_size: int):
-    """The C entry of `owner`'s step for these sizes, compiled once per process (and cached
-    on disk by numba)."""
-    key = (step, settings_size, state_size)
+def _compiled(owner: type, step: Any, settings: np.dtype, state: np.dtype):
+    """The C entry of `owner`'s step for these records (its settings' and state's), compiled
+    once per process (and cached on disk by numba)."""
+    key = (step, settings, state)
     label = owner.name or owner.__qualname__
     if key not in _ENTRIES:
-        qualname = f"{owner.__qualname__}.entry_{settings_size}_{state_size}"
+        qualname = f"{owner.__qualname__}.entry_{entry_key(settings, state)}"
         try:
-            _ENTRIES[key] = compile_entry(step, settings_size, state_size, qualname)
+            _ENTRIES[key] = compile_entry(step, settings, state, qualname)
         except Exception as exc:  # noqa: BLE001 (numba's typing and lowering errors have no common base)
             first = " ".join(str(exc).split("\n\n")[0].split())
             raise ControllerError(
@@ -246,9 +257,15 @@ class Law:
 
     # -- hooks a law may override (Python, once per run) ---------------------------------------
 
+    def settings_layout(self, config: Any) -> Layout:
+        """The settings record's layout: the Settings fields (settings_layout); override to add
+        fields derived from them (a shape may depend on the settings)."""
+        return settings_layout(type(config))
+
     def settings_vector(self, config: Any) -> np.ndarray:
-        """The settings vector the step reads: the Settings fields in settings_layout's order."""
-        layout = settings_layout(type(config))
+        """The settings vector the step reads as its record: the Settings fields (override to
+        fill the fields settings_layout adds)."""
+        layout = self.settings_layout(config)
         return layout.fill(layout.zeros(), **settings_values(config))
 
     def state_layout(self, config: Any) -> Layout:
@@ -298,13 +315,18 @@ class Law:
         self.q0, self.dq0 = self._rows("q0", q0), self._rows("dq0", dq0)
         self.config = self._config(settings, params or {})
         self.on_reset()
-        layout = self.state_layout(self.config)
+        layout, settings_layout = self.state_layout(self.config), self.settings_layout(self.config)
         logged = sum(layout.widths[key] for key in type(self).log)
-        vector = self.settings_vector(self.config)
+        vector = np.asarray(self.settings_vector(self.config), dtype=float)
+        if vector.shape != (settings_layout.size,):
+            raise ControllerError(
+                f"controller {label}: its settings_vector has shape {vector.shape}, its settings_layout "
+                f"({settings_layout.size},)"
+            )
         step, owner = type(self).compiled_step(), type(self)
         _check_arity(owner, step)  # a wrong signature is bad input, before anything runs
-        entry = functools.partial(_compiled, owner, step, len(vector), layout.size)
-        self.law = BoundLaw(entry, vector, geometry(nominal), layout, self.n, logged)
+        entry = functools.partial(_compiled, owner, step, settings_layout.dtype, layout.dtype)
+        self.law = BoundLaw(entry, vector, settings_layout, geometry(nominal), layout, self.n, logged)
         self.initial_state(self.law.state)
         self._ready = True
 
@@ -379,12 +401,15 @@ class Law:
         """What the step raised for simulation sim, found by running its Python source on a copy
         of its state at q, dq and the reference row: (one line, traceback); a line that says
         so where the Python run raises nothing."""
-        step = type(self).compiled_step()
-        state = self.law.state[sim].copy()
+        step, law = type(self).compiled_step(), self.law
+        settings, state = (
+            law.settings_layout.record(law.settings.copy()),
+            law.layout.record(law.state[sim].copy()),
+        )
         out = np.zeros(JOINTS)
-        model = model_vector(self.law.geo)
+        model = model_vector(law.geo)
         try:
-            step.py_func(self.law.settings.copy(), state, ref_row.copy(), q.copy(), dq.copy(), model, out)
+            step.py_func(settings, state, REF.record(ref_row.copy()), q.copy(), dq.copy(), model, out)
         except Exception as exc:  # noqa: BLE001 (the plugin's own error, reported as such)
             return f"the controller's step raised {short_error(exc)}", user_traceback(exc)
         return f"the controller's compiled step ({_where(step)}) raised", ""

@@ -6,8 +6,7 @@ from dataclasses import dataclass
 
 from ..core.arm import jit
 from ..core.laws import project_feedback
-from ..core.layouts import REF
-from .law import Law, per_joint, settings_layout
+from .law import Law, per_joint
 
 
 @dataclass(frozen=True)
@@ -17,15 +16,12 @@ class PdSettings:
     squeeze_projection: bool
 
 
-S, R = settings_layout(PdSettings).at, REF.at
-
-
 @jit
 def pd_step(settings, state, ref, q, dq, model, out):
     """out = -kp (q - q_ref) - kd (dq - dq_ref), squeeze-projected when asked."""
     for j in range(q.shape[0]):
-        out[j] = -settings[S.kp + j] * (q[j] - ref[R.q + j]) - settings[S.kd + j] * (dq[j] - ref[R.dq + j])
-    project_feedback(out, q, ref, settings[S.squeeze_projection], model)
+        out[j] = -settings.kp[j] * (q[j] - ref.q[j]) - settings.kd[j] * (dq[j] - ref.dq[j])
+    project_feedback(out, q, ref, settings.squeeze_projection, model)
     return 0
 
 

@@ -18,15 +18,14 @@ import numpy as np
 from ..controller_settings import RBF_CENTERS, RBFN_VARIANTS, RbfnVariant
 from ..core.arm import jit
 from ..core.laws import mass_solve, mass_times, project_feedback, rbf_layer, rbf_row, reference_grasp_torque
-from ..core.layouts import REF
-from .dsc import SETTINGS as DSC_SETTINGS
+from ..core.layouts import JOINTS
 from .dsc import DscSettings, dsc_settings_vector, surface
 from .law import Law, choice, settings_layout, state_layout
 from .registry import ControllerError
 
 # Samples of the reference whose bounding box the "random" centres are drawn in.
 RANDOM_CENTER_SAMPLES = 2001
-INPUTS = 8  # the network's input (q, dq)
+INPUTS = 2 * JOINTS  # the network's input (q, dq)
 
 
 @dataclass(frozen=True)
@@ -41,17 +40,18 @@ class RbfnSettings(DscSettings):
     rbfn_grasp_feedforward: bool
 
 
-# the settings vector: RbfnSettings (DscSettings' fields first, where the front end reads them),
-# the filter's decay, the control period T (s), then the centres (N, 8), as many as rbf_neurons
-SETTINGS = settings_layout(RbfnSettings, decay=(), period=(), centers=(0,))
-assert all(getattr(SETTINGS.at, k) == getattr(DSC_SETTINGS.at, k) for k in DSC_SETTINGS.at._fields[:-1])
+def rbfn_settings_layout(neurons: int):
+    """The settings record: RbfnSettings, the filter's decay, the control period T (s), then
+    the centres (N, INPUTS), as many as rbf_neurons."""
+    return settings_layout(RbfnSettings, decay=(), period=(), centers=(neurons, INPUTS))
+
+
 # the state: the logged s, |W| and W^T h (both before the period's update), the front end's
 # filter, work (the surface's acceleration term, a joint vector, the network's input), then
 # the weights W (N, 4) and activations h (N,) of the last call
 LOG = {"s": "rad/s", "w_norm": "1", "network_output": "N m (rbfn_variant delta: rad/s^2)"}
-FIXED = {"s": (4,), "w_norm": (), "network_output": (4,), "alpha_f": (4,), "started": (), "acc": (4,)}
-FIXED |= {"extra": (4,), "x": (INPUTS,)}
-S, R, X = SETTINGS.at, REF.at, state_layout({**FIXED, "weights": (0,)}, LOG).at
+FIXED = {"s": (JOINTS,), "w_norm": (), "network_output": (JOINTS,), "alpha_f": (JOINTS,), "started": ()}
+FIXED |= {"acc": (JOINTS,), "extra": (JOINTS,), "x": (INPUTS,)}
 DELTA, MINV = int(RbfnVariant.DELTA), int(RbfnVariant.MINV)
 
 
@@ -64,47 +64,46 @@ def rbfn_dsc_step(settings, state, ref, q, dq, model, out):
     DELTA: u = -M (acc + W^T h), eq. 34. M: the nominal mass matrix at the measured q.
     Feed-forward flag: u -= tau_F(F_ref).
     """
-    neurons = int(settings[S.rbf_neurons])
-    centers = settings[S.centers : S.centers + INPUTS * neurons].reshape((neurons, INPUTS))
-    w = state[X.weights : X.weights + 4 * neurons].reshape((neurons, 4))
-    h = state[X.weights + 4 * neurons : X.weights + 5 * neurons]
-    s, output = state[X.s : X.s + 4], state[X.network_output : X.network_output + 4]
-    alpha_f, acc = state[X.alpha_f : X.alpha_f + 4], state[X.acc : X.acc + 4]
-    extra, x = state[X.extra : X.extra + 4], state[X.x : X.x + INPUTS]
-    rate, sigma = settings[S.period] * settings[S.rbf_gamma], settings[S.rbf_sigma]
-    surface(q, dq, ref, settings, settings[S.decay], alpha_f, state[X.started] != 0.0, s, acc)
-    state[X.started] = 1.0
-    x[:4], x[4:] = q, dq
-    rbf_row(x, centers, settings[S.rbf_width], h, settings[S.rbf_normalized] != 0.0)
+    n, w, h = q.shape[0], state.weights, state.h
+    s, output, acc, extra, x = state.s, state.network_output, state.acc, state.extra, state.x
+    neurons = h.shape[0]
+    rate, sigma = settings.period * settings.rbf_gamma, settings.rbf_sigma
+    surface(q, dq, ref, settings, settings.decay, state.alpha_f, state.started != 0.0, s, acc)
+    state.started = 1.0
+    x[:n], x[n:] = q, dq
+    rbf_row(x, settings.centers, settings.rbf_width, h, settings.rbf_normalized != 0.0)
     norm = 0.0
-    for j in range(4):
+    for j in range(n):
         total = 0.0
         for c in range(neurons):
             total += w[c, j] * h[c]
             norm += w[c, j] * w[c, j]
         output[j] = total
-    state[X.w_norm] = math.sqrt(norm)
+    state.w_norm = math.sqrt(norm)
     mass_times(q, acc, model, out)
-    for j in range(4):
+    for j in range(n):
         out[j] = -out[j]
-    project_feedback(out, q, ref, settings[S.squeeze_projection], model)
-    if settings[S.rbfn_variant] == DELTA:
+    project_feedback(out, q, ref, settings.squeeze_projection, model)
+    if settings.rbfn_variant == DELTA:
         mass_times(q, output, model, extra)
     else:
         extra[:] = output
-    for j in range(4):
+    for j in range(n):
         out[j] -= extra[j]
-    if settings[S.rbfn_grasp_feedforward] != 0.0:
+    if settings.rbfn_grasp_feedforward != 0.0:
         reference_grasp_torque(q, ref, model, extra)
-        for j in range(4):
+        for j in range(n):
             out[j] -= extra[j]
-    s_norm = math.sqrt(s[0] ** 2 + s[1] ** 2 + s[2] ** 2 + s[3] ** 2)
-    if settings[S.rbfn_variant] == MINV:
+    s_sq = s[0] ** 2
+    for j in range(1, n):
+        s_sq += s[j] ** 2
+    s_norm = math.sqrt(s_sq)
+    if settings.rbfn_variant == MINV:
         mass_solve(q, s, model, extra)  # M^-1 s: the update's s^T M^-1, transposed
     else:
         extra[:] = s
     for c in range(neurons):
-        for j in range(4):
+        for j in range(n):
             w[c, j] += rate * (h[c] * extra[j] - sigma * s_norm * w[c, j])
     return 0
 
@@ -153,18 +152,23 @@ class RbfnDscController(Law):
     def on_reset(self) -> None:
         self.settings.validate_timing(self.control_period)
 
+    def settings_layout(self, config):
+        return rbfn_settings_layout(config.rbf_neurons)
+
     def settings_vector(self, config):
-        self.centers = self._place_centers(config)
-        return dsc_settings_vector(self, config, SETTINGS, tail=self.centers, period=self.control_period)
+        centers = self._place_centers(config)
+        return dsc_settings_vector(
+            self, config, self.settings_layout(config), period=self.control_period, centers=centers
+        )
 
     def state_layout(self, config):
         neurons = config.rbf_neurons
-        return state_layout({**FIXED, "weights": (neurons, 4), "h": (neurons,)}, LOG)
+        return state_layout({**FIXED, "weights": (neurons, JOINTS), "h": (neurons,)}, LOG)
 
     def initial_state(self, state) -> None:
-        n_set = self.law.settings
-        self.centers = n_set[S.centers :].reshape(self.centers.shape)  # the step's own, a view
-        self.weights, self.alpha_f = self.law.view("weights"), self.law.view("alpha_f")
+        law = self.law
+        self.centers = law.settings_layout.view(law.settings, "centers")  # the step's own, a view
+        self.weights, self.alpha_f = law.view("weights"), law.view("alpha_f")
 
     def _place_centers(self, config) -> np.ndarray:
         """rho (N, 8): (q_ref, dq_ref) at N evenly spaced times, or uniform in their bounding box.
@@ -180,9 +184,9 @@ class RbfnDscController(Law):
     def _reference_states(self, times: np.ndarray) -> np.ndarray:
         ref = self.reference(times)
         q, dq = np.asarray(ref.q, dtype=float), np.asarray(ref.dq, dtype=float)
-        if q.shape != (times.size, 4) or dq.shape != (times.size, 4):
+        if q.shape != (times.size, JOINTS) or dq.shape != (times.size, JOINTS):
             raise ControllerError(
                 f"{self.name}: reference(t) for {times.size} times must give q, dq of shape "
-                f"({times.size}, 4), got {q.shape} and {dq.shape}"
+                f"({times.size}, {JOINTS}), got {q.shape} and {dq.shape}"
             )
         return np.concatenate([q, dq], axis=-1)

@@ -5,10 +5,12 @@ A law (dar_mujoco.law.Law) is a numba function with one signature,
 
     step(settings, state, ref, q, dq, model, out) -> int
 
-on one simulation's flat float64 vectors: its settings (the law's settings layout), its state
-(the law's state layout; kept between calls), the reference row (layouts.REF), the measured
-q and dq, the nominal model (layouts.MODEL: pass it to the model functions below) and the
-command `out`, N m, which it writes; it returns 0 (anything else fails the simulation).
+on one simulation: its settings, its state (kept between calls) and the reference row
+(layouts.REF) as records over their flat float64 vectors (the fields by name: settings.kp[j],
+state.started, ref.q[j]; layouts.Layout.dtype), the measured q and dq, the nominal model
+(layouts.MODEL, a flat vector: pass it to the model functions below) and the command `out`,
+N m, which it writes; it returns 0 (anything else fails the simulation). A step reads no
+offset, so the same step runs on a robot of any joint count.
 
 `compile_entry` compiles a step into a C function of seven pointers (numba.cfunc, cached in
 numba's cache beside the step's own file) whose address the closed loop calls: `law_call`
@@ -22,6 +24,7 @@ then the actuator (core.loop.finish). Nothing here imports mujoco.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import types as pytypes
@@ -41,7 +44,7 @@ __all__ = [
     "subtract_k", "switch",
 ]  # fmt: skip
 
-R, G, M = REF.at, GEO.at, MODEL.at
+G, M = GEO.at, MODEL.at
 I_STATUS = IO.at.status
 OK, LAW_RAISED, LAW_FAILED = int(Stop.OK), int(Stop.LAW_RAISED), int(Stop.LAW_FAILED)
 SIGN, SAT = 0, 1  # sw(s)'s kinds, as controller_settings.Switching
@@ -100,9 +103,9 @@ def _jac(model):
 @inline
 def reference_grasp_torque(q, ref, model, out):
     """out = tau_F(F_ref) at q: the joint torque of the reference row's grasp forces (zero
-    before the grasp), N m."""
-    f = R.force
-    grasp_torque(q, ref[f], ref[f + 1], ref[f + 2], ref[f + 3], ref[R.yaw], model, _jac(model), out)
+    before the grasp), N m; ref: the reference row's record."""
+    f = ref.force
+    grasp_torque(q, f[0], f[1], f[2], f[3], ref.yaw, model, _jac(model), out)
 
 
 @jit
@@ -157,7 +160,7 @@ def _project_out(u, g):
 def project_feedback(u, q, ref, project, model):
     """u without its component along the squeeze direction, when `project` (nonzero) and the
     reference is grasped (the test costs no call when it is off)."""
-    if project != 0.0 and ref[R.grasped] != 0.0:
+    if project != 0.0 and ref.grasped != 0.0:
         g = model[M.g : M.g + 4]
         squeeze_direction(q, model, g)
         _project_out(u, g)
@@ -193,16 +196,16 @@ def rbf_row(x, centers, width, h, normalized):
 
 # -- a step as a C function, and its call --------------------------------------------------------
 
-_P = types.CPointer(types.float64)
-ENTRY_SIGNATURE = types.int64(_P, _P, _P, _P, _P, _P, _P)
+_P, _V = types.CPointer(types.float64), types.voidptr
+ENTRY_SIGNATURE = types.int64(_V, _V, _V, _P, _P, _P, _P)
 
 
 def _entry_template(settings, state, ref, q, dq, model, out):  # pragma: no cover (compiled only)
     try:
         return STEP(  # noqa: F821 (the entry's globals)
-            carray(settings, (SETTINGS_SIZE,)),  # noqa: F821
-            carray(state, (STATE_SIZE,)),  # noqa: F821
-            carray(ref, (REF_SIZE,)),  # noqa: F821
+            carray(settings, (1,), SETTINGS)[0],  # noqa: F821
+            carray(state, (1,), STATE)[0],  # noqa: F821
+            carray(ref, (1,), REF_RECORD)[0],  # noqa: F821
             carray(q, (JOINTS,)),
             carray(dq, (JOINTS,)),
             carray(model, (MODEL_SIZE,)),  # noqa: F821
@@ -212,13 +215,22 @@ def _entry_template(settings, state, ref, q, dq, model, out):  # pragma: no cove
         return RAISED
 
 
-def compile_entry(step, settings_size: int, state_size: int, qualname: str):
-    """The C entry (numba.cfunc; `.address`) of a law's compiled step for these vector sizes.
+def entry_key(settings: np.dtype, state: np.dtype) -> str:
+    """A short digest of everything an entry is compiled for beyond its step's file: the
+    settings and state records, the reference row's record, the joint count and the model's
+    size (so that numba's cache, keyed by the step's file, never serves one for another)."""
+    text = repr((settings.descr, state.descr, REF.dtype.descr, JOINTS, MODEL.size))
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def compile_entry(step, settings: np.dtype, state: np.dtype, qualname: str):
+    """The C entry (numba.cfunc; `.address`) of a law's compiled step for these records (the
+    settings' and the state's: layouts.Layout.dtype).
 
     The entry is a function of its own, named `qualname` in the step's module and file, so that
     numba caches it beside the step (recompiled when that file changes) and no two laws share
-    a cache entry. TypeError-like numba errors (a step that does not compile for the
-    signature) propagate; the caller words them."""
+    a cache entry (qualname carries entry_key). TypeError-like numba errors (a step that does
+    not compile for the signature) propagate; the caller words them."""
     py = step.py_func
     code = _entry_template.__code__.replace(
         co_filename=py.__code__.co_filename,
@@ -227,9 +239,8 @@ def compile_entry(step, settings_size: int, state_size: int, qualname: str):
         co_firstlineno=py.__code__.co_firstlineno,
     )
     names = {
-        "STEP": step, "carray": carray, "SETTINGS_SIZE": int(settings_size), "STATE_SIZE": int(state_size),
-        "REF_SIZE": REF.size, "JOINTS": JOINTS, "MODEL_SIZE": MODEL.size, "RAISED": RAISED,
-        "__name__": py.__module__,
+        "STEP": step, "carray": carray, "SETTINGS": settings, "STATE": state, "REF_RECORD": REF.dtype,
+        "JOINTS": JOINTS, "MODEL_SIZE": MODEL.size, "RAISED": RAISED, "__name__": py.__module__,
     }  # fmt: skip
     entry = pytypes.FunctionType(code, names, code.co_name)
     entry.__qualname__, entry.__module__ = qualname, py.__module__

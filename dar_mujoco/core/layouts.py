@@ -56,6 +56,23 @@ class Layout:
     def zeros(self, *lead: int, dtype=float) -> np.ndarray:
         return np.zeros((*lead, self.size), dtype=dtype)
 
+    @property
+    def dtype(self) -> np.dtype:
+        """The layout as a numpy record type of float64 fields (a scalar field, or an array of
+        its shape), the same bytes as the flat vector: what a law's step sees its settings,
+        state and reference row as (a numba record: `settings.kp[j]`, `state.started`)."""
+        return np.dtype([(key, np.float64, shape) for key, shape in self.shapes.items()])
+
+    def record(self, vector: np.ndarray) -> np.record:
+        """A flat vector (size,) as a record of the layout (dtype) over the same memory: fields
+        by attribute, read and written through (Python's view of what a step sees)."""
+        if vector.shape != (self.size,) or vector.dtype != np.float64 or not vector.flags.c_contiguous:
+            raise ValueError(f"{self.name}: a C-contiguous float64 vector ({self.size},) is needed")
+        dtype = self.dtype
+        if dtype.itemsize == 0:
+            return np.zeros(1, dtype).view(np.recarray)[0]
+        return vector.view(dtype).view(np.recarray)[0]
+
 
 # -- codes -------------------------------------------------------------------------------------
 
