@@ -137,3 +137,79 @@ def needs():
     """needs(what, present): skip the test, saying what is missing, unless it is present;
     .ci/run sets DAR_REQUIRE_SERVERS=1, under which a missing server package fails it instead."""
     return _needs
+
+
+@pytest.fixture(scope="session")
+def planar_robot():
+    """planar_robot(folder, links): a robot file of two planar arms of `links` links each
+    (_planar_robot)."""
+    return _planar_robot
+
+
+def _planar_robot(folder: Path, links: int, name: str = "planar-test") -> Path:
+    """A robot file of two planar arms of `links` links each, written from scratch (its MJCF
+    generated here, its mapping beside it): a robot that needs no code. Returns the mapping."""
+    arms, motors, bodies = [], [], []
+    for a, (sign, colour) in enumerate(((1, "0.2 0.4 0.8 1"), (-1, "0.8 0.4 0.2 1"))):
+        chain = f'<site name="a{a}_tip" pos="0.5 0 0" size="0.02"/>'
+        for k in reversed(range(links)):
+            pos = "" if k == 0 else ' pos="0.5 0 0"'
+            chain = (
+                f'<body name="a{a}_l{k}"{pos}><joint name="a{a}_j{k}"/>'
+                f'<inertial pos="0.2 0 0" mass="1" diaginertia="0.001 0.1 0.1"/>'
+                f'<geom name="a{a}_l{k}" type="capsule" size="0.02" fromto="0 0 0 0.5 0 0" rgba="{colour}"/>'
+                f"{chain}</body>"
+            )
+        bodies.append(f'<body name="a{a}_base" pos="{sign * 0.6} 0 0">{chain}</body>')
+        motors += [f'<motor name="a{a}_m{k}" joint="a{a}_j{k}"/>' for k in range(links)]
+        arms.append(a)
+    xml = f"""<mujoco model="{name}">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="0.0001" gravity="0 0 -9.8" integrator="implicitfast"/>
+  <default><joint type="hinge" axis="0 0 1" damping="0"/><geom contype="0" conaffinity="0"/></default>
+  <worldbody>
+    <geom name="table" type="plane" pos="0 0.9 -0.08" size="2.4 1.8 0.1"/>
+    <geom name="obstacle" type="cylinder" pos="0 1.4 0" size="0.025 0.04"/>
+    <camera name="overview" pos="0 0.85 3.6" xyaxes="1 0 0 0 1 0"/>
+    <camera name="oblique" pos="0 -0.9 2.0" xyaxes="1 0 0 0 0.725 0.689"/>
+    {"".join(bodies)}
+    <body name="bar" pos="-0.4 1.4 0">
+      <joint name="bar_x" type="slide" axis="1 0 0" ref="-0.4"/>
+      <joint name="bar_y" type="slide" axis="0 1 0" ref="1.4"/>
+      <joint name="bar_yaw"/>
+      <inertial pos="0 0 0" mass="1.5" diaginertia="0.01 0.01 0.01"/>
+      <geom name="bar" type="box" size="0.125 0.03 0.02"/>
+      <site name="bar_end0" pos="0.125 0 0"/><site name="bar_end1" pos="-0.125 0 0"/>
+    </body>
+  </worldbody>
+  <equality>
+    <weld name="a0_grasp" body1="a0_l{links - 1}" body2="bar" relpose="0.5 0 0 1 0 0 0"
+          torquescale="0" active="false"/>
+    <weld name="a1_grasp" body1="a1_l{links - 1}" body2="bar" relpose="0.5 0 0 1 0 0 0"
+          torquescale="0" active="false"/>
+  </equality>
+  <actuator>{"".join(motors)}</actuator>
+</mujoco>
+"""
+    (folder / f"{name}.xml").write_text(xml)
+    quoted = lambda names: "[" + ", ".join(f'"{n}"' for n in names) + "]"  # noqa: E731
+    lines = [
+        f'name = "{name}"',
+        f'summary = "two planar {links}-link arms"',
+        f'mjcf = "{name}.xml"',
+        "planar = true",
+    ]
+    lines += [
+        "[payload]",
+        'body = "bar"',
+        'joints = ["bar_x", "bar_y", "bar_yaw"]',
+        'grasp_sites = ["bar_end0", "bar_end1"]',
+    ]
+    for a in arms:
+        lines += ["[[arms]]", f"joints = {quoted(f'a{a}_j{k}' for k in range(links))}"]
+        lines += [f"motors = {quoted(f'a{a}_m{k}' for k in range(links))}"]
+        lines += [f"links = {quoted(f'a{a}_l{k}' for k in range(links))}"]
+        lines += [f'base = "a{a}_base"', f'tip = "a{a}_tip"', f'weld = "a{a}_grasp"']
+    path = folder / f"{name}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -21,7 +21,7 @@ def test_check_model_prints_the_table_and_exits_0(tmp_path):
     out = dar("check-model", "--states", "30", cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert "| quantity | states | max error" in out.stdout
-    assert out.stdout.count("| ok |") == 9 and "FAIL" not in out.stdout
+    assert out.stdout.count("| ok |") == 14 and "FAIL" not in out.stdout
     assert list(tmp_path.iterdir()) == []
 
 

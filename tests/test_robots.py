@@ -224,3 +224,16 @@ def test_the_robot_file_of_the_docs_checks_against_its_mjcf(tmp_path):
         f'model = "{(tmp_path / "my_robot.toml").resolve()}"'
         in (tmp_path / "r" / "scenario.toml").read_text()
     )
+
+
+def test_a_robot_of_four_links_an_arm_is_checked_listed_and_refused_in_one_line(tmp_path, planar_robot):
+    path = planar_robot(tmp_path, 4)
+    robot = load_robot(str(path))
+    assert robot.joints_per_arm == 4 and robot.dof == 8 and robot.kind == "planar"
+    check_robot(robot)
+    params = RobotParams(model=str(path))
+    assert len(params.link_mass) == 8 and params.robot == robot
+    out = dar("robots", str(path))
+    assert out.returncode == 0 and "4 joints per arm, planar" in out.stdout and "cannot run yet" in out.stdout
+    run = dar("run", "paper", "--set", f"robot.model={path}", "--out", str(tmp_path / "run"))
+    assert run.returncode == 2 and "has 2 planar arms of 4 joints; this version's compiled core" in run.stderr

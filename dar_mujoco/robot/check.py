@@ -212,6 +212,49 @@ def check_model(params: RobotParams | None = None, *, states: int = 1000, seed: 
     return rows
 
 
+NOMINAL_TOLERANCE = 1e-10  # relative: the nominal model's quantities against the plant's MuJoCo
+NOMINAL_ROWS = ("nominal M", "nominal M v", "nominal M^-1 v", "nominal bias c + g", "nominal tip Jacobians")
+
+
+def check_nominal(params: RobotParams | None = None, *, states: int = 1000, seed: int = 0) -> list[CheckRow]:
+    """The controllers' model from MuJoCo (robot.nominal.NominalModel, MuJoCo's C functions from
+    compiled code) against the plant's MuJoCo model through the Python API (mj_fullM,
+    qfrc_bias, mj_jacSite after mj_forward), for params' robot of any joint count, over
+    `states` seeded random states: errors relative to the largest entry of the plant's."""
+    from .nominal import NominalModel
+
+    params = params or RobotParams()
+    nominal, plant = NominalModel(params), load_model(params)
+    data, ix, n = mujoco.MjData(plant), Indices(plant, params.robot), params.robot.dof
+    rng, errors = np.random.default_rng(seed), {name: [] for name in NOMINAL_ROWS}
+    full, jac = np.zeros((plant.nv, plant.nv)), np.zeros((3, plant.nv))
+    for _ in range(states):
+        q, dq, v = (
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(-JOINT_SPEED, JOINT_SPEED, n),
+            rng.normal(size=n),
+        )
+        mujoco.mj_resetData(plant, data)
+        data.qpos[ix.arm_qpos], data.qvel[ix.arm_dof] = q, dq
+        mujoco.mj_forward(plant, data)
+        mujoco.mj_fullM(plant, data, full)
+        m = full[np.ix_(ix.arm_dof, ix.arm_dof)]
+        tips = []
+        for site in ix.tip_sites:
+            mujoco.mj_jacSite(plant, data, jac, None, int(site))
+            tips.append(jac[:, ix.arm_dof].copy())
+        pairs = {
+            "nominal M": (nominal.mass_matrix(q), m),
+            "nominal M v": (nominal.mass_times(q, v), m @ v),
+            "nominal M^-1 v": (nominal.mass_solve(q, v), np.linalg.solve(m, v)),
+            "nominal bias c + g": (nominal.bias(q, dq), data.qfrc_bias[ix.arm_dof]),
+            "nominal tip Jacobians": (nominal.tip_jacobians(q), np.concatenate(tips)),
+        }
+        for name, (got, expected) in pairs.items():
+            errors[name].append(_rel(got - expected, expected))
+    return [_row(name, errors[name], NOMINAL_TOLERANCE, relative=True) for name in NOMINAL_ROWS]
+
+
 def format_table(rows: list[CheckRow]) -> str:
     """A Markdown table: quantity, states checked, max error, tolerance, verdict."""
     lines = [

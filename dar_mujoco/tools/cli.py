@@ -36,9 +36,10 @@ def _parse_param(text: str) -> tuple[str, Any]:
     return name, value
 
 
-def robot_params_from(assignments: Sequence[str]) -> RobotParams:
-    """RobotParams with NAME=VALUE assignments applied over Table 1."""
-    params = RobotParams()
+def robot_params_from(assignments: Sequence[str], robot: str = "planar-2x2") -> RobotParams:
+    """RobotParams of the robot (a built-in name or a robot file) with NAME=VALUE assignments
+    applied over Table 1."""
+    params = RobotParams(model=robot)
     changes = dict(_parse_param(a) for a in assignments)
     return params.replace(**changes) if changes else params
 
@@ -626,13 +627,27 @@ MAX_CHECK_STATES = 10**6  # random states per row of dar check-model: about 10 m
 
 
 def _cmd_check_model(args: argparse.Namespace) -> int:
-    from ..robot.check import check_model, format_table
+    from ..robot import analytic
+    from ..robot.check import check_model, check_nominal, format_table
 
     if not 1 <= args.states <= MAX_CHECK_STATES:
         raise ParamsError(f"--states: must be from 1 to {MAX_CHECK_STATES:,}, got {args.states}")
-    params = robot_params_from(args.param)
-    rows = check_model(params, states=args.states, seed=args.seed)
-    print(f"dar-mujoco {__version__}: MuJoCo against the corrected analytic model (seed {args.seed})")
+    try:
+        params = robot_params_from(args.param, args.robot)
+    except ParamsError as exc:
+        raise ParamsError(
+            f"--robot {args.robot}: {str(exc).removeprefix('model: ')}"
+            if str(exc).startswith("model: ")
+            else str(exc)
+        ) from None
+    robot, rows = params.robot, []
+    if analytic.applies(robot):
+        rows = check_model(params, states=args.states, seed=args.seed)
+        against = "the corrected analytic model, and the nominal model against the plant"
+    else:
+        against = "the plant (the paper's analytic model is of two planar 2-link arms)"
+    rows += check_nominal(params, states=args.states, seed=args.seed)
+    print(f"dar-mujoco {__version__}: robot {robot.name}, MuJoCo against {against} (seed {args.seed})")
     print(format_table(rows))
     failed = [r.quantity for r in rows if not r.passed]
     if failed:
@@ -646,10 +661,13 @@ def _check_model_parser(sub) -> None:
     """`dar check-model`'s arguments."""
     p = sub.add_parser(
         "check-model",
-        help="compare MuJoCo with the corrected analytic model over random states",
+        help="compare MuJoCo with the corrected analytic model, and the nominal model with the plant",
         description="Compare MuJoCo (mj_fullM, qfrc_bias, sites, mj_jacSite, qacc, weld forces) "
-        "with dar_mujoco.robot.analytic over seeded random states; exit 0 only when every row holds.",
+        "with dar_mujoco.robot.analytic (the paper's robot), and the controllers' nominal model "
+        "(MuJoCo's C functions from compiled code) with the plant's MuJoCo model, over seeded random "
+        "states; exit 0 only when every row holds.",
     )
+    p.add_argument("--robot", default="planar-2x2", help="a built-in robot (dar robots) or a robot file")
     p.add_argument("--states", type=int, default=1000, help="random states per row (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random states (default 0)")
     p.add_argument(
