@@ -16,8 +16,10 @@ integers a call needs: the functions' addresses, the model, the data, where the 
 from __future__ import annotations
 
 import ctypes
+import math
 from collections import namedtuple
 
+import numpy as np
 from llvmlite import ir
 from numba import carray, types
 from numba.extending import intrinsic
@@ -27,7 +29,7 @@ from .arm import jit
 
 FUNCTIONS = (
     "mj_kinematics", "mj_comPos", "mj_crb", "mj_factorM", "mj_solveM", "mj_comVel", "mj_rne", "mj_jacSite",
-    "mj_fullM", "mj_mulM",
+    "mj_fullM", "mj_mulM", "mj_jacDot",
 )  # fmt: skip
 #: addresses of the MuJoCo functions the nominal model calls (None without the C library)
 ADDRESSES: tuple[int, ...] | None = (
@@ -38,9 +40,23 @@ ADDRESSES: tuple[int, ...] | None = (
 
 # The integers a call takes (one tuple): the functions' addresses (FUNCTIONS' order), the MjModel
 # and MjData, the addresses of the arms' first qpos and qvel entries, the arms' first dof, their
-# joint count n, the model's nv, and the tips' site ids.
+# joint count n, the model's nv, the tips' site ids, the address of mjData's site_xpos and the
+# bodies the tip sites sit on.
 Nominal = namedtuple(
-    "Nominal", [*(f[3:] for f in FUNCTIONS), "model", "data", "qpos", "qvel", "dof", "n", "nv", "tips"]
+    "Nominal",
+    [
+        *(f[3:] for f in FUNCTIONS),
+        "model",
+        "data",
+        "qpos",
+        "qvel",
+        "dof",
+        "n",
+        "nv",
+        "tips",
+        "site_xpos",
+        "tip_bodies",
+    ],
 )
 
 
@@ -81,7 +97,7 @@ def _caller(kinds: str):
 
 
 _pp, _ppp, _pppp = _caller("pp"), _caller("ppp"), _caller("pppp")
-_ppip, _ppppi = _caller("ppip"), _caller("ppppi")
+_ppip, _ppppi, _pppppi = _caller("ppip"), _caller("ppppi"), _caller("pppppi")
 
 
 @jit
@@ -169,3 +185,140 @@ def tip_jacobians(nom, q, work, out):
         for r in range(3):
             for j in range(nom.n):
                 out[3 * t + r, j] = jac[r * nom.nv + nom.dof + j]
+
+
+# -- the tips in task space, and the inverse kinematics of a path ---------------------------------
+
+
+@jit
+def _task(nom, q, axes, jac, x, scratch):
+    """At q: x (m,) the tips' coordinates along `axes` (tip by tip) and jac (m, n) their
+    Jacobian over the arms; scratch: 3 nv floats."""
+    _position(nom, q)
+    na = axes.shape[0]
+    for t in range(len(nom.tips)):
+        site = nom.tips[t]
+        pos = carray(native.f64_at(nom.site_xpos + 24 * site), (3,))
+        _ppppi(nom.jacSite, nom.model, nom.data, _address(scratch), 0, site)
+        for r in range(na):
+            a = axes[r]
+            x[t * na + r] = pos[a]
+            for j in range(nom.n):
+                jac[t * na + r, j] = scratch[a * nom.nv + nom.dof + j]
+
+
+@jit
+def _spd_solve(a, b, low):
+    """b <- a^-1 b for a symmetric positive definite a (m, m) by Cholesky (low: its factor's
+    room, (m, m)); False where a is not positive definite."""
+    m = a.shape[0]
+    for i in range(m):
+        for j in range(i + 1):
+            s = a[i, j]
+            for k in range(j):
+                s -= low[i, k] * low[j, k]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                low[i, i] = math.sqrt(s)
+            else:
+                low[i, j] = s / low[j, j]
+    for i in range(m):
+        s = b[i]
+        for k in range(i):
+            s -= low[i, k] * b[k]
+        b[i] = s / low[i, i]
+    for i in range(m - 1, -1, -1):
+        s = b[i]
+        for k in range(i + 1, m):
+            s -= low[k, i] * b[k]
+        b[i] = s / low[i, i]
+    return True
+
+
+@jit
+def _gram(jac, damping, a):
+    """a = J J^T + damping^2 I."""
+    m, n = jac.shape
+    for r in range(m):
+        for c in range(m):
+            s = 0.0
+            for j in range(n):
+                s += jac[r, j] * jac[c, j]
+            a[r, c] = s + (damping * damping if r == c else 0.0)
+
+
+@jit
+def solve_path(nom, targets, axes, q, posture, gain, damping, tol, iterations, out):
+    """Joint angles out (T, n) that put the tips on targets (T, tips, 3) along `axes`, sample by
+    sample from q (n,) (each sample starts from the last one's answer): damped least squares,
+    dq = J^T (J J^T + damping^2 I)^-1 e, plus, for a redundant robot, gain (posture - q)
+    projected into J's null space (undamped), until every |e| <= tol (m) or `iterations`.
+    Returns (-1, worst residual of the path) when every sample converged, else (the first
+    sample that did not, its residual); q is left at the last iterate."""
+    n, na = nom.n, axes.shape[0]
+    m = targets.shape[1] * na
+    jac, x, e, y = np.empty((m, n)), np.empty(m), np.empty(m), np.empty(m)
+    a, low, scratch, z = np.empty((m, m)), np.empty((m, m)), np.empty(3 * nom.nv), np.empty(n)
+    path_worst = 0.0
+    for k in range(targets.shape[0]):
+        worst = math.inf
+        for _ in range(iterations + 1):
+            _task(nom, q, axes, jac, x, scratch)
+            worst = 0.0
+            for t in range(targets.shape[1]):
+                for r in range(na):
+                    e[t * na + r] = targets[k, t, axes[r]] - x[t * na + r]
+                    worst = max(worst, abs(e[t * na + r]))
+            if worst <= tol or not math.isfinite(worst):
+                break
+            _gram(jac, damping, a)
+            y[:] = e
+            if not _spd_solve(a, y, low):
+                return k, math.inf
+            for j in range(n):
+                z[j] = gain * (posture[j] - q[j])
+            if gain != 0.0 and n > m:  # z minus its part in J's row space: J^T (J J^T)^-1 J z
+                _gram(jac, 1e-9, a)
+                for r in range(m):
+                    s = 0.0
+                    for j in range(n):
+                        s += jac[r, j] * z[j]
+                    x[r] = s
+                if _spd_solve(a, x, low):
+                    for j in range(n):
+                        for r in range(m):
+                            z[j] -= jac[r, j] * x[r]
+            for j in range(n):
+                step = 0.0
+                for r in range(m):
+                    step += jac[r, j] * y[r]
+                q[j] += step + (z[j] if gain != 0.0 and n > m else 0.0)
+        out[k] = q
+        if not worst <= tol:
+            return k, worst
+        path_worst = max(path_worst, worst)
+    return -1, path_worst
+
+
+@jit
+def path_jacobians(nom, q, dq, axes, jac, jdq):
+    """At each sample k of q, dq (T, n): jac[k] (m, n), the tips' Jacobian along axes, and
+    jdq[k] (m,) = Jdot dq (mj_jacDot at the tip sites, dq the arms' rates)."""
+    n, na = nom.n, axes.shape[0]
+    scratch, dot = np.empty(3 * nom.nv), np.empty(3 * nom.nv)
+    qvel = carray(native.f64_at(nom.qvel), (n,))
+    x = np.empty(jac.shape[1])
+    for k in range(q.shape[0]):
+        for j in range(n):
+            qvel[j] = dq[k, j]
+        _task(nom, q[k], axes, jac[k], x, scratch)
+        _pp(nom.comVel, nom.model, nom.data)
+        for t in range(len(nom.tips)):
+            point = nom.site_xpos + 24 * nom.tips[t]
+            _pppppi(nom.jacDot, nom.model, nom.data, _address(dot), 0, point, nom.tip_bodies[t])
+            for r in range(na):
+                s = 0.0
+                for j in range(n):
+                    s += dot[axes[r] * nom.nv + nom.dof + j] * dq[k, j]
+                jdq[k, t * na + r] = s

@@ -43,6 +43,7 @@ class NominalModel:
             *core.ADDRESSES, self.model._address, self.data._address,
             self.data.qpos[ix.arm_qpos[0] :].ctypes.data, self.data.qvel[ix.arm_dof[0] :].ctypes.data,
             int(ix.arm_dof[0]), n, int(self.model.nv), tuple(int(t) for t in ix.tip_sites),
+            self.data.site_xpos.ctypes.data, tuple(int(self.model.site_bodyid[t]) for t in ix.tip_sites),
         )  # fmt: skip
         self.work = np.zeros(max(core.nominal_work(self.model.nv), self.model.nv**2))
         self.n = n
