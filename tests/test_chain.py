@@ -6,10 +6,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from dar_mujoco.core.arm import cholesky_solve
 from dar_mujoco.loop.plants import BAUMGARTE_RATE, create_plant
 from dar_mujoco.loop.reference import Reference
 from dar_mujoco.loop.scenario import load_scenario, with_overrides
-from dar_mujoco.robot import analytic, chain
+from dar_mujoco.robot import analytic
 from dar_mujoco.robot.check import sample_grasped_states
 
 # 1e-4 s physics steps, three of them a control period: the stage indexing is exercised.
@@ -322,10 +323,13 @@ def test_n_simulations_at_once_are_each_simulation_alone(scenario, reference, rn
                 np.testing.assert_array_equal(a[i], b[0])
 
 
-def test_cholesky_solve_solves_spd_systems_and_flags_the_others(rng):
-    a = rng.normal(size=(4, 4))
-    spd, b, x = a @ a.T + 0.1 * np.eye(4), rng.normal(size=4), np.empty(4)
-    chain._cholesky_solve(spd.copy(), b, x)
+@pytest.mark.parametrize("size", [4, 6])
+def test_cholesky_solve_solves_spd_systems_and_flags_the_others(rng, size):
+    """The chain's solver (core.arm.cholesky_solve; the nominal model's inverse kinematics uses
+    it too, at the size of its task)."""
+    a = rng.normal(size=(size, size))
+    spd, b, x = a @ a.T + 0.1 * np.eye(size), rng.normal(size=size), np.empty(size)
+    cholesky_solve(spd.copy(), b, x)
     np.testing.assert_allclose(x, np.linalg.solve(spd, b), rtol=1e-10)
-    chain._cholesky_solve(np.diag([1.0, -1.0, 1.0, 1.0]), b, x)  # indefinite: no silent answer
-    assert np.isnan(x).any()
+    cholesky_solve(np.diag([1.0, -1.0] + [1.0] * (size - 2)), b, x)  # indefinite: no silent answer
+    assert np.isnan(x).all()

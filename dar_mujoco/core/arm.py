@@ -83,3 +83,31 @@ def tips(q, geo, out):
         a, b = 2 * arm, 2 * arm + 1
         x, y = tip(geo[G.base + a], geo[G.base + b], geo[G.length + a], geo[G.length + b], q[a], q[a] + q[b])
         out[a], out[b] = x, y
+
+
+@jit
+def cholesky_solve(a, b, x):
+    """x = a^-1 b for a symmetric positive definite a (n, n), whose lower triangle is
+    overwritten by its Cholesky factor (NaN where a is not positive definite)."""
+    n = a.shape[0]
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= a[j, k] * a[j, k]
+        d = math.sqrt(d) if d > 0.0 else math.nan
+        a[j, j] = d
+        for i in range(j + 1, n):
+            v = a[i, j]
+            for k in range(j):
+                v -= a[i, k] * a[j, k]
+            a[i, j] = v / d
+    for i in range(n):
+        v = b[i]
+        for k in range(i):
+            v -= a[i, k] * x[k]
+        x[i] = v / a[i, i]
+    for i in range(n - 1, -1, -1):
+        v = x[i]
+        for k in range(i + 1, n):
+            v -= a[k, i] * x[k]
+        x[i] = v / a[i, i]

@@ -25,7 +25,7 @@ from numba import carray, types
 from numba.extending import intrinsic
 
 from . import native
-from .arm import jit
+from .arm import cholesky_solve, jit
 
 FUNCTIONS = (
     "mj_kinematics", "mj_comPos", "mj_crb", "mj_factorM", "mj_solveM", "mj_comVel", "mj_rne", "mj_jacSite",
@@ -208,35 +208,6 @@ def _task(nom, q, axes, jac, x, scratch):
 
 
 @jit
-def _spd_solve(a, b, low):
-    """b <- a^-1 b for a symmetric positive definite a (m, m) by Cholesky (low: its factor's
-    room, (m, m)); False where a is not positive definite."""
-    m = a.shape[0]
-    for i in range(m):
-        for j in range(i + 1):
-            s = a[i, j]
-            for k in range(j):
-                s -= low[i, k] * low[j, k]
-            if i == j:
-                if not s > 0.0:
-                    return False
-                low[i, i] = math.sqrt(s)
-            else:
-                low[i, j] = s / low[j, j]
-    for i in range(m):
-        s = b[i]
-        for k in range(i):
-            s -= low[i, k] * b[k]
-        b[i] = s / low[i, i]
-    for i in range(m - 1, -1, -1):
-        s = b[i]
-        for k in range(i + 1, m):
-            s -= low[k, i] * b[k]
-        b[i] = s / low[i, i]
-    return True
-
-
-@jit
 def _gram(jac, damping, a):
     """a = J J^T + damping^2 I."""
     m, n = jac.shape
@@ -258,8 +229,8 @@ def solve_path(nom, targets, axes, q, posture, gain, damping, tol, iterations, o
     sample that did not, its residual); q is left at the last iterate."""
     n, na = nom.n, axes.shape[0]
     m = targets.shape[1] * na
-    jac, x, e, y = np.empty((m, n)), np.empty(m), np.empty(m), np.empty(m)
-    a, low, scratch, z = np.empty((m, m)), np.empty((m, m)), np.empty(3 * nom.nv), np.empty(n)
+    jac, x, e, y, w = np.empty((m, n)), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    a, scratch, z = np.empty((m, m)), np.empty(3 * nom.nv), np.empty(n)
     path_worst = 0.0
     for k in range(targets.shape[0]):
         worst = math.inf
@@ -273,8 +244,8 @@ def solve_path(nom, targets, axes, q, posture, gain, damping, tol, iterations, o
             if worst <= tol or not math.isfinite(worst):
                 break
             _gram(jac, damping, a)
-            y[:] = e
-            if not _spd_solve(a, y, low):
+            cholesky_solve(a, e, y)
+            if not math.isfinite(y[0]):
                 return k, math.inf
             for j in range(n):
                 z[j] = gain * (posture[j] - q[j])
@@ -285,10 +256,11 @@ def solve_path(nom, targets, axes, q, posture, gain, damping, tol, iterations, o
                     for j in range(n):
                         s += jac[r, j] * z[j]
                     x[r] = s
-                if _spd_solve(a, x, low):
+                cholesky_solve(a, x, w)
+                if math.isfinite(w[0]):
                     for j in range(n):
                         for r in range(m):
-                            z[j] -= jac[r, j] * x[r]
+                            z[j] -= jac[r, j] * w[r]
             for j in range(n):
                 step = 0.0
                 for r in range(m):

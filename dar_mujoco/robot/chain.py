@@ -27,8 +27,8 @@ import math
 
 import numpy as np
 
+from ..core.arm import cholesky_solve, geometry
 from ..core.arm import coriolis_entries as _coriolis
-from ..core.arm import geometry
 from ..core.arm import jacobian_entries as _jacobian
 from ..core.arm import jit as _jit
 from ..core.arm import mass_entries as _mass
@@ -79,34 +79,6 @@ def _free_arm(q, dq, tau, geo, acc):
     """acc[:4] = M(q)^-1 (tau - c(q, dq) - B dq): the free arms."""
     for arm in range(2):
         _, _, _, acc[2 * arm], acc[2 * arm + 1] = _arm_block(q, dq, tau, geo, arm)
-
-
-@_jit
-def _cholesky_solve(a, b, x):
-    """x = a^-1 b for a symmetric positive definite a (4, 4), whose lower triangle is
-    overwritten by its Cholesky factor (NaN where a is not positive definite)."""
-    n = a.shape[0]
-    for j in range(n):
-        d = a[j, j]
-        for k in range(j):
-            d -= a[j, k] * a[j, k]
-        d = math.sqrt(d) if d > 0.0 else math.nan
-        a[j, j] = d
-        for i in range(j + 1, n):
-            v = a[i, j]
-            for k in range(j):
-                v -= a[i, k] * a[j, k]
-            a[i, j] = v / d
-    for i in range(n):
-        v = b[i]
-        for k in range(i):
-            v -= a[i, k] * x[k]
-        x[i] = v / a[i, i]
-    for i in range(n - 1, -1, -1):
-        v = x[i]
-        for k in range(i + 1, n):
-            v -= a[k, i] * x[k]
-        x[i] = v / a[i, i]
 
 
 @_jit
@@ -169,7 +141,7 @@ def _chain_acc(q, dq, pose, rate, tau, wrench, extra, w, cg, acc, lam, force, wo
             for j in range(7):
                 v += g[r, j] * mg[j, k]
             schur[r, k] = v
-    _cholesky_solve(schur, rhs, lam)
+    cholesky_solve(schur, rhs, lam)
     for j in range(7):
         for k in range(4):
             acc[j] += mg[j, k] * lam[k]
