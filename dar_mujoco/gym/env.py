@@ -48,7 +48,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..core.layouts import IO, TALLY, WINDOWS
+from ..core.layouts import IO, JOINTS, TALLY, WINDOWS
 from ..errors import DarError
 from ..loop.metrics import drop_event, drop_reason
 from ..loop.scenario import Scenario, ScenarioError, load_scenario, with_overrides
@@ -62,7 +62,14 @@ TORQUE_SCALE = 50.0  # N m per unit of action, by default
 TRACKING_SCALE = 0.01  # rad: a tracking error of this size costs w_tracking per step
 REWARD_WEIGHTS = {"tracking": 1.0, "action": 0.01, "slip": 1.0, "failure": 100.0}
 # the observation's entries, in order: (name, width)
-OBSERVATION = (("q", 4), ("dq", 4), ("q_ref", 4), ("dq_ref", 4), ("phase", 1), ("payload", 3))
+OBSERVATION = (
+    ("q", JOINTS),
+    ("dq", JOINTS),
+    ("q_ref", JOINTS),
+    ("dq_ref", JOINTS),
+    ("phase", 1),
+    ("payload", 3),
+)
 CONTACT_OBSERVATION = (("payload_z", 1),)
 # the observation's bound, each entry: far past any state the carry reaches (rad, rad/s, m);
 # a state beyond it (a run diverging) reads as the bound
@@ -106,7 +113,7 @@ class Settings:
     def spaces(self) -> tuple[spaces.Box, spaces.Box]:
         """(observation space, action space) of one simulation."""
         obs = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.obs_size,), np.float64)
-        return obs, spaces.Box(-1.0, 1.0, (4,), np.float32)
+        return obs, spaces.Box(-1.0, 1.0, (JOINTS,), np.float32)
 
     def scenario(self, seed: int) -> Scenario:
         """The episode's scenario for a seed: the vary fields drawn from it, and seed = seed."""
@@ -281,7 +288,7 @@ class Carry:
         q, dq, pose, _ = self.plant.state_views()
         q_ref, dq_ref, phase = self.reference_now()
         n = self.n
-        parts = [q, dq, np.broadcast_to(q_ref, (n, 4)), np.broadcast_to(dq_ref, (n, 4))]
+        parts = [q, dq, np.broadcast_to(q_ref, (n, JOINTS)), np.broadcast_to(dq_ref, (n, JOINTS))]
         parts += [np.full((n, 1), phase), pose]
         if self._z is not None:
             parts.append(self._z().reshape(n, 1))
@@ -329,7 +336,7 @@ class Carry:
         terminated = was_active & ~loop.active
         truncated = was_active & loop.active & (self.stepper.k >= loop.steps)
         w = s.weights
-        cost = w["tracking"] * e_sq / (4.0 * periods) / TRACKING_SCALE**2
+        cost = w["tracking"] * e_sq / (float(JOINTS) * periods) / TRACKING_SCALE**2
         cost += w["action"] * np.mean(actions**2, axis=1)
         cost += w["slip"] * (grasped - held) / periods
         cost += w["failure"] * terminated
@@ -493,7 +500,7 @@ class DualArmCarryEnv(Uncopyable, gym.Env):
             raise GymError("step() before reset(): call reset() first")
         if self._done:
             raise GymError("step() after the episode ended: call reset() first")
-        a = check_actions(action, (4,))
+        a = check_actions(action, (JOINTS,))
         carry = self._carry
         reward, terminated, truncated = carry.step(a[None])
         obs, q, e = carry.observe()

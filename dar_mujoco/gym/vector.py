@@ -40,7 +40,7 @@ from gymnasium.vector.utils import batch_space
 
 from ..controllers import create
 from ..controllers.law import log_width
-from ..core.layouts import LOG
+from ..core.layouts import JOINTS, LOG
 from ..loop.scenario import Scenario
 from .env import (
     DEFAULT_SCENARIO,
@@ -113,7 +113,7 @@ class DualArmCarryVectorEnv(Uncopyable, VectorEnv):
         self._started = False
         self._autoreset = np.zeros(n, dtype=bool)
         self._obs = np.zeros((n, s.obs_size))
-        self._q, self._e, self._t = np.zeros((n, 4)), np.zeros((n, 4)), np.zeros(n)
+        self._q, self._e, self._t = np.zeros((n, JOINTS)), np.zeros((n, JOINTS)), np.zeros(n)
 
     # -- seeds and cohorts ------------------------------------------------------------------------
 
@@ -188,7 +188,7 @@ class DualArmCarryVectorEnv(Uncopyable, VectorEnv):
         if not self._started:
             raise GymError("step() before reset(): call reset() first")
         n = self.num_envs
-        a = check_actions(actions, (n, 4))
+        a = check_actions(actions, (n, JOINTS))
         reward = np.zeros(n)
         terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         ended: dict[int, dict[str, Any]] = {}

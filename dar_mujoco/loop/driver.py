@@ -28,7 +28,7 @@ from ..controllers import create as create_controller
 from ..controllers.base import Controller
 from ..controllers.law import Law
 from ..controllers.registry import ControllerError, PluginError, display_name, is_builtin, plugin_fault
-from ..core.layouts import AFTER_PHYSICS, LOG, LOG_CONTACT, RESULT, Layout, Stop
+from ..core.layouts import AFTER_PHYSICS, JOINTS, LOG, LOG_CONTACT, RESULT, Layout, Stop
 from ..core.loop import chattering_index, lag_factors, log_row, log_state, loop_io
 from ..core.tally import fresh_tally, tally_contact, tally_grasp, tally_state, tally_violation
 from ..errors import DarError, short_error, user_traceback
@@ -181,7 +181,7 @@ class Loop:
         reset_controller(ctl, self.name, first, reference, self.q0, self.dq0, streams[0][1])
         self.law = ctl.law if isinstance(ctl, Law) else None
         self.disturbances = [Disturbance(sc.disturbance, 1) for sc in scenarios]
-        self.u = np.zeros((n, 4))
+        self.u = np.zeros((n, JOINTS))
         self.io = loop_io(
             n,
             np.array([sc.actuator.deadzone for sc in scenarios]),
@@ -219,12 +219,12 @@ class Loop:
         rows = self.controller.reference_rows(refs) if self.law is not None else None
         if any(s.active for s in self.sensors):
             noise = [sensor.block(b1 - b0) for sensor in self.sensors]
-            noise_q, noise_dq = (_simulation_major([x[w] for x in noise], b1 - b0, 4) for w in (0, 1))
+            noise_q, noise_dq = (_simulation_major([x[w] for x in noise], b1 - b0, JOINTS) for w in (0, 1))
         else:
-            noise_q = noise_dq = np.zeros((0, n, 4))
+            noise_q = noise_dq = np.zeros((0, n, JOINTS))
         t = (times[:, None] + np.arange(sub) * self.time.timestep).ravel()
         tables = [d.tables(t) for d in self.disturbances]
-        joint, payload = (_stack(tables, which, width, t.size, n) for which, width in ((0, 4), (1, 3)))
+        joint, payload = (_stack(tables, which, width, t.size, n) for which, width in ((0, JOINTS), (1, 3)))
         phases = np.ascontiguousarray(refs.phase, dtype=float)
         return Block(b0, np.ascontiguousarray(times), refs, phases, rows, noise_q, noise_dq, joint, payload)
 
@@ -357,7 +357,7 @@ def _plugin_step(loop: Loop, t: float, qm, dqm, ref: RefSample, ctrl) -> int:
         loop.failure.append(plugin_fault(exc))
         loop.failure_trace = user_traceback(exc)
         return Stop.PLUGIN_RAISED
-    out, wrong = _real_array(out, "the torque from the controller's compute", f"({loop.n}, 4)")
+    out, wrong = _real_array(out, "the torque from the controller's compute", f"({loop.n}, {JOINTS})")
     if wrong is None:
         extras, wrong = _checked_extras(extras, loop.n, loop.extras_layout)
     if wrong is None:
@@ -430,8 +430,8 @@ def _checked_extras(extras: Any, n: int, layout: dict | None) -> tuple[dict[str,
 def _misshapen(out: np.ndarray, extras: dict[str, np.ndarray], n: int) -> str | None:
     """What is wrong with the shapes a plugin returned (None when nothing is): compute's torque
     must be (n, 4) and each extra have the leading axis n."""
-    if out.shape != (n, 4):
-        return f"the controller's compute returned shape {out.shape}, expected ({n}, 4)"
+    if out.shape != (n, JOINTS):
+        return f"the controller's compute returned shape {out.shape}, expected ({n}, {JOINTS})"
     for key, value in extras.items():
         if value.ndim == 0 or value.shape[0] != n:
             return f"the controller's extras()[{key!r}] has shape {value.shape}, expected ({n}, ...)"

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import __version__
 from ..controllers.registry import logged_units
-from ..core.layouts import LOG
+from ..core.layouts import JOINTS, LOG
 from ..errors import DarError, short_error
 from . import logstore
 from .scenario import (
@@ -115,8 +115,8 @@ LOG_KEYS = ("t", "q", "q_ref", "e", "u_applied")  # what every run logs, and the
 # The columns `derived` computes from the logged state after the run, their shapes and types:
 # with the buffer, what a long run's scratch file holds (logstore; 8 bytes an element).
 DERIVED = {
-    "q_ref": (4,), "dq_ref": (4,), "e": (4,), "payload_ref": (3,), "tips": (2, 2), "tips_ref": (2, 2),
-    "mu_required": (2,), "phase": (),
+    "q_ref": (JOINTS,), "dq_ref": (JOINTS,), "e": (JOINTS,), "payload_ref": (3,), "tips": (2, 2),
+    "tips_ref": (2, 2), "mu_required": (2,), "phase": (),
 }  # fmt: skip
 DERIVED_TYPES = {"phase": np.int64}  # the others float64
 # Each column of a log the loop writes, as (shape of a row): what load_run checks a log against
@@ -445,7 +445,8 @@ def summary_markdown(results: list[RunResult]) -> str:
             + " |"
         )
     notes = [f"- {_shown(r.controller)}: {r.status}: {_shown(r.reason)}" for r in results if r.status != "ok"]
-    lines += ["", "Per-joint values are [joint 1, 2, 3, 4]; phases, settle times and more in metrics.json."]
+    joints = ", ".join(str(j + 1) for j in range(JOINTS))
+    lines += ["", f"Per-joint values are [joint {joints}]; phases, settle times and more in metrics.json."]
     beliefs = dict.fromkeys(line for r in results if (line := mismatch(r.scenario)))
     lines += [f"\n{line}" for line in beliefs]
     return "\n".join(lines + ([""] + notes if notes else [])) + "\n"

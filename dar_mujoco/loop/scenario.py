@@ -140,10 +140,12 @@ class InitialState:
 
     def __post_init__(self) -> None:
         if isinstance(self.theta, str):
-            _require("theta", self.theta == "reference", 'must be 4 angles or "reference"', self.theta)
+            _require(
+                "theta", self.theta == "reference", f'must be {JOINTS} angles or "reference"', self.theta
+            )
         else:
-            object.__setattr__(self, "theta", _four("theta", self.theta))
-        object.__setattr__(self, "dtheta", _four("dtheta", self.dtheta))
+            object.__setattr__(self, "theta", _joint_values("theta", self.theta))
+        object.__setattr__(self, "dtheta", _joint_values("dtheta", self.dtheta))
 
 
 GRASP_MODELS = ("weld", "contact")
@@ -211,7 +213,7 @@ class DisturbanceSettings:
         )
         _require("end", self.end >= self.start, "must be >= disturbance.start", self.end)
         _require("frequency", self.frequency >= 0, "must be >= 0", self.frequency)
-        object.__setattr__(self, "joints", _four("joints", self.joints))
+        object.__setattr__(self, "joints", _joint_values("joints", self.joints))
 
 
 @dataclass(frozen=True)
@@ -351,11 +353,11 @@ def _require(name: str, ok: Any, what: str, value: Any) -> None:
         raise ParamsError(f"{name}: {what}, got {value!r}")
 
 
-def _four(name: str, value: Any) -> tuple[float, float, float, float]:
+def _joint_values(name: str, value: Any) -> tuple[float, float, float, float]:
     arr = np.asarray(value, dtype=float) if not isinstance(value, str) else None
-    if arr is None or arr.shape not in ((), (4,)) or not np.all(np.isfinite(arr)):
-        raise ParamsError(f"{name}: expected a finite number or 4 numbers, got {value!r}")
-    return tuple(float(v) for v in np.broadcast_to(arr, (4,)))  # type: ignore[return-value]
+    if arr is None or arr.shape not in ((), (JOINTS,)) or not np.all(np.isfinite(arr)):
+        raise ParamsError(f"{name}: expected a finite number or {JOINTS} numbers, got {value!r}")
+    return tuple(float(v) for v in np.broadcast_to(arr, (JOINTS,)))  # type: ignore[return-value]
 
 
 def _plain(value: Any) -> Any:

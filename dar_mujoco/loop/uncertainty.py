@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.layouts import JOINTS
 from .scenario import DisturbanceSettings, SensorSettings
 
 
@@ -77,9 +78,9 @@ class Sensor:
         """Noise on q and on dq for the next `steps` control steps, (steps, n, 4) each."""
         out = []
         for which, std in enumerate((self.settings.noise_std, self.settings.velocity_noise_std)):
-            arr = np.zeros((steps, self.n, 4))
+            arr = np.zeros((steps, self.n, JOINTS))
             if std > 0:
                 for i, streams in enumerate(self._streams):
-                    arr[:, i, :] = streams[which].normal(0.0, std, (steps, 4))
+                    arr[:, i, :] = streams[which].normal(0.0, std, (steps, JOINTS))
             out.append(arr)
         return out[0], out[1]

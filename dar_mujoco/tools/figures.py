@@ -311,9 +311,9 @@ def _disturbance(runs: Sequence[_Run], style: str):
         if joint is not None:
             scales = np.asarray(settings.joints)
             same = np.all(scales == scales[0])
-            for j in range(1 if same else 4):
+            for j in range(1 if same else scales.size):
                 name = "every joint" if same else f"joint {j + 1}"
-                style_j = ("-", "--", "-.", ":")[j]
+                style_j = ("-", "--", "-.", ":")[j % 4]
                 handles.append(
                     ax.plot(
                         *_thin(t, joint[:, 0, j]), color=run.colour, ls=style_j, label=f"{run.label}: {name}"
@@ -467,9 +467,10 @@ def _tip_paths(runs: Sequence[_Run], style: str):
 def _torques(runs: Sequence[_Run], style: str):
     """Applied torques: the whole run on the left (its start-up peak sets the scale), the
     carry and hold on the right on their own axes (from the grasp on)."""
-    fig, axes = plt.subplots(4, 2, figsize=SIZES[style]["tall"], layout="constrained", sharex="col")
+    joints = runs[0].log["u_applied"].shape[1]
+    fig, axes = plt.subplots(joints, 2, figsize=SIZES[style]["tall"], layout="constrained", sharex="col")
     start = min(_grasp_times(runs))
-    for i in range(4):
+    for i in range(joints):
         left, right = axes[i]
         lo, hi = np.inf, -np.inf
         for run in runs:

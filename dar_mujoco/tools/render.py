@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.layouts import JOINTS
 from ..errors import DarError
 from ..files import atomic, hidden_prefix, long_name
 from ..loop.results import compare_run_dirs, expand_run_dirs  # noqa: F401 (render's names too)
@@ -75,7 +76,7 @@ MAX_FRAMES = 10**6
 TRAIL_S = 1.0  # s of logged tip path drawn behind each tip
 TRAIL_SEGMENTS = 24  # segments per tip trail
 PHASES = ("reach", "carry", "hold")
-LOG_KEYS = {"t": (), "q": (4,), "payload": (3,), "tips": (2, 2), "e": (4,), "phase": ()}
+LOG_KEYS = {"t": (), "q": (JOINTS,), "payload": (3,), "tips": (2, 2), "e": (JOINTS,), "phase": ()}
 VIDEO_SUFFIXES = (".mp4", ".gif")
 # One encoder thread and nearest-neighbour chroma: the least CPU per frame (the renderer needs
 # the cores; about 2 ms a 640x480 frame here). Files stay small: flat graphics compress well.
