@@ -41,7 +41,7 @@ from ..core.laws import compile_entry, entry_key, law_call, model_vector, refere
 from ..core.layouts import IO, JOINTS, REF, Layout
 from ..core.loop import loop_io
 from ..errors import short_error, user_traceback
-from ..params import RobotParams
+from ..params import RobotParams, _per_link
 from .base import reference_grasp_force
 from .registry import ControllerError
 
@@ -69,10 +69,8 @@ def choice(options: tuple[str, ...], default: str | None = None):
 
 
 def _joints(name: str, value: Any) -> tuple[float, ...]:
-    arr = np.asarray(value, dtype=float) if not isinstance(value, (str, bytes, bool)) else None
-    if arr is None or arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != JOINTS):
-        raise ValueError(f"{name}: expected a number or a list of {JOINTS} numbers, got {value!r}")
-    return tuple(float(v) for v in np.broadcast_to(arr, (JOINTS,)))
+    """One value a joint (the parameters' per-link rule, at the core's joint count)."""
+    return _per_link(name, value, JOINTS, "joint")
 
 
 def settings_layout(settings_class: type, **derived: tuple[int, ...]) -> Layout:

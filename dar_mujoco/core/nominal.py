@@ -231,7 +231,7 @@ def solve_path(nom, targets, axes, q, posture, gain, damping, tol, iterations, o
     m = targets.shape[1] * na
     jac, x, e, y, w = np.empty((m, n)), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
     a, scratch, z = np.empty((m, m)), np.empty(3 * nom.nv), np.empty(n)
-    path_worst = 0.0
+    path_worst, redundant = 0.0, gain != 0.0 and n > m  # spare joints to draw toward the posture
     for k in range(targets.shape[0]):
         worst = math.inf
         for _ in range(iterations + 1):
@@ -248,8 +248,8 @@ def solve_path(nom, targets, axes, q, posture, gain, damping, tol, iterations, o
             if not math.isfinite(y[0]):
                 return k, math.inf
             for j in range(n):
-                z[j] = gain * (posture[j] - q[j])
-            if gain != 0.0 and n > m:  # z minus its part in J's row space: J^T (J J^T)^-1 J z
+                z[j] = gain * (posture[j] - q[j]) if redundant else 0.0
+            if redundant:  # z minus its part in J's row space: J^T (J J^T)^-1 J z
                 _gram(jac, 1e-9, a)
                 for r in range(m):
                     s = 0.0
@@ -265,7 +265,7 @@ def solve_path(nom, targets, axes, q, posture, gain, damping, tol, iterations, o
                 step = 0.0
                 for r in range(m):
                     step += jac[r, j] * y[r]
-                q[j] += step + (z[j] if gain != 0.0 and n > m else 0.0)
+                q[j] += step + z[j]
         out[k] = q
         if not worst <= tol:
             return k, worst
