@@ -14,10 +14,10 @@ The step's arguments, one simulation's; settings, state and ref are records of n
   ref:      the reference row (REF: q, dq, ddq (rad, rad/s, rad/s^2), the reference grasp
             forces F_ref = [F1, Fs1y, F2, Fs2y] (N, zero before the grasp), the payload's yaw
             (rad), 1.0 once grasped)
-  q, dq:    the measured joint angles and rates (JOINTS,)
+  q, dq:    the measured joint angles and rates (the robot's joint count, both arms')
   model:    the nominal robot: pass it to the model functions (mass_times, mass_solve, model_k,
             reference_grasp_torque, subtract_k, squeeze_direction, project_feedback)
-  out:      the command (JOINTS,), N m, which the step writes (it starts at zero)
+  out:      the command (as q), N m, which the step writes (it starts at zero)
 and it returns OK (0); any other value, an exception, or a non-finite command or state ends
 that simulation as a controller error, in one line naming the step's file and line.
 """
@@ -46,12 +46,12 @@ from .core.laws import (
     subtract_k,
     switch,
 )
-from .core.layouts import JOINTS, REF
+from .core.layouts import REF, J
 
 OK = 0  # what a step returns when it computed its command
 
 __all__ = [
-    "JOINTS", "OK", "REF", "SIGNATURE", "Law", "NoSettings", "choice", "compiled", "mass_solve", "mass_times",
+    "J", "OK", "REF", "SIGNATURE", "Law", "NoSettings", "choice", "compiled", "mass_solve", "mass_times",
     "model_k", "per_joint", "project_feedback", "rbf_row", "reference_grasp_torque", "settings_layout",
     "settings_values", "squeeze_direction", "state_layout", "subtract_k", "switch",
 ]  # fmt: skip

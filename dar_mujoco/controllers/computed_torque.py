@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from ..core.arm import jit
 from ..core.laws import mass_times, project_feedback, subtract_k
-from ..core.layouts import JOINTS
+from ..core.layouts import J
 from .law import Law
 from .pd import PdSettings
 
-STATE = {"acc": (JOINTS,), "k": (JOINTS,)}  # work: the commanded acceleration, K
+STATE = {"acc": (J,), "k": (J,)}  # work: the commanded acceleration, K
 
 
 @jit

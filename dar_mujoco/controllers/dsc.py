@@ -14,7 +14,7 @@ import numpy as np
 from ..controller_settings import SWITCHING
 from ..core.arm import inline, jit
 from ..core.laws import mass_times, project_feedback, subtract_k, switch
-from ..core.layouts import JOINTS
+from ..core.layouts import J
 from .law import Law, choice, per_joint, settings_layout, settings_values
 
 
@@ -35,13 +35,14 @@ SETTINGS = settings_layout(DscSettings, decay=())
 # the state: the sliding surface s (logged), the filter state alpha_2f (rad/s), 1.0 once it
 # started, and work (the surface's acceleration term, K)
 LOG = {"s": "rad/s"}
-STATE = {"s": (JOINTS,), "alpha_f": (JOINTS,), "started": (), "acc": (JOINTS,), "k": (JOINTS,)}
+STATE = {"s": (J,), "alpha_f": (J,), "started": (), "acc": (J,), "k": (J,)}
 
 
 def dsc_settings_vector(law: Law, config, layout, **more) -> np.ndarray:
     """The settings vector of a DSC front end: the Settings, the filter's decay and `more`, in
     the layout."""
     decay = -math.expm1(-law.control_period / config.filter_tau)  # 1 - exp(-T/tau)
+    layout = layout.for_joints(law.joints)
     return layout.fill(layout.zeros(), **settings_values(config), decay=decay, **more)
 
 

@@ -38,7 +38,7 @@ from numba.core.dispatcher import Dispatcher
 from ..controller_settings import ControllerSettings
 from ..core.arm import geometry
 from ..core.laws import compile_entry, entry_key, law_call, model_vector, reference_rows
-from ..core.layouts import IO, JOINTS, REF, Layout
+from ..core.layouts import IO, JOINTS, REF, J, Layout
 from ..core.loop import loop_io
 from ..errors import short_error, user_traceback
 from ..params import RobotParams, _per_link
@@ -53,7 +53,8 @@ _SECTION_KEYS = frozenset(f.name for f in dataclasses.fields(ControllerSettings)
 
 
 def per_joint(default: float | tuple | None = None):
-    """A settings field with one value a joint (JOINTS of them; one number sets all)."""
+    """A settings field with one value a joint (the robot's joint count of them; one number, or
+    a list of equal numbers, sets all)."""
     meta = {"per_joint": True}
     if default is None:
         return dataclasses.field(metadata=meta)
@@ -68,18 +69,17 @@ def choice(options: tuple[str, ...], default: str | None = None):
     return dataclasses.field(default=default, metadata=meta)
 
 
-def _joints(name: str, value: Any) -> tuple[float, ...]:
-    """One value a joint (the parameters' per-link rule, at the core's joint count)."""
-    return _per_link(name, value, JOINTS, "joint")
+def _joints(name: str, value: Any, joints: int = JOINTS) -> tuple[float, ...]:
+    """One value a joint (the parameters' per-link rule, at `joints`)."""
+    return _per_link(name, value, joints, "joint")
 
 
-def settings_layout(settings_class: type, **derived: tuple[int, ...]) -> Layout:
-    """The layout of a Settings dataclass (a per_joint field (JOINTS,), every other field one
-    float), then the `derived` fields (name -> shape) its law fills in settings_vector."""
-    shapes = {
-        f.name: (JOINTS,) if f.metadata.get("per_joint") else () for f in dataclasses.fields(settings_class)
-    }
-    return Layout("settings", {**shapes, **derived})
+def settings_layout(settings_class: type, **derived: tuple) -> Layout:
+    """The layout of a Settings dataclass (a per_joint field (J,), every other field one float),
+    then the `derived` fields (name -> shape, J for the joint count) its law fills in
+    settings_vector; at the paper robot's joint count until a run binds it (for_joints)."""
+    shapes = {f.name: (J,) if f.metadata.get("per_joint") else () for f in dataclasses.fields(settings_class)}
+    return Layout("settings", {**shapes, **derived}, JOINTS)
 
 
 def settings_values(config: Any) -> dict[str, Any]:
@@ -93,10 +93,11 @@ def settings_values(config: Any) -> dict[str, Any]:
     return out
 
 
-def state_layout(state: dict[str, tuple[int, ...]], log: dict[str, str]) -> Layout:
-    """The state vector's layout: the logged fields first (in `log`'s order), then the rest."""
+def state_layout(state: dict[str, tuple], log: dict[str, str]) -> Layout:
+    """The state vector's layout: the logged fields first (in `log`'s order), then the rest (a
+    shape may hold J, the robot's joint count; bound by a run: for_joints)."""
     order = [*log, *(k for k in state if k not in log)]
-    return Layout("state", {key: tuple(state[key]) for key in order})
+    return Layout("state", {key: tuple(state[key]) for key in order}, JOINTS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,7 +123,7 @@ class BoundLaw:
     ):
         self._compile, self._entry = compile_entry, None  # compiled (or loaded) at load or first use
         self.settings = np.ascontiguousarray(settings, dtype=float)
-        self.settings_layout = settings_layout
+        self.settings_layout, self.joints = settings_layout, layout.joints
         self.geo = np.ascontiguousarray(geo, dtype=float)
         self.layout, self.logged = layout, logged
         self.state = np.zeros((n, layout.size))
@@ -146,19 +147,20 @@ class BoundLaw:
     def load(self) -> None:
         """Compile (or load) the law's C entry and law_call for these arrays' types (a call on
         no simulation: no effect); the driver's load, timed as the run's load_time_s."""
-        none = np.zeros((0, JOINTS))
+        none, n = np.zeros((0, self.joints)), self.joints
         law_call(
-            self.address, self.settings, np.zeros((0, self.layout.size)), np.zeros((1, REF.size)), 0, none,
-            none, self._model, none, np.zeros((0, IO.size)), none,
+            self.address, self.settings, np.zeros((0, self.layout.size)),
+            np.zeros((1, REF.for_joints(n).size)), 0, none, none, self._model, none,
+            np.zeros((0, IO.for_joints(n).size)), none,
         )  # fmt: skip
 
     def step(self, q, dq, rows, j, u, io, ctrl) -> int:
-        """One call of the law for measured q, dq (n, JOINTS) at reference row j of rows: the
-        command into u, the actuator's output into ctrl (n, JOINTS); a Stop code."""
+        """One call of the law for measured q, dq (n, joints) at reference row j of rows: the
+        command into u, the actuator's output into ctrl (n, joints); a Stop code."""
         return law_call(self.address, self.settings, self.state, rows, j, q, dq, self._model, u, io, ctrl)
 
 
-_ENTRIES: dict[tuple, Any] = {}  # (step, settings record, state record) -> its compiled C entry
+_ENTRIES: dict[tuple, Any] = {}  # (step, settings record, state record, joints) -> its compiled C entry
 
 
 def _where(obj: Any) -> str:
@@ -182,15 +184,15 @@ def _check_arity(owner: type, step: Any) -> None:
         )
 
 
-def _compiled(owner: type, step: Any, settings: np.dtype, state: np.dtype):
-    """The C entry of `owner`'s step for these records (its settings' and state's), compiled
-    once per process (and cached on disk by numba)."""
-    key = (step, settings, state)
+def _compiled(owner: type, step: Any, settings: np.dtype, state: np.dtype, joints: int):
+    """The C entry of `owner`'s step for these records (its settings' and state's) at `joints`
+    joints, compiled once per process (and cached on disk by numba)."""
+    key = (step, settings, state, joints)
     label = owner.name or owner.__qualname__
     if key not in _ENTRIES:
-        qualname = f"{owner.__qualname__}.entry_{entry_key(settings, state)}"
+        qualname = f"{owner.__qualname__}.entry_{entry_key(settings, state, joints)}"
         try:
-            _ENTRIES[key] = compile_entry(step, settings, state, qualname)
+            _ENTRIES[key] = compile_entry(step, settings, state, qualname, joints)
         except Exception as exc:  # noqa: BLE001 (numba's typing and lowering errors have no common base)
             first = " ".join(str(exc).split("\n\n")[0].split())
             raise ControllerError(
@@ -263,7 +265,7 @@ class Law:
     def settings_vector(self, config: Any) -> np.ndarray:
         """The settings vector the step reads as its record: the Settings fields (override to
         fill the fields settings_layout adds)."""
-        layout = self.settings_layout(config)
+        layout = self.settings_layout(config).for_joints(self.joints)
         return layout.fill(layout.zeros(), **settings_values(config))
 
     def state_layout(self, config: Any) -> Layout:
@@ -304,6 +306,7 @@ class Law:
         if not (np.isfinite(duration) and duration >= 0):
             raise ControllerError(f"{label}: duration must be >= 0, got {duration!r}")
         self.n, self.nominal, self.settings = int(n), nominal, settings
+        self.joints = nominal.robot.dof
         self.control_period, self.reference, self.duration, self.rng = (
             float(control_period),
             reference,
@@ -313,7 +316,8 @@ class Law:
         self.q0, self.dq0 = self._rows("q0", q0), self._rows("dq0", dq0)
         self.config = self._config(settings, params or {})
         self.on_reset()
-        layout, settings_layout = self.state_layout(self.config), self.settings_layout(self.config)
+        layout = self.state_layout(self.config).for_joints(self.joints)
+        settings_layout = self.settings_layout(self.config).for_joints(self.joints)
         logged = sum(layout.widths[key] for key in type(self).log)
         vector = np.asarray(self.settings_vector(self.config), dtype=float)
         if vector.shape != (settings_layout.size,):
@@ -323,7 +327,7 @@ class Law:
             )
         step, owner = type(self).compiled_step(), type(self)
         _check_arity(owner, step)  # a wrong signature is bad input, before anything runs
-        entry = functools.partial(_compiled, owner, step, settings_layout.dtype, layout.dtype)
+        entry = functools.partial(_compiled, owner, step, settings_layout.dtype, layout.dtype, self.joints)
         self.law = BoundLaw(entry, vector, settings_layout, geometry(nominal), layout, self.n, logged)
         self.initial_state(self.law.state)
         self._ready = True
@@ -351,9 +355,12 @@ class Law:
             else:
                 continue
             try:
-                values[name] = _coerced(f, values[name], where)
+                values[name] = _coerced(f, values[name], where, self.joints)
             except ValueError as exc:
                 raise ControllerError(f"controller {label}: {exc}") from None
+        for name, f in fields.items():  # a per_joint default at the robot's joint count
+            if name not in values and f.metadata.get("per_joint") and f.default is not dataclasses.MISSING:
+                values[name] = _joints(f"{label}.{name}", f.default, self.joints)
         try:
             return cls(**values)
         except (TypeError, ValueError) as exc:
@@ -365,14 +372,14 @@ class Law:
         return reference_rows(ref, force)
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray, ref: RefSample) -> np.ndarray:
-        """The command u (n, JOINTS), N m, from the measured q, dq (n, JOINTS) at reference ref:
+        """The command u (n, joints), N m, from the measured q, dq (n, joints) at reference ref:
         one call of the compiled step per simulation (what the loop does at a step)."""
         if not self._ready or self.law is None:
             raise ControllerError(f"{self.name}: compute called before reset")
         q, dq = self._rows("q", q), self._rows("dq", dq)
-        u = np.empty((self.n, JOINTS))
+        u = np.empty((self.n, self.joints))
         rows = np.atleast_2d(self.reference_rows(ref))
-        io, applied = loop_io(self.n), np.empty((self.n, JOINTS))
+        io, applied = loop_io(self.n, joints=self.joints), np.empty((self.n, self.joints))
         self.law.step(np.ascontiguousarray(q), np.ascontiguousarray(dq), rows, 0, u, io, applied)
         return u
 
@@ -384,9 +391,9 @@ class Law:
 
     def _rows(self, what: str, x: Any) -> np.ndarray:
         arr = np.asarray(x, dtype=float)
-        if arr.shape != (self.n, JOINTS):
+        if arr.shape != (self.n, self.joints):
             raise ControllerError(
-                f"{self.name}: {what} must have shape ({self.n}, {JOINTS}), got {arr.shape}"
+                f"{self.name}: {what} must have shape ({self.n}, {self.joints}), got {arr.shape}"
             )
         return arr
 
@@ -404,10 +411,11 @@ class Law:
             law.settings_layout.record(law.settings.copy()),
             law.layout.record(law.state[sim].copy()),
         )
-        out = np.zeros(JOINTS)
+        out = np.zeros(law.joints)
         model = model_vector(law.geo)
         try:
-            step.py_func(settings, state, REF.record(ref_row.copy()), q.copy(), dq.copy(), model, out)
+            ref = REF.for_joints(law.joints).record(ref_row.copy())
+            step.py_func(settings, state, ref, q.copy(), dq.copy(), model, out)
         except Exception as exc:  # noqa: BLE001 (the plugin's own error, reported as such)
             return f"the controller's step raised {short_error(exc)}", user_traceback(exc)
         return f"the controller's compiled step ({_where(step)}) raised", ""
@@ -419,13 +427,14 @@ def compiled(function: Callable) -> Dispatcher:
     return njit(cache=_has_file(function))(function)
 
 
-def log_width(controller: Any) -> int:
+def log_width(controller: Any, joints: int = JOINTS) -> int:
     """The floats of a log row the controller's law adds (its `log` fields, as its `state`
-    declares them; 0 for a Python controller): for planning a log's size before a run."""
+    declares them, at `joints` joints; 0 for a Python controller): for planning a log's size
+    before a run."""
     if not isinstance(controller, Law):
         return 0
-    state = type(controller).state
-    return sum(math.prod(state[key]) for key in type(controller).log)
+    layout = state_layout(type(controller).state, type(controller).log).for_joints(joints)
+    return sum(layout.widths[key] for key in type(controller).log)
 
 
 def _has_file(function: Callable) -> bool:
@@ -434,10 +443,10 @@ def _has_file(function: Callable) -> bool:
     return bool(name) and os.path.isfile(name)
 
 
-def _coerced(f: dataclasses.Field, value: Any, where: str) -> Any:
+def _coerced(f: dataclasses.Field, value: Any, where: str, joints: int) -> Any:
     """A settings value as its field takes it (ValueError with one line otherwise)."""
     if f.metadata.get("per_joint"):
-        return _joints(where, value)
+        return _joints(where, value, joints)
     if "choices" in f.metadata:
         if value not in f.metadata["choices"]:
             raise ValueError(f"{where}: must be one of {', '.join(f.metadata['choices'])}, got {value!r}")

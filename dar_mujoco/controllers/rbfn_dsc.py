@@ -18,14 +18,14 @@ import numpy as np
 from ..controller_settings import RBF_CENTERS, RBFN_VARIANTS, RbfnVariant
 from ..core.arm import jit
 from ..core.laws import mass_solve, mass_times, project_feedback, rbf_layer, rbf_row, reference_grasp_torque
-from ..core.layouts import JOINTS
+from ..core.layouts import J
 from .dsc import DscSettings, dsc_settings_vector, surface
 from .law import Law, choice, settings_layout, state_layout
 from .registry import ControllerError
 
 # Samples of the reference whose bounding box the "random" centres are drawn in.
 RANDOM_CENTER_SAMPLES = 2001
-INPUTS = 2 * JOINTS  # the network's input (q, dq)
+INPUTS = 2 * J  # the network's input (q, dq)
 
 
 @dataclass(frozen=True)
@@ -50,8 +50,8 @@ def rbfn_settings_layout(neurons: int):
 # filter, work (the surface's acceleration term, a joint vector, the network's input), then
 # the weights W (N, 4) and activations h (N,) of the last call
 LOG = {"s": "rad/s", "w_norm": "1", "network_output": "N m (rbfn_variant delta: rad/s^2)"}
-FIXED = {"s": (JOINTS,), "w_norm": (), "network_output": (JOINTS,), "alpha_f": (JOINTS,), "started": ()}
-FIXED |= {"acc": (JOINTS,), "extra": (JOINTS,), "x": (INPUTS,)}
+FIXED = {"s": (J,), "w_norm": (), "network_output": (J,), "alpha_f": (J,), "started": ()}
+FIXED |= {"acc": (J,), "extra": (J,), "x": (INPUTS,)}
 DELTA, MINV = int(RbfnVariant.DELTA), int(RbfnVariant.MINV)
 
 
@@ -163,7 +163,7 @@ class RbfnDscController(Law):
 
     def state_layout(self, config):
         neurons = config.rbf_neurons
-        return state_layout({**FIXED, "weights": (neurons, JOINTS), "h": (neurons,)}, LOG)
+        return state_layout({**FIXED, "weights": (neurons, J), "h": (neurons,)}, LOG)
 
     def initial_state(self, state) -> None:
         law = self.law
@@ -179,14 +179,14 @@ class RbfnDscController(Law):
         if config.rbf_centers == "reference":
             return self._reference_states(np.linspace(0.0, self.duration, count))
         samples = self._reference_states(np.linspace(0.0, self.duration, RANDOM_CENTER_SAMPLES))
-        return self.rng.uniform(samples.min(axis=0), samples.max(axis=0), size=(count, INPUTS))
+        return self.rng.uniform(samples.min(axis=0), samples.max(axis=0), size=(count, 2 * self.joints))
 
     def _reference_states(self, times: np.ndarray) -> np.ndarray:
         ref = self.reference(times)
         q, dq = np.asarray(ref.q, dtype=float), np.asarray(ref.dq, dtype=float)
-        if q.shape != (times.size, JOINTS) or dq.shape != (times.size, JOINTS):
+        if q.shape != (times.size, self.joints) or dq.shape != (times.size, self.joints):
             raise ControllerError(
                 f"{self.name}: reference(t) for {times.size} times must give q, dq of shape "
-                f"({times.size}, {JOINTS}), got {q.shape} and {dq.shape}"
+                f"({times.size}, {self.joints}), got {q.shape} and {dq.shape}"
             )
         return np.concatenate([q, dq], axis=-1)

@@ -35,7 +35,7 @@ from numba import carray, cfunc, types
 from numba.extending import intrinsic
 
 from .arm import coriolis_entries, inline, jacobian_rows, jit, mass_solve, mass_times, tips
-from .layouts import GEO, IO, JOINTS, MODEL, REF, Stop
+from .layouts import GEO, IO, MODEL, REF, Stop
 from .loop import BAD_COMMAND, all_finite, failed, finish, skip
 
 __all__ = [
@@ -61,8 +61,9 @@ def model_vector(geo: np.ndarray) -> np.ndarray:
 def reference_rows(ref, grasp_force: np.ndarray) -> np.ndarray:
     """Reference rows (..., REF.size) from a RefSample and its grasp forces F_ref (..., 4) N."""
     q = np.asarray(ref.q, dtype=float)
-    return REF.fill(
-        np.empty(q.shape[:-1] + (REF.size,)),
+    layout = REF.for_joints(q.shape[-1])
+    return layout.fill(
+        np.empty(q.shape[:-1] + (layout.size,)),
         q=q, dq=ref.dq, ddq=ref.ddq, force=grasp_force,
         yaw=np.asarray(ref.payload, dtype=float)[..., 2], grasped=np.asarray(ref.grasped, dtype=float),
     )  # fmt: skip
@@ -206,26 +207,26 @@ def _entry_template(settings, state, ref, q, dq, model, out):  # pragma: no cove
             carray(settings, (1,), SETTINGS)[0],  # noqa: F821
             carray(state, (1,), STATE)[0],  # noqa: F821
             carray(ref, (1,), REF_RECORD)[0],  # noqa: F821
-            carray(q, (JOINTS,)),
-            carray(dq, (JOINTS,)),
+            carray(q, (JOINTS,)),  # noqa: F821
+            carray(dq, (JOINTS,)),  # noqa: F821
             carray(model, (MODEL_SIZE,)),  # noqa: F821
-            carray(out, (JOINTS,)),
+            carray(out, (JOINTS,)),  # noqa: F821
         )
     except Exception:  # noqa: BLE001 (a compiled raise cannot cross into C: it becomes a code)
         return RAISED
 
 
-def entry_key(settings: np.dtype, state: np.dtype) -> str:
+def entry_key(settings: np.dtype, state: np.dtype, joints: int) -> str:
     """A short digest of everything an entry is compiled for beyond its step's file: the
     settings and state records, the reference row's record, the joint count and the model's
     size (so that numba's cache, keyed by the step's file, never serves one for another)."""
-    text = repr((settings.descr, state.descr, REF.dtype.descr, JOINTS, MODEL.size))
+    text = repr((settings.descr, state.descr, REF.for_joints(joints).dtype.descr, joints, MODEL.size))
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
-def compile_entry(step, settings: np.dtype, state: np.dtype, qualname: str):
+def compile_entry(step, settings: np.dtype, state: np.dtype, qualname: str, joints: int):
     """The C entry (numba.cfunc; `.address`) of a law's compiled step for these records (the
-    settings' and the state's: layouts.Layout.dtype).
+    settings' and the state's: layouts.Layout.dtype) on a robot of `joints` joints.
 
     The entry is a function of its own, named `qualname` in the step's module and file, so that
     numba caches it beside the step (recompiled when that file changes) and no two laws share
@@ -239,8 +240,9 @@ def compile_entry(step, settings: np.dtype, state: np.dtype, qualname: str):
         co_firstlineno=py.__code__.co_firstlineno,
     )
     names = {
-        "STEP": step, "carray": carray, "SETTINGS": settings, "STATE": state, "REF_RECORD": REF.dtype,
-        "JOINTS": JOINTS, "MODEL_SIZE": MODEL.size, "RAISED": RAISED, "__name__": py.__module__,
+        "STEP": step, "carray": carray, "SETTINGS": settings, "STATE": state,
+        "REF_RECORD": REF.for_joints(joints).dtype, "JOINTS": joints, "MODEL_SIZE": MODEL.size,
+        "RAISED": RAISED, "__name__": py.__module__,
     }  # fmt: skip
     entry = pytypes.FunctionType(code, names, code.co_name)
     entry.__qualname__, entry.__module__ = qualname, py.__module__
@@ -269,9 +271,9 @@ def _address(a):
 
 @jit
 def law_call(entry, settings, state, rows, j, q, dq, model, u, io, ctrl):
-    """The law at C address `entry` on simulations i = 0 .. n - 1: measured q, dq (n, JOINTS),
+    """The law at C address `entry` on simulations i = 0 .. n - 1: measured q, dq (n, joints),
     reference row j of rows (k, REF.size), its state rows (n, size), the command into u and
-    the actuator's output into ctrl (n, JOINTS); model: a MODEL vector (one simulation at a
+    the actuator's output into ctrl (n, joints); model: a MODEL vector (one simulation at a
     time). Returns OK, or a failed simulation's Stop code (see the module docstring): LAW_RAISED
     where its step raised, LAW_FAILED where it returned another code than 0, BAD_COMMAND where
     its command or state is not finite."""

@@ -21,21 +21,94 @@ from enum import IntEnum
 import numpy as np
 
 
+class Joints:
+    """A shape's dimension of k times the robot's joint count (both arms'): J, 2 * J; resolved
+    when a layout is made for a robot (`Layout(..., joints=n)`, `layout.for_joints(n)`)."""
+
+    def __init__(self, k: int = 1):
+        self.k = k
+
+    def __rmul__(self, k: int) -> Joints:
+        return Joints(self.k * int(k))
+
+    __mul__ = __rmul__
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Joints) and other.k == self.k
+
+    def __hash__(self) -> int:
+        return hash(("joints", self.k))
+
+    def __repr__(self) -> str:
+        return "J" if self.k == 1 else f"{self.k} * J"
+
+
+J = Joints()
+
+
+def _has_joints(shape: tuple) -> bool:
+    return any(isinstance(d, Joints) for d in shape)
+
+
 class Layout:
-    """A flat vector's fields, in order: name -> shape (() for a scalar).
+    """A flat vector's fields, in order: name -> shape (() for a scalar; a shape may hold J, the
+    robot's joint count, once).
 
     `at` holds each field's first index (a namedtuple, usable inside numba code), `size` the
     vector's length; `view` and `fill` read and write a field by name on (..., size) arrays.
+    With `joints_last` the fields whose shape holds J sit after all the others in memory (the
+    declared order is kept for reading), so that the others' offsets are the same at every
+    joint count and a kernel compiled once serves every robot: `joint_at` gives the J fields'
+    offsets as (a, b) pairs, a + b n at n joints (core.loop.joint_at).
     """
 
-    def __init__(self, name: str, fields: dict[str, tuple[int, ...]]):
-        self.name, self.shapes = name, dict(fields)
+    def __init__(self, name: str, fields: dict, joints: int | None = None, joints_last: bool = False):
+        self.name, self.joints, self.joints_last = name, joints, joints_last
+        self.template = {key: tuple(shape) for key, shape in fields.items()}
+        for key, shape in self.template.items():
+            if sum(isinstance(d, Joints) for d in shape) > 1:
+                raise ValueError(f"{name}.{key}: a shape holds the joint count at most once")
+            if _has_joints(shape) and joints is None:
+                raise ValueError(f"{name}.{key}: its shape holds the joint count; give joints=")
+        self.shapes = {
+            key: tuple(d.k * joints if isinstance(d, Joints) else int(d) for d in s)
+            for key, s in self.template.items()
+        }
         self.widths = {key: math.prod(shape) for key, shape in self.shapes.items()}
+        self.order = self._order()
         offsets, start = {}, 0
-        for key, width in self.widths.items():
-            offsets[key], start = start, start + width
+        for key in self.order:
+            offsets[key], start = start, start + self.widths[key]
         self.size = start
-        self.at = namedtuple(f"{name.title()}Offsets", list(offsets))(**offsets)
+        fields_at = namedtuple(f"{name.title()}Offsets", list(self.shapes))
+        self.at = fields_at(**{key: offsets[key] for key in self.shapes})
+        self._resolved: dict[int, Layout] = {}
+
+    def _order(self) -> list[str]:
+        if not self.joints_last:
+            return list(self.template)
+        fixed = [key for key, shape in self.template.items() if not _has_joints(shape)]
+        return fixed + [key for key in self.template if key not in fixed]
+
+    def for_joints(self, n: int) -> Layout:
+        """The layout at n joints (the same fields)."""
+        if n == self.joints:
+            return self
+        if n not in self._resolved:
+            self._resolved[n] = Layout(self.name, self.template, n, self.joints_last)
+        return self._resolved[n]
+
+    @property
+    def joint_at(self):
+        """The offsets of the fields whose shape holds J as (a, b): a + b n at n joints (a
+        namedtuple of pairs, constants inside numba code). Only with joints_last: the other
+        fields' offsets (`at`) hold at every joint count."""
+        if not self.joints_last:
+            raise ValueError(f"{self.name}: joint_at needs joints_last")
+        zero, one = self.for_joints(0), self.for_joints(1)
+        keys = [key for key, shape in self.template.items() if _has_joints(shape)]
+        pairs = {key: (getattr(zero.at, key), getattr(one.at, key) - getattr(zero.at, key)) for key in keys}
+        return namedtuple(f"{self.name.title()}JointOffsets", keys)(**pairs)
 
     def slice(self, field: str) -> slice:
         """The field's columns."""
@@ -61,7 +134,7 @@ class Layout:
         """The layout as a numpy record type of float64 fields (a scalar field, or an array of
         its shape), the same bytes as the flat vector: what a law's step sees its settings,
         state and reference row as (a numba record: `settings.kp[j]`, `state.started`)."""
-        return np.dtype([(key, np.float64, shape) for key, shape in self.shapes.items()])
+        return np.dtype([(key, np.float64, self.shapes[key]) for key in self.order])
 
     def record(self, vector: np.ndarray) -> np.record:
         """A flat vector (size,) as a record of the layout (dtype) over the same memory: fields
@@ -126,8 +199,7 @@ GEO = Layout(
 # F_ref = [F1, Fs1y, F2, Fs2y] (N, zero before the grasp), the payload's reference yaw (rad),
 # and 1.0 once grasped (0.0 before).
 REF = Layout(
-    "ref",
-    {"q": (JOINTS,), "dq": (JOINTS,), "ddq": (JOINTS,), "force": (ARMS * PLANE,), "yaw": (), "grasped": ()},
+    "ref", {"q": (J,), "dq": (J,), "ddq": (J,), "force": (ARMS * PLANE,), "yaw": (), "grasped": ()}, JOINTS
 )
 
 # What a law's step is given as its `model` argument, per simulation: the nominal robot (GEO)
@@ -150,9 +222,11 @@ MODEL = Layout(
 IO = Layout(
     "io",
     {
-        "prev": (JOINTS,), "chatter": (), "count": (), "deadzone": (), "saturation": (), "status": (),
-        "lag": (), "lag_mean": (), "torque": (JOINTS,), "residual": (JOINTS,),
+        "prev": (J,), "chatter": (), "count": (), "deadzone": (), "saturation": (), "status": (),
+        "lag": (), "lag_mean": (), "torque": (J,), "residual": (J,),
     },
+    JOINTS,
+    joints_last=True,
 )  # fmt: skip
 
 # One log row of control step k: t, q, dq, u_cmd, u_applied, the joint disturbance, the
@@ -164,11 +238,13 @@ IO = Layout(
 LOG = Layout(
     "log",
     {
-        "t": (), "q": (JOINTS,), "dq": (JOINTS,), "u_cmd": (JOINTS,), "u_applied": (JOINTS,),
-        "disturbance": (JOINTS,), "payload": (3,), "grasp_force": (ARMS, 2), "grasp_violation": (),
+        "t": (), "q": (J,), "dq": (J,), "u_cmd": (J,), "u_applied": (J,), "disturbance": (J,),
+        "payload": (3,), "grasp_force": (ARMS, 2), "grasp_violation": (),
         "squeeze_envelope": (ARMS, 2), "mu_required_envelope": (ARMS, 2), "payload_z": (),
         "payload_tilt": (2,), "pad_force": (ARMS, 3),
     },
+    JOINTS,
+    joints_last=True,
 )  # fmt: skip
 # logged only with the contact grasp: the payload's height (m, from the grasp height), its tilt
 # (roll about its long axis, then pitch about its transverse axis, rad: the payload_roll and
@@ -195,8 +271,8 @@ SETTLE_THRESHOLDS = (0.1, 0.01, 0.001)  # rad: the reach's settle times are meas
 TALLY = Layout(
     "tally",
     {
-        "count": (len(WINDOWS),), "e_sq": (len(WINDOWS), JOINTS), "e_max": (len(WINDOWS), JOINTS),
-        "settle": (len(SETTLE_THRESHOLDS), JOINTS), "reach_end": (), "last_t": (), "torque": (3,),
+        "count": (len(WINDOWS),), "e_sq": (len(WINDOWS), J), "e_max": (len(WINDOWS), J),
+        "settle": (len(SETTLE_THRESHOLDS), J), "reach_end": (), "last_t": (), "torque": (3,),
         "grasp_steps": (len(PHASES),), "held": (len(PHASES),), "squeeze_min": (len(PHASES),),
         "squeeze_max": (len(PHASES),), "mu_required_max": (len(PHASES),), "margin_min": (len(PHASES),),
         "first_slip": (len(PHASES),), "violation_max": (),
@@ -209,6 +285,8 @@ TALLY = Layout(
         "grasp_start": (), "z_min": (), "drop_time": (), "drop_cause": (), "contact_origin": (ARMS, 3),
         "contact_last": (ARMS,), "slip_max": (), "tilt_max": (2,),
     },
+    JOINTS,
+    joints_last=True,
 )  # fmt: skip
 
 # -- the compiled segment's context (int64) ------------------------------------------------------
@@ -249,6 +327,8 @@ CONTEXT = Layout(
         # state a log row ends with (its logged fields come first in its state)
         "mj_step": (), "law": (), "j0": (), "count": (), "substeps": (), "grasped": (), "k0": (),
         "log_every": (), "logged": (),
+        # the robot's joint count (both arms'), the arms' qpos, dofs and motors
+        "joints": (),
         "data_offsets": (len(DATA_FIELDS),),
         # first index of the arm qpos, payload qpos, arm dofs, motors; the payload body's id
         "arm_qpos": (), "payload_qpos": (), "arm_dof": (), "motors": (), "payload_body": (),

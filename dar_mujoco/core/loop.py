@@ -15,7 +15,9 @@ from .. import formulas
 from .arm import inline, jit
 from .layouts import IO, LOG, Stop
 
-IO_AT, L, LOG_SIZE = IO.at, LOG.at, LOG.size
+# the fields of no joint dimension sit at the same offsets at every joint count (IO_AT, L); the
+# per-joint ones at a + b n (joint_at with IO_J, L_J); a log row's law state starts at LOG's size
+IO_AT, L, IO_J, L_J = IO.at, LOG.at, IO.joint_at, LOG.joint_at
 OK, BAD_STATE, BAD_COMMAND = int(Stop.OK), int(Stop.BAD_STATE), int(Stop.BAD_COMMAND)
 _actuator = inline(formulas.actuator_output)
 
@@ -25,10 +27,12 @@ def loop_io(
     deadzone: float | np.ndarray = 0.0,
     saturation: float | np.ndarray = 0.0,
     lag: tuple | np.ndarray = (1.0, 1.0),
+    joints: int = IO.joints,
 ) -> np.ndarray:
-    """Fresh io rows (n, IO.size) with the actuator's dead zone and saturation (N m, 0 = off)
-    and lag (lag_factors, one pair or (n, 2); (1, 1) = ideal); the motors start at zero torque."""
-    io = IO.zeros(n)
+    """Fresh io rows (n, IO.size at `joints` joints) with the actuator's dead zone and
+    saturation (N m, 0 = off) and lag (lag_factors, one pair or (n, 2); (1, 1) = ideal); the
+    motors start at zero torque."""
+    io = IO.for_joints(joints).zeros(n)
     io[:, IO_AT.deadzone], io[:, IO_AT.saturation] = deadzone, saturation
     lag = np.broadcast_to(np.asarray(lag, dtype=float), (n, 2))
     io[:, IO_AT.lag], io[:, IO_AT.lag_mean] = lag[:, 0], lag[:, 1]
@@ -51,6 +55,12 @@ def lag_factors(bandwidth_hz: float, timestep: float) -> tuple[float, float]:
 def chattering_index(io_row: np.ndarray) -> float:
     """Mean |u_k - u_{k-1}| over the joints and the steps from the second on, N m (one io row)."""
     return float(io_row[IO_AT.chatter]) / max(io_row[IO_AT.count] - 1, 1)
+
+
+@inline
+def joint_at(pair, n):
+    """A per-joint field's first index at n joints from its (a, b) pair of Layout.joint_at."""
+    return pair[0] + pair[1] * n
 
 
 @inline
@@ -94,16 +104,17 @@ def skip(i, q, dq, u, io):
 
 
 @inline
-def _lagged(io, i, j, command):
+def _lagged(io, i, j, n, command):
     """The torque joint j applies over the next physics step under the held command (N m):
     the mean of the first-order lag over the step (lag_factors), its state moved to the step's
     end; the command itself when ideal."""
     lag = io[i, IO_AT.lag]
     if lag >= 1.0:
         return command
-    torque = io[i, IO_AT.torque + j]
+    at = joint_at(IO_J.torque, n) + j
+    torque = io[i, at]
     gap = command - torque
-    io[i, IO_AT.torque + j] = torque + lag * gap
+    io[i, at] = torque + lag * gap
     return torque + io[i, IO_AT.lag_mean] * gap
 
 
@@ -112,17 +123,19 @@ def finish(u, io, ctrl, before):
     """The loop's part of a step, simulation by simulation: the external residual torque (io's
     residual, N m; zero but in the Gymnasium environment) is added to the command u, and a
     non-finite command fails it (BAD_COMMAND); for the others, the motors' output for u over the
-    period's first physics step into ctrl (n, 4) (the plant's actuator input, e.g. MjData.ctrl):
+    period's first physics step into ctrl (n, joints) (the plant's actuator input, e.g. MjData.ctrl):
     the first-order lag's mean torque over the step (_lagged; u when ideal), through the dead
     zone and saturation (lag_substep gives the period's later physics steps theirs); the
     chattering sum (mean |u - u_prev| of the command over the joints, from the second step on),
     u_prev = u. A failed simulation gets ctrl 0. Returns OK, or a failed simulation's code when
     more than `before` (those failed earlier) have failed."""
     code = OK
+    n = u.shape[1]
+    residual, prev = joint_at(IO_J.residual, n), joint_at(IO_J.prev, n)
     for i in range(u.shape[0]):
         if io[i, IO_AT.status] == OK:
-            for j in range(4):
-                extra = io[i, IO_AT.residual + j]
+            for j in range(n):
+                extra = io[i, residual + j]
                 if extra != 0.0:  # the external residual torque; zero leaves u bit for bit (even -0.0)
                     u[i, j] += extra
             if not all_finite(u[i]):
@@ -131,13 +144,13 @@ def finish(u, io, ctrl, before):
             ctrl[i, :] = 0.0
             continue
         total = 0.0
-        for j in range(4):
-            total += abs(u[i, j] - io[i, IO_AT.prev + j])
-            torque = _lagged(io, i, j, u[i, j])
+        for j in range(n):
+            total += abs(u[i, j] - io[i, prev + j])
+            torque = _lagged(io, i, j, n, u[i, j])
             ctrl[i, j] = _actuator(torque, io[i, IO_AT.deadzone], io[i, IO_AT.saturation])
-            io[i, IO_AT.prev + j] = u[i, j]
+            io[i, prev + j] = u[i, j]
         if io[i, IO_AT.count] > 0:
-            io[i, IO_AT.chatter] += total / 4.0
+            io[i, IO_AT.chatter] += total / n
         io[i, IO_AT.count] += 1.0
     if failed(io) > before:
         for i in range(io.shape[0]):
@@ -159,13 +172,13 @@ def lagging(io):
 @jit
 def lag_substep(u, io, ctrl):
     """Before each physics step of a control period after its first: the lagging actuators'
-    mean torque over that step for the held command u (n, 4) into ctrl, as finish does for the
+    mean torque over that step for the held command u (n, joints) into ctrl, as finish does for the
     first (the simulations that failed, and the ideal actuators, are left alone)."""
     for i in range(u.shape[0]):
         if io[i, IO_AT.status] != OK or io[i, IO_AT.lag] >= 1.0:
             continue
-        for j in range(4):
-            torque = _lagged(io, i, j, u[i, j])
+        for j in range(u.shape[1]):
+            torque = _lagged(io, i, j, u.shape[1], u[i, j])
             ctrl[i, j] = _actuator(torque, io[i, IO_AT.deadzone], io[i, IO_AT.saturation])
 
 
@@ -179,20 +192,20 @@ def actuate(u, io, ctrl):
 def log_row(row, i, t, state, command, dist, grasp):
     """Write simulation i's log row (LOG.size, then the law's logged state) at time t (s). Rows
     i of (n, ...) arrays: state = (q, dq, pose), command = (u, ctrl) (as commanded, as applied);
-    dist: its (4,) joint disturbance, or empty (none); grasp = (force (4,), violation m) of its
+    dist: its (joints,) joint disturbance, or empty (none); grasp = (force (4,), violation m) of its
     grasp. The law's logged state is written beside it (log_state)."""
     q, dq, pose = state
     u, ctrl = command
     force, violation = grasp
+    n = q.shape[1]
+    at_q, at_dq, at_u = joint_at(L_J.q, n), joint_at(L_J.dq, n), joint_at(L_J.u_cmd, n)
+    at_applied, at_dist = joint_at(L_J.u_applied, n), joint_at(L_J.disturbance, n)
     row[L.t] = t
+    for k in range(n):
+        row[at_q + k], row[at_dq + k] = q[i, k], dq[i, k]
+        row[at_u + k], row[at_applied + k] = u[i, k], ctrl[i, k]
+        row[at_dist + k] = dist[k] if dist.shape[0] > 0 else 0.0
     for k in range(4):
-        row[L.q + k], row[L.dq + k], row[L.u_cmd + k], row[L.u_applied + k] = (
-            q[i, k],
-            dq[i, k],
-            u[i, k],
-            ctrl[i, k],
-        )
-        row[L.disturbance + k] = dist[k] if dist.shape[0] > 0 else 0.0
         row[L.grasp_force + k] = force[k]
     for k in range(3):
         row[L.payload + k] = pose[i, k]
@@ -201,7 +214,8 @@ def log_row(row, i, t, state, command, dist, grasp):
 
 @jit
 def log_state(row, state, logged):
-    """The law's logged state (the first `logged` floats of its state row) after the row's
-    LOG.size columns."""
+    """The law's logged state (the first `logged` floats of its state row) at the end of the row
+    (after LOG's columns at the robot's joint count)."""
+    start = row.shape[0] - logged
     for k in range(logged):
-        row[LOG_SIZE + k] = state[k]
+        row[start + k] = state[k]

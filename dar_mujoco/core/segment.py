@@ -125,13 +125,14 @@ def run_segment(ctx, model, data, i):
     (ctx contact = 1) the force is read from the pads' contacts (dar_mujoco.core.contacts), the
     vertical load is the measured one, and the weld residual is not checked: a payload that
     falls does not stop the run."""
-    q = _data(ctx, data, QPOS, ctx[C.arm_qpos], 4).reshape((1, 4))
+    n = ctx[C.joints]
+    q = _data(ctx, data, QPOS, ctx[C.arm_qpos], n).reshape((1, n))
     pose = _data(ctx, data, QPOS, ctx[C.payload_qpos], 3).reshape((1, 3))
-    dq = _data(ctx, data, QVEL, ctx[C.arm_dof], 4).reshape((1, 4))
-    ctrl = _data(ctx, data, CTRL, ctx[C.motors], 4).reshape((1, 4))
-    qfrc = _data(ctx, data, QFRC, ctx[C.arm_dof], 4)
+    dq = _data(ctx, data, QVEL, ctx[C.arm_dof], n).reshape((1, n))
+    ctrl = _data(ctx, data, CTRL, ctx[C.motors], n).reshape((1, n))
+    qfrc = _data(ctx, data, QFRC, ctx[C.arm_dof], n)
     xfrc = _data(ctx, data, XFRC, 6 * ctx[C.payload_body], 6)
-    arm_constraint = _data(ctx, data, CONSTRAINT, ctx[C.arm_dof], 4)
+    arm_constraint = _data(ctx, data, CONSTRAINT, ctx[C.arm_dof], n)
     warnings = carray(native.i32_at(data + ctx[C.data_offsets + WARNING]), (native.NWARNING, 2))[:, 1]
     watched = ctx[C.warnings : C.warnings + WATCHED_SLOTS]
     law, settings, state, logged = ctx[C.law], _a1(ctx, C.settings), _row2(ctx, C.state, i), ctx[C.logged]
@@ -151,20 +152,20 @@ def run_segment(ctx, model, data, i):
     mj_step, substeps, grasped = ctx[C.mj_step], ctx[C.substeps], ctx[C.grasped] != 0
     j0, count, k0, log_every = ctx[C.j0], ctx[C.count], ctx[C.k0], ctx[C.log_every]
 
-    qm, dqm = np.empty((1, 4)), np.empty((1, 4))
+    qm, dqm = np.empty((1, n)), np.empty((1, n))
     # the law's model (the nominal robot and its work space), the checks' work: nothing is
     # allocated per step
     nominal = np.zeros(MODEL_SIZE)
     nominal[:GEO_SIZE] = _a1(ctx, C.model)[:GEO_SIZE]
     jac, tip = np.empty((4, 4)), np.empty(4)
-    force, no_dist, q_k, pose_k, height_k = np.zeros(4), np.zeros(0), np.empty(4), np.empty(3), np.empty(3)
+    force, no_dist, q_k, pose_k, height_k = np.zeros(4), np.zeros(0), np.empty(n), np.empty(3), np.empty(3)
     vertical, points, found = np.full(2, weight), np.zeros((2, 3)), np.zeros(2)
     noisy, disturbed, pushed = noise_q.shape[0] > 0, joint.shape[0] > 0, payload.shape[0] > 0
     lags = substeps > 1 and lagging(io)  # the lag's torque changes from one physics step to the next
     done, stop, residual = count, OK, 0.0
     for c in range(count):
         j = j0 + c
-        for k in range(4):
+        for k in range(n):
             qm[0, k], dqm[0, k] = q[0, k], dq[0, k]
             if noisy:
                 qm[0, k] += noise_q[j, k]
@@ -174,7 +175,7 @@ def run_segment(ctx, model, data, i):
             done, stop = c, code
             break
         step, t, phase = k0 + j, times[j], phases[j]
-        tally_state(tally, t, phase, q[0], rows[j, REF_Q : REF_Q + 4], ctrl[0])
+        tally_state(tally, t, phase, q[0], rows[j, REF_Q : REF_Q + n], ctrl[0])
         line, opens = log[step // log_every], step % log_every == 0
         if opens:
             violation = weld_residual(q, pose, true_geo, anchors, tip) if grasped and not contact else 0.0
@@ -187,7 +188,7 @@ def run_segment(ctx, model, data, i):
             if sub > 0 and lags:
                 lag_substep(u, io, ctrl)
             if disturbed:
-                for k in range(4):
+                for k in range(n):
                     qfrc[k] = joint[row, k]
             if pushed:
                 xfrc[0], xfrc[1], xfrc[5] = payload[row, 0], payload[row, 1], payload[row, 2]

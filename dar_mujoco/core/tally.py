@@ -20,6 +20,7 @@ import numpy as np
 from .. import formulas
 from .arm import inline, jit
 from .layouts import LOG, SETTLE_THRESHOLDS, TALLY, WINDOWS, DropCause
+from .loop import joint_at
 
 SETTLE_TIME = 0.5  # s: the "settled" window, errors after the start-up transient
 # The contact grasp's payload has dropped (a physical event, not a reading of one step) once it
@@ -29,7 +30,7 @@ SETTLE_TIME = 0.5  # s: the "settled" window, errors after the start-up transien
 DROP_DEPTH = 0.01  # m
 DROP_GAP = 0.05  # s
 TORQUE_SETTLE = 0.05  # s: the torque peak and rms leave out the first instants
-T, L = TALLY.at, LOG.at
+T, L, T_J = TALLY.at, LOG.at, TALLY.joint_at
 SETTLED, FIRST_PHASE = WINDOWS.index("settled"), WINDOWS.index("reach")
 FELL, LOST = float(DropCause.FELL), float(DropCause.LOST)
 THRESHOLDS = np.array(SETTLE_THRESHOLDS)
@@ -46,31 +47,36 @@ def _grasp_margin(normal, tangential, mu, vertical):
     return _margin(normal, tangential, mu, vertical)
 
 
-def fresh_tally(n: int) -> np.ndarray:
-    """Tally rows (n, TALLY.size) before the first step: empty windows, no slip, no settle."""
-    tally = TALLY.zeros(n)
-    TALLY.fill(tally, settle=-1.0, reach_end=-1.0, first_slip=-1.0, drop_time=-1.0, contact_last=-1.0)
-    TALLY.fill(tally, grasp_start=-1.0)
-    TALLY.fill(tally, z_min=np.inf, contact_origin=np.nan)
-    TALLY.fill(tally, squeeze_min=np.inf, squeeze_max=-np.inf, mu_required_max=-np.inf, margin_min=np.inf)
+def fresh_tally(n: int, joints: int = TALLY.joints) -> np.ndarray:
+    """Tally rows (n, TALLY.size at `joints` joints) before the first step: empty windows, no
+    slip, no settle."""
+    layout = TALLY.for_joints(joints)
+    tally = layout.zeros(n)
+    layout.fill(tally, settle=-1.0, reach_end=-1.0, first_slip=-1.0, drop_time=-1.0, contact_last=-1.0)
+    layout.fill(tally, grasp_start=-1.0)
+    layout.fill(tally, z_min=np.inf, contact_origin=np.nan)
+    layout.fill(tally, squeeze_min=np.inf, squeeze_max=-np.inf, mu_required_max=-np.inf, margin_min=np.inf)
     return tally
 
 
 @inline
 def _window(tally, w, q, qref):
     tally[T.count + w] += 1.0
-    for j in range(4):
+    n = q.shape[0]
+    e_sq, e_max = joint_at(T_J.e_sq, n) + n * w, joint_at(T_J.e_max, n) + n * w
+    for j in range(n):
         e = abs(q[j] - qref[j])
-        tally[T.e_sq + 4 * w + j] += e * e
-        if e > tally[T.e_max + 4 * w + j]:
-            tally[T.e_max + 4 * w + j] = e
+        tally[e_sq + j] += e * e
+        if e > tally[e_max + j]:
+            tally[e_max + j] = e
 
 
 @jit
 def tally_state(tally, t, phase, q, qref, ctrl):
     """Account control step k at time t (s) in reference phase `phase` (0 reach, 1 carry,
-    2 hold): the tracking error q - qref (4,) in its windows and, in the reach, the settle
-    times; the applied torque ctrl (4,) after TORQUE_SETTLE. tally: one simulation's row."""
+    2 hold): the tracking error q - qref (joints,) in its windows and, in the reach, the settle
+    times; the applied torque ctrl (joints,) after TORQUE_SETTLE. tally: one simulation's row."""
+    n = q.shape[0]
     _window(tally, 0, q, qref)
     tally[T.last_t] = t
     if t >= SETTLE_TIME:
@@ -79,12 +85,13 @@ def tally_state(tally, t, phase, q, qref, ctrl):
     _window(tally, FIRST_PHASE + p, q, qref)
     if p == 0:
         tally[T.reach_end] = t
+        settle = joint_at(T_J.settle, n)
         for m in range(THRESHOLDS.shape[0]):
-            for j in range(4):
+            for j in range(n):
                 if abs(q[j] - qref[j]) > THRESHOLDS[m]:
-                    tally[T.settle + 4 * m + j] = t
+                    tally[settle + n * m + j] = t
     if t >= TORQUE_SETTLE:
-        for j in range(4):
+        for j in range(n):
             u = abs(ctrl[j])
             tally[T.torque] += 1.0
             tally[T.torque + 1] += u * u

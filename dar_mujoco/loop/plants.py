@@ -259,8 +259,9 @@ class CompiledSegments:
             mj_step=native.MJ_STEP, law=loop.law.address, logged=loop.law.logged, substeps=self.substeps,
             log_every=loop.log.every,
             data_offsets=native.DATA_OFFSET_VECTOR,
-            arm_qpos=ix.arm_qpos[0], payload_qpos=ix.payload_qpos[0], arm_dof=ix.arm_dof[0],
-            motors=ix.actuators[0], payload_body=self.payload_body, warnings=WATCHED_WARNING_IDS,
+            joints=ix.arm_qpos.size, arm_qpos=ix.arm_qpos[0], payload_qpos=ix.payload_qpos[0],
+            arm_dof=ix.arm_dof[0], motors=ix.actuators[0], payload_body=self.payload_body,
+            warnings=WATCHED_WARNING_IDS,
         )  # fmt: skip
         if self.contact:
             ctx.scalars(
