@@ -34,6 +34,7 @@ from typing import Any
 from .errors import DarError
 
 ARMS = 2  # a dual-arm testbed: every robot has two arms, each grasping one end of the payload
+PAPER_ARMS, PAPER_JOINTS = 2, 2  # the paper's robot: two planar arms of two links (its formulas')
 DEFAULT = "planar-2x2"  # the paper's robot, the default of robot.model
 SUFFIX = ".toml"
 
@@ -112,6 +113,14 @@ class Robot:
     @property
     def kind(self) -> str:
         return "planar" if self.planar else "spatial"
+
+    @property
+    def paper_shape(self) -> bool:
+        """Two planar arms of two joints each: the shape the paper's corrected formulas model
+        (dar_mujoco.formulas), which serve as its nominal model; any other robot's nominal model
+        is its MJCF in MuJoCo (dar_mujoco.robot.nominal)."""
+        arms = self.arms
+        return self.planar and len(arms) == PAPER_ARMS and all(len(a.joints) == PAPER_JOINTS for a in arms)
 
     def line(self) -> str:
         """One line for dar robots: its joints per arm, its kind and its summary."""

@@ -283,3 +283,57 @@ def test_a_plugin_law_that_fails_in_a_sweep_is_counted_as_a_controller_error(tmp
     )
     assert f"| {spec} | 0 | 0 | 2 | 0 | 0 | 0 |" in summary
     assert "| pd | 2 | 0 | 0 | 0 | 0 |" in summary
+
+
+def test_a_law_binds_to_the_robot_s_joint_count_and_its_step_runs_there(tmp_path, planar_robot):
+    """The same law (its state and settings declared with law.J) binds to a robot of three links
+    an arm: its records are six joints wide, its step and the loop's part of it (the actuator, the
+    chattering sum) run there, and its log columns and tally follow (core.loop, core.tally)."""
+    from dar_mujoco.controller_settings import ControllerSettings
+    from dar_mujoco.controllers.registry import create
+    from dar_mujoco.core.layouts import IO, LOG, REF, TALLY
+    from dar_mujoco.core.loop import log_row, loop_io
+    from dar_mujoco.core.tally import fresh_tally, tally_state
+    from dar_mujoco.params import RobotParams
+
+    nominal = RobotParams(model=str(planar_robot(tmp_path, 3)), link_length=0.5, com_distance=0.2)
+    kp, kd = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0), 2.0
+    law_obj = create("dsc")
+    settings = ControllerSettings(kp=kp, kd=kd).for_joints(6)
+    q0 = np.zeros((2, 6))
+    law_obj.reset(
+        n=2, nominal=nominal, settings=settings, control_period=1e-3, q0=q0, dq0=q0,
+        reference=None, duration=1.0, rng=np.random.default_rng(0),
+    )  # fmt: skip
+    assert law_obj.law.view("s").shape == (2, 6) and law_obj.law.joints == 6
+    assert law_obj.law.settings_layout.shapes["lam"] == (6,)
+
+    pd = create("pd")
+    pd.reset(
+        n=2, nominal=nominal, settings=settings, control_period=1e-3, q0=q0, dq0=q0,
+        reference=None, duration=1.0, rng=np.random.default_rng(0),
+    )  # fmt: skip
+    ref = REF.for_joints(6)
+    rows = ref.fill(ref.zeros(1), q=np.linspace(0.1, 0.6, 6)[None], dq=np.full((1, 6), 0.5))
+    q, dq = np.zeros((2, 6)), np.ones((2, 6))
+    u, ctrl, io = np.empty((2, 6)), np.empty((2, 6)), loop_io(2, joints=6)
+    assert io.shape == (2, IO.for_joints(6).size)
+    assert pd.law.step(q, dq, rows, 0, u, io, ctrl) == 0
+    expected = np.array(kp) * np.linspace(0.1, 0.6, 6) - kd * 0.5
+    np.testing.assert_allclose(u, np.broadcast_to(expected, (2, 6)), rtol=1e-14)
+    np.testing.assert_array_equal(ctrl, u)
+    np.testing.assert_array_equal(IO.for_joints(6).view(io, "prev"), u)
+
+    log = LOG.for_joints(6)
+    row = np.zeros(log.size)
+    log_row(row, 1, 0.25, (q + 0.5, dq, np.ones((2, 3))), (u, ctrl), np.arange(6.0), (np.zeros(4), 0.0))
+    cases = (("q", 0.5), ("dq", 1.0), ("u_cmd", u[1]), ("disturbance", np.arange(6.0)), ("t", 0.25))
+    for key, value in cases:
+        np.testing.assert_array_equal(log.view(row, key), np.broadcast_to(value, log.shapes[key]))
+    tally = fresh_tally(1, joints=6)[0]
+    tally_state(tally, 0.6, 1, np.arange(6.0), np.zeros(6), ctrl[0])
+    e_max = TALLY.for_joints(6).view(tally, "e_max")
+    np.testing.assert_array_equal(e_max[0], np.arange(6.0))  # the whole run
+    np.testing.assert_array_equal(e_max[1], np.arange(6.0))  # settled (t >= 0.5)
+    np.testing.assert_array_equal(e_max[3], np.arange(6.0))  # the carry
+    assert not e_max[2].any() and not e_max[4].any()

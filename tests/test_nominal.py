@@ -62,3 +62,47 @@ def test_the_nominal_check_fails_a_wrong_model(monkeypatch):
 def test_a_joint_vector_of_the_wrong_length_is_refused():
     with pytest.raises(ValueError, match="expected 4 joint values"):
         NominalModel().mass_matrix(np.zeros(3))
+
+
+def test_the_laws_model_functions_give_the_same_on_the_papers_formulas_and_on_mujoco(rng):
+    """What a law may ask of its model (dar_mujoco.core.laws) on the paper robot's two models, a
+    paper row (its corrected formulas) and a MuJoCo row (its MJCF, core.nominal): the same M v,
+    M^-1 v, K, tau_F(F_ref) and squeeze direction to 1e-10, so that another robot's laws, which
+    run on the MuJoCo row, run on a model proven against the paper's."""
+    from dar_mujoco.controllers.law import nominal_rows
+    from dar_mujoco.core import laws
+    from dar_mujoco.core.arm import geometry
+    from dar_mujoco.core.layouts import REF
+
+    params = RobotParams(link_mass=[1.5, 1.8, 1.2, 2.0], damping=[100.0, 110.0, 120.0, 130.0])
+    paper = laws.model_vector(geometry(params))
+    mujoco_model = NominalModel(params)
+    mj = mujoco_model.model_row()
+    assert nominal_rows(params, 2)[0].shape == (2, paper.size)  # the paper's rows for its shape
+    for _ in range(10):
+        q, dq, v = rng.uniform(-np.pi, np.pi, 4), rng.uniform(-3, 3, 4), rng.normal(size=4)
+        force = rng.uniform(-20, 20, 4)
+        ref = REF.record(REF.fill(REF.zeros(), q=q, force=force, yaw=rng.uniform(-1, 1), grasped=1.0))
+        calls = (
+            ("M v", laws.mass_times, (q, v)),
+            ("M^-1 v", laws.mass_solve, (q, v)),
+            ("K", laws.model_k, (q, dq, ref)),
+            ("tau_F", laws.reference_grasp_torque, (q, ref)),
+        )
+        for name, function, args in calls:
+            a, b = np.empty(4), np.empty(4)
+            function(*args, paper, a)
+            function(*args, mj, b)
+            np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * np.abs(a).max(), err_msg=name)
+        a, b = np.empty((1, 4)), np.empty((1, 4))
+        laws.squeeze_directions(q[None], paper, a)
+        laws.squeeze_directions(q[None], mj, b)
+        np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * np.abs(a).max(), err_msg="g")
+    # the squeeze direction is d|p1 - p2|/dq: a central difference of the tips' distance agrees
+    q = np.array([0.3, 1.2, -0.4, -1.0])
+    g = np.empty((1, 4))
+    laws.squeeze_directions(q[None], mj, g)
+    tips = lambda x: mujoco_model.tip_positions(x)  # noqa: E731
+    dist = lambda x: np.linalg.norm(tips(x)[0] - tips(x)[1])  # noqa: E731
+    fd = [(dist(q + 1e-6 * e) - dist(q - 1e-6 * e)) / 2e-6 for e in np.eye(4)]
+    np.testing.assert_allclose(g[0], fd, rtol=1e-6)

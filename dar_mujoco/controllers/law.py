@@ -40,7 +40,7 @@ from ..core.arm import geometry
 from ..core.laws import compile_entry, entry_key, law_call, model_vector, reference_rows
 from ..core.layouts import IO, JOINTS, REF, J, Layout
 from ..core.loop import loop_io
-from ..errors import short_error, user_traceback
+from ..errors import DarError, short_error, user_traceback
 from ..params import RobotParams, _per_link
 from .base import reference_grasp_force
 from .registry import ControllerError
@@ -107,27 +107,28 @@ class NoSettings:
 
 class BoundLaw:
     """A law bound to one run of n simulations: its C entry's address, its settings vector (of
-    settings_layout), the nominal robot (GEO), its state rows (n, layout.size) and how many
-    leading floats of a state row a log row ends with. The plants and the compiled segment
-    consume it."""
+    settings_layout), the nominal model's rows (n, MODEL size: core.laws), its state rows (n,
+    layout.size) and how many leading floats of a state row a log row ends with. The plants and
+    the compiled segment consume it. `keep` holds what the model rows point at (a MuJoCo
+    nominal model's data)."""
 
     def __init__(
         self,
         compile_entry: Callable,
         settings,
         settings_layout: Layout,
-        geo,
+        models,
         layout: Layout,
         n: int,
         logged: int,
+        keep: Any = None,
     ):
         self._compile, self._entry = compile_entry, None  # compiled (or loaded) at load or first use
         self.settings = np.ascontiguousarray(settings, dtype=float)
         self.settings_layout, self.joints = settings_layout, layout.joints
-        self.geo = np.ascontiguousarray(geo, dtype=float)
+        self.models, self._keep = np.ascontiguousarray(models, dtype=float), keep
         self.layout, self.logged = layout, logged
         self.state = np.zeros((n, layout.size))
-        self._model = model_vector(self.geo)
 
     @property
     def address(self) -> int:
@@ -142,7 +143,7 @@ class BoundLaw:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays the compiled segment's context takes (layouts.CONTEXT)."""
-        return {"settings": self.settings, "model": self.geo, "state": self.state}
+        return {"settings": self.settings, "model": self.models, "state": self.state}
 
     def load(self) -> None:
         """Compile (or load) the law's C entry and law_call for these arrays' types (a call on
@@ -150,14 +151,14 @@ class BoundLaw:
         none, n = np.zeros((0, self.joints)), self.joints
         law_call(
             self.address, self.settings, np.zeros((0, self.layout.size)),
-            np.zeros((1, REF.for_joints(n).size)), 0, none, none, self._model, none,
+            np.zeros((1, REF.for_joints(n).size)), 0, none, none, self.models[:0], none,
             np.zeros((0, IO.for_joints(n).size)), none,
         )  # fmt: skip
 
     def step(self, q, dq, rows, j, u, io, ctrl) -> int:
         """One call of the law for measured q, dq (n, joints) at reference row j of rows: the
         command into u, the actuator's output into ctrl (n, joints); a Stop code."""
-        return law_call(self.address, self.settings, self.state, rows, j, q, dq, self._model, u, io, ctrl)
+        return law_call(self.address, self.settings, self.state, rows, j, q, dq, self.models, u, io, ctrl)
 
 
 _ENTRIES: dict[tuple, Any] = {}  # (step, settings record, state record, joints) -> its compiled C entry
@@ -328,7 +329,8 @@ class Law:
         step, owner = type(self).compiled_step(), type(self)
         _check_arity(owner, step)  # a wrong signature is bad input, before anything runs
         entry = functools.partial(_compiled, owner, step, settings_layout.dtype, layout.dtype, self.joints)
-        self.law = BoundLaw(entry, vector, settings_layout, geometry(nominal), layout, self.n, logged)
+        models, keep = nominal_rows(nominal, self.n)
+        self.law = BoundLaw(entry, vector, settings_layout, models, layout, self.n, logged, keep)
         self.initial_state(self.law.state)
         self._ready = True
 
@@ -412,13 +414,29 @@ class Law:
             law.layout.record(law.state[sim].copy()),
         )
         out = np.zeros(law.joints)
-        model = model_vector(law.geo)
+        model = law.models[sim].copy()
         try:
             ref = REF.for_joints(law.joints).record(ref_row.copy())
             step.py_func(settings, state, ref, q.copy(), dq.copy(), model, out)
         except Exception as exc:  # noqa: BLE001 (the plugin's own error, reported as such)
             return f"the controller's step raised {short_error(exc)}", user_traceback(exc)
         return f"the controller's compiled step ({_where(step)}) raised", ""
+
+
+def nominal_rows(nominal: RobotParams, n: int) -> tuple[np.ndarray, Any]:
+    """The model rows (n, MODEL size) of n simulations' nominal model, and what they point at:
+    the paper's corrected formulas for a robot of its shape (no mujoco), else the robot's MJCF
+    in MuJoCo with the nominal numbers (dar_mujoco.robot.nominal: its C functions by address,
+    an MjData a simulation)."""
+    if nominal.robot.paper_shape:
+        return np.tile(model_vector(geometry(nominal)), (n, 1)), None
+    from ..robot.nominal import NominalRows  # the MuJoCo model, for another robot only
+
+    try:
+        rows = NominalRows(nominal, n)
+    except DarError as exc:
+        raise ControllerError(f"the nominal model of robot {nominal.robot.name!r}: {exc}") from None
+    return rows.rows, rows
 
 
 def compiled(function: Callable) -> Dispatcher:

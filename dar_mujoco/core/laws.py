@@ -34,9 +34,11 @@ from llvmlite import ir
 from numba import carray, cfunc, types
 from numba.extending import intrinsic
 
-from .arm import coriolis_entries, inline, jacobian_rows, jit, mass_solve, mass_times, tips
-from .layouts import GEO, IO, MODEL, REF, Stop
-from .loop import BAD_COMMAND, all_finite, failed, finish, skip
+from . import arm
+from . import nominal as mujoco_model
+from .arm import coriolis_entries, inline, jacobian_rows, jit, tips
+from .layouts import GEO, IO, MODEL, MUJOCO_MODEL, NOMINAL_SLOTS, PAPER_MODEL, REF, Stop
+from .loop import BAD_COMMAND, all_finite, failed, finish, joint_at, skip
 
 __all__ = [
     "compile_entry", "grasp_torque", "law_call", "mass_solve", "mass_times", "model_k", "model_vector",
@@ -44,7 +46,7 @@ __all__ = [
     "subtract_k", "switch",
 ]  # fmt: skip
 
-G, M = GEO.at, MODEL.at
+G, M, MJ = GEO.at, MODEL.at, MODEL.joint_at
 I_STATUS = IO.at.status
 OK, LAW_RAISED, LAW_FAILED = int(Stop.OK), int(Stop.LAW_RAISED), int(Stop.LAW_FAILED)
 SIGN, SAT = 0, 1  # sw(s)'s kinds, as controller_settings.Switching
@@ -52,9 +54,11 @@ RAISED = -(2**31)  # what a step's C entry returns when the step raised
 
 
 def model_vector(geo: np.ndarray) -> np.ndarray:
-    """A MODEL vector (MODEL.size,) of the nominal robot's GEO vector, its work space zero."""
+    """A model row (MODEL.size,) of the paper's model (kind PAPER_MODEL) of the nominal robot's
+    GEO vector, its work space zero (a MuJoCo model's row: dar_mujoco.robot.nominal)."""
     out = MODEL.zeros()
     out[: GEO.size] = geo
+    out[M.kind] = PAPER_MODEL
     return out
 
 
@@ -82,23 +86,82 @@ def switch(s, kind, phi):
     return math.tanh(s / phi)
 
 
+@inline
+def _tip_forces(f1, fs1, f2, fs2, yaw):
+    """The tips' planar forces (x1, y1, x2, y2), N, of grasp forces [F1, Fs1y, F2, Fs2y] on a
+    payload at yaw (rad): tip 1 feels F1 along the payload axis and -Fs1y along its normal, tip 2
+    the mirror."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return f1 * c + fs1 * s, f1 * s - fs1 * c, -f2 * c + fs2 * s, -f2 * s - fs2 * c
+
+
 @jit
 def grasp_torque(q, f1, fs1, f2, fs2, yaw, geo, jac, out):
     """out = tau_F = J^T f_tips of grasp forces [F1, Fs1y, F2, Fs2y] (N) on a payload at yaw
-    (rad): tip 1 feels F1 along the payload axis and -Fs1y along its normal, tip 2 the mirror."""
+    (rad), the paper's planar 2 x 2 formulas on GEO (_tip_forces)."""
     if f1 == 0.0 and fs1 == 0.0 and f2 == 0.0 and fs2 == 0.0:  # before the grasp: J^T 0, without J
         out[:] = 0.0
         return
-    c, s = math.cos(yaw), math.sin(yaw)
-    tip = (f1 * c + fs1 * s, f1 * s - fs1 * c, -f2 * c + fs2 * s, -f2 * s - fs2 * c)
+    tip = _tip_forces(f1, fs1, f2, fs2, yaw)
     jacobian_rows(q, geo, jac)
     for j in range(4):
         out[j] = jac[0, j] * tip[0] + jac[1, j] * tip[1] + jac[2, j] * tip[2] + jac[3, j] * tip[3]
 
 
 @inline
-def _jac(model):
-    return model[M.jac : M.jac + 16].reshape((4, 4))
+def _field(model, pair, n, width):
+    """A per-joint work field of a model row at n joints (its pair: MODEL.joint_at), width floats."""
+    start = joint_at(pair, n)
+    return model[start : start + width]
+
+
+@inline
+def _jac(model, n, rows):
+    """The model row's Jacobian work space as (rows, n)."""
+    return _field(model, MJ.jac, n, rows * n).reshape((rows, n))
+
+
+@inline
+def _mujoco(model):
+    return model[M.kind] == MUJOCO_MODEL
+
+
+@inline
+def _nominal(model):
+    """The MuJoCo model's Nominal and work buffer of a model row (core.nominal.from_slots)."""
+    return mujoco_model.from_slots(model[M.nominal : M.nominal + NOMINAL_SLOTS])
+
+
+@jit
+def mass_times(q, v, model, out):
+    """out = M(q) v on the nominal model (N m for v in rad/s^2)."""
+    if _mujoco(model):
+        nom, work = _nominal(model)
+        mujoco_model.mass_times(nom, q, v, work, out)
+    else:
+        arm.mass_times(q, v, model, out)
+
+
+@jit
+def mass_solve(q, v, model, out):
+    """out = M(q)^-1 v on the nominal model."""
+    if _mujoco(model):
+        nom, work = _nominal(model)
+        mujoco_model.mass_solve(nom, q, v, work, out)
+    else:
+        arm.mass_solve(q, v, model, out)
+
+
+@jit
+def _mujoco_grasp_torque(q, tip, model, out):
+    """out = J^T f_tips of the tips' planar forces tip (x1, y1, x2, y2) on MuJoCo's model: the
+    tips' Jacobian rows x and y."""
+    n = q.shape[0]
+    nom, work = _nominal(model)
+    jac = _jac(model, n, 6)
+    mujoco_model.tip_jacobians(nom, q, work, jac)
+    for j in range(n):
+        out[j] = jac[0, j] * tip[0] + jac[1, j] * tip[1] + jac[3, j] * tip[2] + jac[4, j] * tip[3]
 
 
 @inline
@@ -106,17 +169,31 @@ def reference_grasp_torque(q, ref, model, out):
     """out = tau_F(F_ref) at q: the joint torque of the reference row's grasp forces (zero
     before the grasp), N m; ref: the reference row's record."""
     f = ref.force
-    grasp_torque(q, f[0], f[1], f[2], f[3], ref.yaw, model, _jac(model), out)
+    if not _mujoco(model):
+        grasp_torque(q, f[0], f[1], f[2], f[3], ref.yaw, model, _jac(model, 4, 4), out)
+    elif f[0] == 0.0 and f[1] == 0.0 and f[2] == 0.0 and f[3] == 0.0:
+        out[:] = 0.0
+    else:
+        _mujoco_grasp_torque(q, _tip_forces(f[0], f[1], f[2], f[3], ref.yaw), model, out)
 
 
 @jit
 def model_k(q, dq, ref, model, out):
-    """out = K = tau_F(F_ref) - c(q, dq) - B dq on the nominal model (eq. 15 without T_d), N m."""
-    tau = model[M.tau : M.tau + 4]
+    """out = K = tau_F(F_ref) - c(q, dq) - B dq on the nominal model (eq. 15 without T_d), N m;
+    c is MuJoCo's bias (Coriolis, centrifugal and gravity) on a MuJoCo model."""
+    n = q.shape[0]
+    tau = _field(model, MJ.tau, n, n)
     reference_grasp_torque(q, ref, model, tau)
-    for arm in range(2):
-        a, b = 2 * arm, 2 * arm + 1
-        ca, cb = coriolis_entries(math.sin(q[b]), model[G.coef + 3 * arm + 2], dq[a], dq[b])
+    if _mujoco(model):
+        nom, work = _nominal(model)
+        mujoco_model.bias(nom, q, dq, work, out)
+        damping = _field(model, MJ.joint_damping, n, n)
+        for j in range(n):
+            out[j] = tau[j] - out[j] - damping[j] * dq[j]
+        return
+    for arm_ in range(2):
+        a, b = 2 * arm_, 2 * arm_ + 1
+        ca, cb = coriolis_entries(math.sin(q[b]), model[G.coef + 3 * arm_ + 2], dq[a], dq[b])
         out[a] = tau[a] - ca - model[G.damping + a] * dq[a]
         out[b] = tau[b] - cb - model[G.damping + b] * dq[b]
 
@@ -125,13 +202,13 @@ def model_k(q, dq, ref, model, out):
 def subtract_k(out, q, dq, ref, model, k):
     """out -= K (model_k, into the work vector k): the model-based laws' last term."""
     model_k(q, dq, ref, model, k)
-    for j in range(4):
+    for j in range(q.shape[0]):
         out[j] -= k[j]
 
 
 @jit
 def _squeeze_direction(q, geo, jac, tip, out):
-    """out = g = d|p1 - p2|/dq (zero where the tips coincide)."""
+    """out = g = d|p1 - p2|/dq (zero where the tips coincide), the paper's formulas."""
     tips(q, geo, tip)
     jacobian_rows(q, geo, jac)
     dx, dy = tip[0] - tip[2], tip[1] - tip[3]
@@ -140,20 +217,42 @@ def _squeeze_direction(q, geo, jac, tip, out):
         out[j] = 0.0 if dist == 0.0 else (dx * (jac[0, j] - jac[2, j]) + dy * (jac[1, j] - jac[3, j])) / dist
 
 
+@jit
+def _mujoco_squeeze_direction(q, model, out):
+    """out = g = d|p1 - p2|/dq on MuJoCo's model (the tips in space)."""
+    n = q.shape[0]
+    nom, work = _nominal(model)
+    jac, tip = _jac(model, n, 6), model[M.tip : M.tip + 6]
+    mujoco_model.tip_positions(nom, q, work, tip, jac)
+    d0, d1, d2 = tip[0] - tip[3], tip[1] - tip[4], tip[2] - tip[5]
+    dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    for j in range(n):
+        rate = d0 * (jac[0, j] - jac[3, j]) + d1 * (jac[1, j] - jac[4, j]) + d2 * (jac[2, j] - jac[5, j])
+        out[j] = 0.0 if dist == 0.0 else rate / dist
+
+
 @inline
 def squeeze_direction(q, model, out):
     """out = g = d|p1 - p2|/dq, the joint-space direction of a pure squeeze (zero where the
     tips coincide), m/rad."""
-    _squeeze_direction(q, model, _jac(model), model[M.tip : M.tip + 4], out)
+    if _mujoco(model):
+        _mujoco_squeeze_direction(q, model, out)
+    else:
+        _squeeze_direction(q, model, _jac(model, 4, 4), model[M.tip : M.tip + 4], out)
 
 
 @jit
 def _project_out(u, g):
     """u <- u - (u.g)/(g.g) g, left alone where g = 0."""
-    gg = g[0] * g[0] + g[1] * g[1] + g[2] * g[2] + g[3] * g[3]
+    gg = 0.0
+    for j in range(g.shape[0]):
+        gg += g[j] * g[j]
     if gg > 0.0:
-        coef = (u[0] * g[0] + u[1] * g[1] + u[2] * g[2] + u[3] * g[3]) / gg
-        for j in range(4):
+        ug = 0.0
+        for j in range(g.shape[0]):
+            ug += u[j] * g[j]
+        coef = ug / gg
+        for j in range(g.shape[0]):
             u[j] -= coef * g[j]
 
 
@@ -162,7 +261,7 @@ def project_feedback(u, q, ref, project, model):
     """u without its component along the squeeze direction, when `project` (nonzero) and the
     reference is grasped (the test costs no call when it is off)."""
     if project != 0.0 and ref.grasped != 0.0:
-        g = model[M.g : M.g + 4]
+        g = _field(model, MJ.g, q.shape[0], q.shape[0])
         squeeze_direction(q, model, g)
         _project_out(u, g)
 
@@ -216,11 +315,16 @@ def _entry_template(settings, state, ref, q, dq, model, out):  # pragma: no cove
         return RAISED
 
 
+def model_size(joints: int) -> int:
+    """A model row's floats at `joints` joints (layouts.MODEL)."""
+    return MODEL.for_joints(joints).size
+
+
 def entry_key(settings: np.dtype, state: np.dtype, joints: int) -> str:
     """A short digest of everything an entry is compiled for beyond its step's file: the
     settings and state records, the reference row's record, the joint count and the model's
     size (so that numba's cache, keyed by the step's file, never serves one for another)."""
-    text = repr((settings.descr, state.descr, REF.for_joints(joints).dtype.descr, joints, MODEL.size))
+    text = repr((settings.descr, state.descr, REF.for_joints(joints).dtype.descr, joints, model_size(joints)))
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -241,7 +345,7 @@ def compile_entry(step, settings: np.dtype, state: np.dtype, qualname: str, join
     )
     names = {
         "STEP": step, "carray": carray, "SETTINGS": settings, "STATE": state,
-        "REF_RECORD": REF.for_joints(joints).dtype, "JOINTS": joints, "MODEL_SIZE": MODEL.size,
+        "REF_RECORD": REF.for_joints(joints).dtype, "JOINTS": joints, "MODEL_SIZE": model_size(joints),
         "RAISED": RAISED, "__name__": py.__module__,
     }  # fmt: skip
     entry = pytypes.FunctionType(code, names, code.co_name)
@@ -270,13 +374,13 @@ def _address(a):
 
 
 @jit
-def law_call(entry, settings, state, rows, j, q, dq, model, u, io, ctrl):
+def law_call(entry, settings, state, rows, j, q, dq, models, u, io, ctrl):
     """The law at C address `entry` on simulations i = 0 .. n - 1: measured q, dq (n, joints),
     reference row j of rows (k, REF.size), its state rows (n, size), the command into u and
-    the actuator's output into ctrl (n, joints); model: a MODEL vector (one simulation at a
-    time). Returns OK, or a failed simulation's Stop code (see the module docstring): LAW_RAISED
-    where its step raised, LAW_FAILED where it returned another code than 0, BAD_COMMAND where
-    its command or state is not finite."""
+    the actuator's output into ctrl (n, joints); models: the model rows (n, MODEL size), each
+    simulation's its own. Returns OK, or a failed simulation's Stop code (see the module
+    docstring): LAW_RAISED where its step raised, LAW_FAILED where it returned another code than
+    0, BAD_COMMAND where its command or state is not finite."""
     before = failed(io)
     ref = rows[j]
     for i in range(q.shape[0]):
@@ -286,7 +390,7 @@ def law_call(entry, settings, state, rows, j, q, dq, model, u, io, ctrl):
         out[:] = 0.0
         code = _call_entry(
             entry, _address(settings), _address(state_i), _address(ref), _address(q[i]), _address(dq[i]),
-            _address(model), _address(out),
+            _address(models[i]), _address(out),
         )  # fmt: skip
         if code == RAISED:
             io[i, I_STATUS] = LAW_RAISED
@@ -302,14 +406,15 @@ def law_call(entry, settings, state, rows, j, q, dq, model, u, io, ctrl):
 
 @jit
 def squeeze_directions(q, model, out):
-    """out (n, 4) = g(q) row by row; model: a MODEL vector."""
+    """out (n, joints) = g(q) row by row; model: a model row (MODEL)."""
     for i in range(q.shape[0]):
         squeeze_direction(q[i], model, out[i])
 
 
 @jit
 def project_rows(u, g):
-    """u (n, 4) <- u without its component along g (n, 4), row by row (rows with g = 0 kept)."""
+    """u (n, joints) <- u without its component along g (n, joints), row by row (rows with g = 0
+    kept)."""
     for i in range(u.shape[0]):
         _project_out(u[i], g[i])
 

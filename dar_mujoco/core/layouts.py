@@ -202,14 +202,25 @@ REF = Layout(
     "ref", {"q": (J,), "dq": (J,), "ddq": (J,), "force": (ARMS * PLANE,), "yaw": (), "grasped": ()}, JOINTS
 )
 
-# What a law's step is given as its `model` argument, per simulation: the nominal robot (GEO)
-# and the work space of the model functions (dar_mujoco.core.laws: the tips, the squeeze
-# direction, a joint torque, the tips' Jacobian d(x1, y1, x2, y2)/dq as 4 x 4), so that they
-# allocate nothing at a step.
+# What a law's step is given as its `model` argument, one row per simulation: the nominal robot
+# and the work space of the model functions (dar_mujoco.core.laws), so that they allocate
+# nothing at a step. `kind` says which model it is: PAPER_MODEL, the paper's corrected planar
+# formulas on GEO (the robot planar-2x2 and its shape), or MUJOCO_MODEL, the robot's nominal
+# MJCF evaluated by MuJoCo's C functions (dar_mujoco.core.nominal: `nominal` holds its
+# NOMINAL_SLOTS integers, its own MjData a simulation) with the joints' damping. The work space:
+# the tips (ARMS x 3), the squeeze direction, a joint torque, the tips' Jacobian (ARMS x 3 rows
+# x, y, z; the paper's model uses its first ARMS x PLANE rows as x1, y1, x2, y2).
+PAPER_MODEL, MUJOCO_MODEL = 0, 1
+NOMINAL_SLOTS = 24  # core.nominal.slots fills them (and checks the count)
 MODEL = Layout(
     "model",
-    {**GEO.shapes, "tip": (ARMS * PLANE,), "g": (JOINTS,), "tau": (JOINTS,), "jac": (ARMS * PLANE * JOINTS,)},
-)
+    {
+        **GEO.shapes, "kind": (), "nominal": (NOMINAL_SLOTS,), "tip": (ARMS * 3,), "joint_damping": (J,),
+        "g": (J,), "tau": (J,), "jac": (ARMS * 3 * J,),
+    },
+    JOINTS,
+    joints_last=True,
+)  # fmt: skip
 
 # The closed loop's own slots, one row per simulation: the previous command (N m), the
 # chattering sum and the count of commands, the actuator's dead zone and saturation (N m, 0 =
@@ -295,7 +306,7 @@ TALLY = Layout(
 # per-simulation ones have the simulations on their first axis (the block's tables too, stored
 # so: driver.Block.by_simulation) and each simulation works on its own rows.
 # settings, model and state are the law's (dar_mujoco.law): its settings vector, the nominal
-# robot (GEO, copied into each simulation's MODEL) and its state rows (n, size).
+# model's rows (n, MODEL size: each simulation its own) and its state rows (n, size).
 CONTEXT_ARRAYS = (
     "settings", "model", "state", "rows", "u", "io", "joint", "payload", "noise_q", "noise_dq", "anchors",
     "geos", "limits", "times", "log", "phases", "friction", "tally", "results",

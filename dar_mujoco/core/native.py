@@ -26,12 +26,12 @@ import weakref
 
 import mujoco
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
 
 from ..errors import DarError
 from .layouts import CONTACT_FIELDS, DATA_FIELDS, DATA_POINTERS
+
+# for numba code: addresses as pointers, and calls of C functions by address
+from .pointers import address, call2, f64_at, i32_at, i64_at, word_at  # noqa: F401
 
 NWARNING = int(mujoco.mjtWarning.mjNWARNING)
 
@@ -155,66 +155,6 @@ def problem() -> str | None:
     return _WHY
 
 
-# -- for numba code: addresses as pointers, and calls of C functions by address ------------------
-
-
-@intrinsic
-def address(typingctx, pointer):
-    """The integer address of a void pointer."""
-    sig = types.intp(types.voidptr)
-
-    def codegen(context, builder, signature, args):
-        return builder.ptrtoint(args[0], ir.IntType(64))
-
-    return sig, codegen
-
-
-def _pointer(numba_type, llvm_type):
-    """An intrinsic: an integer address as a pointer to numba_type, for numba.carray."""
-
-    @intrinsic
-    def at(typingctx, addr):
-        sig = types.CPointer(numba_type)(types.intp)
-
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], llvm_type.as_pointer())
-
-        return sig, codegen
-
-    return at
-
-
-f64_at = _pointer(types.float64, ir.DoubleType())
-i64_at = _pointer(types.int64, ir.IntType(64))
-i32_at = _pointer(types.int32, ir.IntType(32))
-
-
-@intrinsic
-def word_at(typingctx, addr):
-    """The pointer-sized word stored at the address (a pointer field of a C struct)."""
-    sig = types.intp(types.intp)
-
-    def codegen(context, builder, signature, args):
-        return builder.load(builder.inttoptr(args[0], ir.IntType(64).as_pointer()))
-
-    return sig, codegen
-
-
-@intrinsic
-def call2(typingctx, function, a, b):
-    """Call the C function void f(void*, void*) at address `function` with addresses a, b
-    (mj_step(m, d))."""
-    sig = types.void(types.intp, types.intp, types.intp)
-
-    def codegen(context, builder, signature, args):
-        ptr = ir.IntType(8).as_pointer()
-        fn = builder.inttoptr(args[0], ir.FunctionType(ir.VoidType(), [ptr, ptr]).as_pointer())
-        builder.call(fn, [builder.inttoptr(args[1], ptr), builder.inttoptr(args[2], ptr)])
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
 # -- mjBatch through its C API -------------------------------------------------------------------
 
 
@@ -249,8 +189,8 @@ def _functions():
     return LIB
 
 
-def _view(address: int, shape: tuple[int, ...], ctype) -> np.ndarray:
-    return np.ctypeslib.as_array(ctypes.cast(address, ctypes.POINTER(ctype)), shape=shape)
+def _view(at: int, shape: tuple[int, ...], ctype) -> np.ndarray:
+    return np.ctypeslib.as_array(ctypes.cast(at, ctypes.POINTER(ctype)), shape=shape)
 
 
 class MjBatch:

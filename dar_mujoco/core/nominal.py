@@ -8,9 +8,12 @@ payload is a tree of its own: with the grasp welds off (a nominal model never sw
 the arms' block of M, of the bias and of the Jacobians is the arms' alone. Each function writes
 the arm state into the nominal MjData, runs only the stages it needs (mj_kinematics and
 mj_comPos, then mj_crb for M, mj_comVel for the bias) and reads the arms' block: it allocates
-nothing (its scratch is the caller's `work`, NOMINAL_WORK(nv) floats) and can run at every
+nothing (its scratch is the caller's `work`, nominal_work(nv) floats) and can run at every
 control step, with one MjData per simulation (what a batch's threads need). `Nominal` holds the
-integers a call needs: the functions' addresses, the model, the data, where the arms sit.
+integers a call needs: the functions' addresses, the model, the data, where the arms sit;
+`slots` writes it as the floats of a law's model row (layouts.MODEL) and `from_slots` reads it
+back in compiled code. The module imports no mujoco: the functions' addresses come in the
+Nominal (`addresses()` finds them, importing mujoco).
 """
 
 from __future__ import annotations
@@ -20,28 +23,32 @@ import math
 from collections import namedtuple
 
 import numpy as np
-from llvmlite import ir
-from numba import carray, types
-from numba.extending import intrinsic
+from numba import carray
 
-from . import native
 from .arm import cholesky_solve, jit
+from .layouts import ARMS, NOMINAL_SLOTS
+from .pointers import f64_at, pp, ppip, ppp, pppp, ppppi, pppppi
 
 FUNCTIONS = (
     "mj_kinematics", "mj_comPos", "mj_crb", "mj_factorM", "mj_solveM", "mj_comVel", "mj_rne", "mj_jacSite",
     "mj_fullM", "mj_mulM", "mj_jacDot",
 )  # fmt: skip
-#: addresses of the MuJoCo functions the nominal model calls (None without the C library)
-ADDRESSES: tuple[int, ...] | None = (
-    None
-    if native.LIB is None
-    else tuple(ctypes.cast(getattr(native.LIB, name), ctypes.c_void_p).value for name in FUNCTIONS)
-)
+
+
+def addresses() -> tuple[int, ...] | None:
+    """The addresses of the MuJoCo functions the nominal model calls, FUNCTIONS' order (None
+    without MuJoCo's C library); imports mujoco (the compiled functions below do not)."""
+    from . import native
+
+    if native.LIB is None:
+        return None
+    return tuple(ctypes.cast(getattr(native.LIB, name), ctypes.c_void_p).value for name in FUNCTIONS)
+
 
 # The integers a call takes (one tuple): the functions' addresses (FUNCTIONS' order), the MjModel
 # and MjData, the addresses of the arms' first qpos and qvel entries, the arms' first dof, their
-# joint count n, the model's nv, the tips' site ids, the address of mjData's site_xpos and the
-# bodies the tip sites sit on.
+# joint count n, the model's nv, the tips' site ids (ARMS floats), the address of mjData's
+# site_xpos and the bodies the tip sites sit on (ARMS floats).
 Nominal = namedtuple(
     "Nominal",
     [
@@ -58,6 +65,13 @@ Nominal = namedtuple(
         "tip_bodies",
     ],
 )
+# A Nominal and the address of its work buffer as floats (a MODEL row's `nominal`,
+# dar_mujoco.core.layouts): where the tips, site_xpos, the tips' bodies and the work sit.
+_TIPS = len(FUNCTIONS) + 7
+_XPOS, _BODIES = _TIPS + ARMS, _TIPS + ARMS + 1
+_WORK = _BODIES + ARMS
+if _WORK + 1 != NOMINAL_SLOTS or len(FUNCTIONS) != 11:
+    raise ImportError("core.nominal: layouts.NOMINAL_SLOTS and the Nominal tuple disagree")
 
 
 def nominal_work(nv: int) -> int:
@@ -65,39 +79,37 @@ def nominal_work(nv: int) -> int:
     return 5 * nv
 
 
-def _caller(kinds: str):
-    """An intrinsic calling void f(...) at an integer address with len(kinds) integer
-    arguments, each passed as kinds says: 'p' a pointer (the integer an address), 'i' a C int."""
-
-    def typer(typingctx, function, *args):
-        if len(args) != len(kinds):
-            return None
-        sig = types.void(types.intp, *(types.intp for _ in kinds))
-
-        def codegen(context, builder, signature, values):
-            ptr, c_int = ir.IntType(8).as_pointer(), ir.IntType(32)
-            fn_type = ir.FunctionType(ir.VoidType(), [ptr if k == "p" else c_int for k in kinds])
-            fn = builder.inttoptr(values[0], fn_type.as_pointer())
-            cast = [
-                builder.inttoptr(v, ptr) if k == "p" else builder.trunc(v, c_int)
-                for k, v in zip(kinds, values[1:], strict=True)
-            ]
-            builder.call(fn, cast)
-            return context.get_dummy_value()
-
-        return sig, codegen
-
-    names = ", ".join(f"a{k}" for k in range(len(kinds)))
-    source = (
-        f"def call_{kinds}(typingctx, function, {names}):\n    return typer(typingctx, function, {names})\n"
-    )
-    scope = {"typer": typer}
-    exec(source, scope)  # an intrinsic's arguments are its function's own: one function per arity
-    return intrinsic(scope[f"call_{kinds}"])
+def make(functions, model, data, qpos, qvel, dof, n, nv, tips, site_xpos, bodies) -> Nominal:
+    """A Nominal (tips and bodies: ARMS site and body ids, held as floats as in the slots)."""
+    return Nominal(
+        *functions, model, data, qpos, qvel, dof, n, nv, np.asarray(tips, dtype=float), site_xpos,
+        np.asarray(bodies, dtype=float),
+    )  # fmt: skip
 
 
-_pp, _ppp, _pppp = _caller("pp"), _caller("ppp"), _caller("pppp")
-_ppip, _ppppi, _pppppi = _caller("ppip"), _caller("ppppi"), _caller("pppppi")
+def slots(nom: Nominal, work: np.ndarray) -> np.ndarray:
+    """The NOMINAL_SLOTS floats of nom and the address of its work buffer (nominal_work(nv)
+    floats or more; the caller keeps it, and nom's model and data, alive)."""
+    if work.dtype != np.float64 or not work.flags.c_contiguous or work.size < nominal_work(nom.nv):
+        raise ValueError("nominal work: a C-contiguous float64 buffer of nominal_work(nv) floats is needed")
+    out = np.zeros(NOMINAL_SLOTS)
+    out[:_TIPS] = nom[:_TIPS]
+    out[_TIPS:_XPOS], out[_XPOS], out[_BODIES:_WORK] = nom.tips, nom.site_xpos, nom.tip_bodies
+    out[_WORK] = work.ctypes.data
+    if np.any(out[:_TIPS] != np.array(nom[:_TIPS], dtype=np.int64)):
+        raise ValueError("nominal slots: an integer does not fit a float exactly")
+    return out
+
+
+@jit
+def from_slots(v):
+    """The Nominal and the work buffer (a view) of a MODEL row's `nominal` slots."""
+    nom = Nominal(
+        int(v[0]), int(v[1]), int(v[2]), int(v[3]), int(v[4]), int(v[5]), int(v[6]), int(v[7]), int(v[8]),
+        int(v[9]), int(v[10]), int(v[11]), int(v[12]), int(v[13]), int(v[14]), int(v[15]), int(v[16]),
+        int(v[17]), v[_TIPS:_XPOS], int(v[_XPOS]), v[_BODIES:_WORK],
+    )  # fmt: skip
+    return nom, carray(f64_at(int(v[_WORK])), (5 * int(v[17]),))
 
 
 @jit
@@ -108,11 +120,11 @@ def _address(a):
 @jit
 def _position(nom, q):
     """The arms at q (the payload where the data has it), positions and the composite frames."""
-    qpos = carray(native.f64_at(nom.qpos), (nom.n,))
+    qpos = carray(f64_at(nom.qpos), (nom.n,))
     for j in range(nom.n):
         qpos[j] = q[j]
-    _pp(nom.kinematics, nom.model, nom.data)
-    _pp(nom.comPos, nom.model, nom.data)
+    pp(nom.kinematics, nom.model, nom.data)
+    pp(nom.comPos, nom.model, nom.data)
 
 
 @jit
@@ -127,10 +139,10 @@ def _spread(nom, v, x):
 def mass_times(nom, q, v, work, out):
     """out = M(q) v over the arms (v, out: (n,))."""
     _position(nom, q)
-    _pp(nom.crb, nom.model, nom.data)
+    pp(nom.crb, nom.model, nom.data)
     x, y = work[: nom.nv], work[nom.nv : 2 * nom.nv]
     _spread(nom, v, x)
-    _pppp(nom.mulM, nom.model, nom.data, _address(y), _address(x))
+    pppp(nom.mulM, nom.model, nom.data, _address(y), _address(x))
     for j in range(nom.n):
         out[j] = y[nom.dof + j]
 
@@ -139,11 +151,11 @@ def mass_times(nom, q, v, work, out):
 def mass_solve(nom, q, v, work, out):
     """out = M(q)^-1 v over the arms (the payload's tree apart)."""
     _position(nom, q)
-    _pp(nom.crb, nom.model, nom.data)
-    _pp(nom.factorM, nom.model, nom.data)
+    pp(nom.crb, nom.model, nom.data)
+    pp(nom.factorM, nom.model, nom.data)
     x, y = work[: nom.nv], work[nom.nv : 2 * nom.nv]
     _spread(nom, v, y)
-    _ppppi(nom.solveM, nom.model, nom.data, _address(x), _address(y), 1)
+    ppppi(nom.solveM, nom.model, nom.data, _address(x), _address(y), 1)
     for j in range(nom.n):
         out[j] = x[nom.dof + j]
 
@@ -152,9 +164,9 @@ def mass_solve(nom, q, v, work, out):
 def mass_matrix(nom, q, work, out):
     """out (n, n) = M(q), the arms' block (work: at least nv * nv floats here)."""
     _position(nom, q)
-    _pp(nom.crb, nom.model, nom.data)
+    pp(nom.crb, nom.model, nom.data)
     full = work[: nom.nv * nom.nv]
-    _ppp(nom.fullM, nom.model, nom.data, _address(full))
+    ppp(nom.fullM, nom.model, nom.data, _address(full))
     for a in range(nom.n):
         for b in range(nom.n):
             out[a, b] = full[(nom.dof + a) * nom.nv + nom.dof + b]
@@ -165,26 +177,43 @@ def bias(nom, q, dq, work, out):
     """out = c(q, dq) + g(q), the arms' bias forces (MuJoCo's qfrc_bias: Coriolis, centrifugal
     and gravity; the joints' damping is apart), N m."""
     _position(nom, q)
-    qvel = carray(native.f64_at(nom.qvel), (nom.n,))
+    qvel = carray(f64_at(nom.qvel), (nom.n,))
     for j in range(nom.n):
         qvel[j] = dq[j]
-    _pp(nom.comVel, nom.model, nom.data)
+    pp(nom.comVel, nom.model, nom.data)
     result = work[: nom.nv]
-    _ppip(nom.rne, nom.model, nom.data, 0, _address(result))
+    ppip(nom.rne, nom.model, nom.data, 0, _address(result))
     for j in range(nom.n):
         out[j] = result[nom.dof + j]
+
+
+@jit
+def _jacobians(nom, work, out):
+    """out (tips * 3, n): the tips' Jacobians over the arms at the data's positions."""
+    jac = work[: 3 * nom.nv]
+    for t in range(len(nom.tips)):
+        ppppi(nom.jacSite, nom.model, nom.data, _address(jac), 0, int(nom.tips[t]))
+        for r in range(3):
+            for j in range(nom.n):
+                out[3 * t + r, j] = jac[r * nom.nv + nom.dof + j]
 
 
 @jit
 def tip_jacobians(nom, q, work, out):
     """out (tips * 3, n) = d(tip positions)/dq over the arms: the tips' rows x, y, z in order."""
     _position(nom, q)
-    jac = work[: 3 * nom.nv]
+    _jacobians(nom, work, out)
+
+
+@jit
+def tip_positions(nom, q, work, pos, out):
+    """pos (tips * 3,) the tips' positions (m) and out (tips * 3, n) their Jacobians at q."""
+    _position(nom, q)
     for t in range(len(nom.tips)):
-        _ppppi(nom.jacSite, nom.model, nom.data, _address(jac), 0, nom.tips[t])
+        xpos = carray(f64_at(nom.site_xpos + 24 * int(nom.tips[t])), (3,))
         for r in range(3):
-            for j in range(nom.n):
-                out[3 * t + r, j] = jac[r * nom.nv + nom.dof + j]
+            pos[3 * t + r] = xpos[r]
+    _jacobians(nom, work, out)
 
 
 # -- the tips in task space, and the inverse kinematics of a path ---------------------------------
@@ -197,9 +226,9 @@ def _task(nom, q, axes, jac, x, scratch):
     _position(nom, q)
     na = axes.shape[0]
     for t in range(len(nom.tips)):
-        site = nom.tips[t]
-        pos = carray(native.f64_at(nom.site_xpos + 24 * site), (3,))
-        _ppppi(nom.jacSite, nom.model, nom.data, _address(scratch), 0, site)
+        site = int(nom.tips[t])
+        pos = carray(f64_at(nom.site_xpos + 24 * site), (3,))
+        ppppi(nom.jacSite, nom.model, nom.data, _address(scratch), 0, site)
         for r in range(na):
             a = axes[r]
             x[t * na + r] = pos[a]
@@ -279,16 +308,16 @@ def path_jacobians(nom, q, dq, axes, jac, jdq):
     jdq[k] (m,) = Jdot dq (mj_jacDot at the tip sites, dq the arms' rates)."""
     n, na = nom.n, axes.shape[0]
     scratch, dot = np.empty(3 * nom.nv), np.empty(3 * nom.nv)
-    qvel = carray(native.f64_at(nom.qvel), (n,))
+    qvel = carray(f64_at(nom.qvel), (n,))
     x = np.empty(jac.shape[1])
     for k in range(q.shape[0]):
         for j in range(n):
             qvel[j] = dq[k, j]
         _task(nom, q[k], axes, jac[k], x, scratch)
-        _pp(nom.comVel, nom.model, nom.data)
+        pp(nom.comVel, nom.model, nom.data)
         for t in range(len(nom.tips)):
-            point = nom.site_xpos + 24 * nom.tips[t]
-            _pppppi(nom.jacDot, nom.model, nom.data, _address(dot), 0, point, nom.tip_bodies[t])
+            point = nom.site_xpos + 24 * int(nom.tips[t])
+            pppppi(nom.jacDot, nom.model, nom.data, _address(dot), 0, point, int(nom.tip_bodies[t]))
             for r in range(na):
                 s = 0.0
                 for j in range(n):

@@ -29,8 +29,6 @@ from .layouts import (
     CONTEXT,
     CONTEXT_ARRAYS,
     DATA_FIELDS,
-    GEO,
-    MODEL,
     REF,
     RESULT,
     WATCHED_SLOTS,
@@ -46,7 +44,7 @@ QPOS, QVEL, CTRL, QFRC, XFRC, CONSTRAINT, WARNING = (
 N_DATA, N_CONTACT = len(DATA_FIELDS), len(CONTACT_FIELDS) + 1
 OK, TORN, WARNED = int(Stop.OK), int(Stop.GRASP_TORN), int(Stop.MUJOCO_WARNING)
 DONE, STOP, RESIDUAL = RESULT.at
-REF_Q, GEO_SIZE, MODEL_SIZE = REF.at.q, GEO.size, MODEL.size
+REF_Q = REF.at.q
 
 
 class Context:
@@ -153,10 +151,9 @@ def run_segment(ctx, model, data, i):
     j0, count, k0, log_every = ctx[C.j0], ctx[C.count], ctx[C.k0], ctx[C.log_every]
 
     qm, dqm = np.empty((1, n)), np.empty((1, n))
-    # the law's model (the nominal robot and its work space), the checks' work: nothing is
-    # allocated per step
-    nominal = np.zeros(MODEL_SIZE)
-    nominal[:GEO_SIZE] = _a1(ctx, C.model)[:GEO_SIZE]
+    # the law's model row (the nominal robot and its work space: simulation i's own), the
+    # checks' work: nothing is allocated per step
+    nominal = _row2(ctx, C.model, i)
     jac, tip = np.empty((4, 4)), np.empty(4)
     force, no_dist, q_k, pose_k, height_k = np.zeros(4), np.zeros(0), np.empty(n), np.empty(3), np.empty(3)
     vertical, points, found = np.full(2, weight), np.zeros((2, 3)), np.zeros(2)

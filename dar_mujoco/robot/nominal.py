@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 
 from ..core import nominal as core
+from ..core.layouts import MODEL, MUJOCO_MODEL
 from ..errors import ModelError
 from ..params import RobotParams
 from .model import Indices, load_model
@@ -21,14 +22,15 @@ from .model import Indices, load_model
 class NominalModel:
     """A robot's nominal model (params: the controllers' numbers; its robot from params.model)."""
 
-    def __init__(self, params: RobotParams | None = None):
-        if core.ADDRESSES is None:
+    def __init__(self, params: RobotParams | None = None, model: mujoco.MjModel | None = None):
+        functions = core.addresses()
+        if functions is None:
             raise ModelError(
                 "the nominal model calls MuJoCo's C library, which was not found beside the mujoco package"
             )
         self.params = params = params or RobotParams()
         self.robot = params.robot
-        self.model = load_model(params)
+        self.model = load_model(params) if model is None else model  # model: one built from params
         self.data = mujoco.MjData(self.model)
         ix = Indices(self.model, self.robot)
         self.ix, n = ix, self.robot.dof
@@ -39,14 +41,24 @@ class NominalModel:
                 )
         self.data.eq_active[:] = 0  # the welds off: the arms alone
         mujoco.mj_forward(self.model, self.data)
-        self.nom = core.Nominal(
-            *core.ADDRESSES, self.model._address, self.data._address,
+        self.nom = core.make(
+            functions, self.model._address, self.data._address,
             self.data.qpos[ix.arm_qpos[0] :].ctypes.data, self.data.qvel[ix.arm_dof[0] :].ctypes.data,
-            int(ix.arm_dof[0]), n, int(self.model.nv), tuple(int(t) for t in ix.tip_sites),
-            self.data.site_xpos.ctypes.data, tuple(int(self.model.site_bodyid[t]) for t in ix.tip_sites),
+            int(ix.arm_dof[0]), n, int(self.model.nv), ix.tip_sites,
+            self.data.site_xpos.ctypes.data, self.model.site_bodyid[ix.tip_sites],
         )  # fmt: skip
         self.work = np.zeros(max(core.nominal_work(self.model.nv), self.model.nv**2))
         self.n = n
+
+    def model_row(self) -> np.ndarray:
+        """This model as a law's model row (layouts.MODEL at the robot's joint count, kind
+        MUJOCO_MODEL): its slots, the joints' nominal damping; the rest is the laws' work space.
+        The row holds addresses into this object: keep it alive while the row is used."""
+        layout = MODEL.for_joints(self.n)
+        return layout.fill(
+            layout.zeros(), kind=MUJOCO_MODEL, nominal=core.slots(self.nom, self.work),
+            joint_damping=self.params.damping,
+        )  # fmt: skip
 
     def _q(self, q) -> np.ndarray:
         q = np.ascontiguousarray(q, dtype=float)
@@ -74,7 +86,24 @@ class NominalModel:
         core.bias(self.nom, self._q(q), self._q(dq), self.work, out)
         return out
 
+    def tip_positions(self, q) -> np.ndarray:
+        """The tips' positions (tips, 3), m, at q."""
+        pos, jac = np.empty(3 * len(self.robot.tips)), np.empty((3 * len(self.robot.tips), self.n))
+        core.tip_positions(self.nom, self._q(q), self.work, pos, jac)
+        return pos.reshape((-1, 3))
+
     def tip_jacobians(self, q) -> np.ndarray:
         out = np.empty((3 * len(self.robot.tips), self.n))
         core.tip_jacobians(self.nom, self._q(q), self.work, out)
         return out
+
+
+class NominalRows:
+    """The model rows (n, MODEL size) of n simulations of one robot's nominal model, each with
+    its own MjData (one model shared), so that simulations on different threads never share
+    one; holds what the rows point at."""
+
+    def __init__(self, params: RobotParams, n: int):
+        first = NominalModel(params)
+        self.models = [first] + [NominalModel(params, first.model) for _ in range(n - 1)]
+        self.rows = np.stack([m.model_row() for m in self.models])[:n]  # n = 0: none
