@@ -26,6 +26,7 @@ from __future__ import annotations
 import difflib
 import functools
 import importlib.resources
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +54,10 @@ class Arm:
     base: str
     tip: str
     weld: str
+    # rad: the pose the inverse kinematics starts from on its way to the reference's first point
+    # (dar_mujoco.robot.ik.reach; a robot of another shape than the paper's), so that it picks
+    # the arm's branch (elbow up or down) the robot's author means
+    home: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -105,6 +110,11 @@ class Robot:
     @property
     def tips(self) -> tuple[str, ...]:
         return tuple(arm.tip for arm in self.arms)
+
+    @property
+    def home(self) -> tuple[float, ...]:
+        """The arms' home pose (rad, the joints' order): where the inverse kinematics starts."""
+        return tuple(v for arm in self.arms for v in arm.home)
 
     @property
     def welds(self) -> tuple[str, ...]:
@@ -190,10 +200,10 @@ def _parse(doc: dict[str, Any], path: Path, builtin: bool) -> Robot:
     def fail(key: str, what: str) -> RobotError:
         return RobotError(f"robot file {path}: {key}: {what}")
 
-    def table_keys(table: dict, allowed: tuple[str, ...], where: str) -> None:
+    def table_keys(table: dict, allowed: tuple[str, ...], where: str, optional: tuple[str, ...] = ()) -> None:
         for key in table:
-            if key not in allowed:
-                close = difflib.get_close_matches(key, allowed, n=1)
+            if key not in allowed + optional:
+                close = difflib.get_close_matches(key, allowed + optional, n=1)
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
                 raise fail(f"{where}{key}", f"unknown key{hint}")
         for key in allowed:
@@ -208,6 +218,15 @@ def _parse(doc: dict[str, Any], path: Path, builtin: bool) -> Robot:
         if not isinstance(value, str) or not value:
             raise fail(key, f"expected a name, got {value!r}")
         return value
+
+    def home(table: dict, where: str) -> tuple[float, ...]:
+        value = table.get("home", [0.0] * len(table.get("joints", [])))
+        ok = isinstance(value, list) and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value or [None]
+        )
+        if not ok or len(value) != len(table.get("joints", [])) or not all(math.isfinite(v) for v in value):
+            raise fail(f"{where}home", f"expected one finite angle (rad) per joint, got {value!r}")
+        return tuple(float(v) for v in value)
 
     table_keys(doc, tuple(_TOP), "")
     kinds = {dict: "a table", list: "a list of tables", bool: "true or false", str: "a string"}
@@ -225,8 +244,8 @@ def _parse(doc: dict[str, Any], path: Path, builtin: bool) -> Robot:
     arms = []
     for i, table in enumerate(doc["arms"]):
         where = f"arms[{i + 1}]."
-        table_keys(table, _ARM, where)
-        arm = Arm(**{k: names(table[k], f"{where}{k}", k in _LISTS) for k in _ARM})
+        table_keys(table, _ARM, where, optional=("home",))
+        arm = Arm(**{k: names(table[k], f"{where}{k}", k in _LISTS) for k in _ARM}, home=home(table, where))
         for key in ("motors", "links"):
             if len(getattr(arm, key)) != len(arm.joints):
                 raise fail(

@@ -1,3 +1,4 @@
+import math
 import os
 import signal
 import subprocess
@@ -146,9 +147,11 @@ def planar_robot():
     return _planar_robot
 
 
-def _planar_robot(folder: Path, links: int, name: str = "planar-test") -> Path:
+def _planar_robot(folder: Path, links: int, name: str = "planar-test", home: bool = False) -> Path:
     """A robot file of two planar arms of `links` links each, written from scratch (its MJCF
-    generated here, its mapping beside it): a robot that needs no code. Returns the mapping."""
+    generated here, its mapping beside it): a robot that needs no code. With `home`, each arm's
+    home pose (where the inverse kinematics starts) bends it toward the workspace's middle.
+    Returns the mapping."""
     arms, motors, bodies = [], [], []
     for a, (sign, colour) in enumerate(((1, "0.2 0.4 0.8 1"), (-1, "0.8 0.4 0.2 1"))):
         chain = f'<site name="a{a}_tip" pos="0.5 0 0" size="0.02"/>'
@@ -210,6 +213,9 @@ def _planar_robot(folder: Path, links: int, name: str = "planar-test") -> Path:
         lines += [f"motors = {quoted(f'a{a}_m{k}' for k in range(links))}"]
         lines += [f"links = {quoted(f'a{a}_l{k}' for k in range(links))}"]
         lines += [f'base = "a{a}_base"', f'tip = "a{a}_tip"', f'weld = "a{a}_grasp"']
+        if home:  # the first joint up and in, the others bent by equal shares of 3 rad
+            first, bend = (0.5, 3.0 / (links - 1)) if a == 0 else (math.pi - 0.5, -3.0 / (links - 1))
+            lines += [f"home = {[first] + [bend] * (links - 1)}"]
     path = folder / f"{name}.toml"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -324,3 +324,20 @@ def test_a_read_only_home_gives_matplotlib_a_folder_without_a_word(read_only_dis
     )  # fmt: skip
     assert done.returncode == 0 and done.stderr == "", done.stderr
     assert (tmp_path / "r" / "figures" / "joints.png").is_file()
+
+
+def test_the_joint_figures_draw_a_panel_a_joint_of_any_robot():
+    """planar-3x3's run: its six joints in a row an arm (three across), and six torque rows."""
+    from dar_mujoco.loop.runner import simulate
+    from dar_mujoco.loop.scenario import load_scenario, with_overrides
+
+    scenario = with_overrides(load_scenario("planar-3x3-carry"), ["time.duration=2.2"])
+    result = simulate(scenario, "dsc")
+    figures = F.draw_figures([result], names=["joints", "errors", "torques"])
+    for name in ("joints", "errors"):
+        panels = [ax for ax in figures[name].axes if ax.get_title(loc="left").startswith("(")]
+        assert [ax.get_title(loc="left") for ax in panels][-1].endswith(r"$\theta_{6}$"), name
+        assert len(panels) == 6, name
+    assert len(figures["torques"].axes) == 12
+    for fig in figures.values():
+        plt.close(fig)

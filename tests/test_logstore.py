@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from dar_mujoco.loop import logstore
-from dar_mujoco.loop.driver import DERIVED, DERIVED_TYPES, _derived_rows
+from dar_mujoco.loop.driver import DERIVED_TYPES, _derived_rows
 from dar_mujoco.loop.reference import Reference
-from dar_mujoco.loop.results import RunResult, write_files, write_log
+from dar_mujoco.loop.results import DERIVED, RunResult, write_files, write_log
 from dar_mujoco.loop.runner import simulate
 from dar_mujoco.loop.scenario import load_scenario, log_bytes, with_overrides
 

@@ -43,6 +43,18 @@ def test_the_mjcf_as_written_equals_robot_params_defaults(model):
     np.testing.assert_allclose(raw.opt.gravity, model.opt.gravity)
 
 
+def test_planar_3x3s_mjcf_as_written_equals_its_presets_numbers():
+    """The built-in planar-3x3's MJCF holds the numbers its preset's [robot] gives (their home:
+    the preset; the file is what a viewer of the MJCF alone sees)."""
+    from dar_mujoco.loop.scenario import load_scenario
+
+    scenario = load_scenario("planar-3x3-carry")
+    raw = compile_raw(scenario.robot.robot.mjcf)
+    model = load_model(scenario.robot, scenario.task)
+    for field in ("body_mass", "body_ipos", "body_inertia", "body_pos", "dof_damping", "site_pos", "eq_data"):
+        np.testing.assert_allclose(getattr(raw, field), getattr(model, field), atol=1e-12, err_msg=field)
+
+
 def test_structure(model):
     ix = Indices(model)
     assert np.all(model.jnt_type[:4] == mujoco.mjtJoint.mjJNT_HINGE)

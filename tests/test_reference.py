@@ -265,3 +265,46 @@ def test_negative_or_nan_time_is_refused(quintic):
         quintic(np.array([0.0, -0.1]))
     with pytest.raises(ValueError, match="t must be finite"):
         quintic(math.nan)
+
+
+@pytest.fixture(scope="module")
+def three_links():
+    """The reference of planar-3x3 (its inverse kinematics: a spare joint an arm)."""
+    from dar_mujoco.loop.scenario import load_scenario
+
+    params = load_scenario("planar-3x3-carry").nominal
+    return Reference(SPEC, params), params
+
+
+def test_a_robot_without_closed_form_ik_follows_its_tips(three_links):
+    """planar-3x3's joint reference puts its tips on the path (its own MuJoCo kinematics) with
+    rates and accelerations that are the tips' own through its Jacobian, exact in task space:
+    J dq = dtips and J ddq + Jdot dq = ddtips, between the nodes too (the Hermite polynomial)."""
+    from dar_mujoco.robot.kinematics import kinematics
+    from dar_mujoco.robot.nominal import NominalModel
+
+    ref, params = three_links
+    nominal = NominalModel(params)
+    t = np.concatenate([PHASE_TIMES[p] for p in ("reach", "carry", "hold")]) + 0.00037  # off the nodes
+    s = ref(t)
+    assert s.q.shape == (t.size, 6) and s.tips.shape == (t.size, 2, 2)
+    np.testing.assert_allclose(kinematics(params).tips(s.q), s.tips, rtol=0, atol=1e-9)
+    for k in range(0, t.size, 7):
+        jac = nominal.tip_jacobians(s.q[k])[[0, 1, 3, 4]]
+        np.testing.assert_allclose(jac @ s.dq[k], s.dtips[k].ravel(), rtol=0, atol=1e-7)
+    for phase in ("reach", "carry"):
+        tt = PHASE_TIMES[phase] + 0.00037
+        mid, plus, minus = ref(tt), ref(tt + H), ref(tt - H)
+        for pos, rate in (("q", "dq"), ("dq", "ddq")):
+            numeric = (getattr(plus, pos) - getattr(minus, pos)) / (2 * H)
+            scale = max(1.0, float(np.abs(getattr(mid, rate)).max()))
+            np.testing.assert_allclose(getattr(mid, rate), numeric, rtol=0, atol=1e-4 * scale, err_msg=rate)
+    np.testing.assert_array_equal(ref(0.0).q, ref(np.array([0.0, 1.0])).q[0])  # a node: the same answer
+
+
+def test_an_unreachable_path_for_a_robot_without_closed_form_ik_is_refused_in_one_line(three_links):
+    _, params = three_links
+    far = dataclasses.replace(SPEC, tip_start=((3.5, 0.6), (-0.76, 0.6)))
+    with pytest.raises(KinematicsError, match=r"cannot be reached from the robot's home pose") as err:
+        Reference(far, params)
+    assert "\n" not in str(err.value)

@@ -1,5 +1,6 @@
 """A robot as data (dar_mujoco.robots), its check against its MJCF, robot.model and `dar robots`."""
 
+import json
 import re
 import subprocess
 import sys
@@ -148,8 +149,8 @@ def test_a_robot_of_its_own_names_runs_as_the_builtin_one(tmp_path):
 
 
 def test_a_robot_of_another_shape_is_described_and_refused_in_one_line(tmp_path):
-    """A robot file of three joints per arm is read and listed; this version's compiled core
-    runs planar-2x2's shape, so a run refuses it in one line."""
+    """A robot file whose arms differ in joint count is refused; a spatial one is read and
+    listed, and a run refuses it in one line (this version runs planar arms)."""
     path = renamed_robot(tmp_path)
     text = path.read_text().replace(
         'joints = ["my_theta1", "my_theta2"]', 'joints = ["my_theta1", "my_theta2", "x"]'
@@ -166,16 +167,16 @@ def test_a_robot_of_another_shape_is_described_and_refused_in_one_line(tmp_path)
     ):
         with_overrides(load_scenario("paper"), [f"robot.model={path}"])
     out = dar("run", "paper", "--set", f"robot.model={path}", "--out", str(tmp_path / "run"))
-    assert out.returncode == 2 and "this version's compiled core runs two planar arms" in out.stderr
+    assert out.returncode == 2 and "this version runs two planar arms" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
 
 
 def test_robot_model_sets_the_per_link_and_per_joint_lengths():
     s = load_scenario("paper")
     with pytest.raises(
-        ScenarioError, match="robot.model: unknown robot 'planar-2x3' .did you mean 'planar-2x2'"
+        ScenarioError, match="robot.model: unknown robot 'planar-2x9' .did you mean 'planar-2x2'"
     ):
-        with_overrides(s, ["robot.model=planar-2x3"])
+        with_overrides(s, ["robot.model=planar-2x9"])
     with pytest.raises(
         ScenarioError, match="nominal.model: the controllers' model is built from the plant's robot"
     ):
@@ -189,6 +190,12 @@ def test_robot_model_sets_the_per_link_and_per_joint_lengths():
     ):
         with_overrides(s, ["robot.link_mass=[1, 2]"])
     assert with_overrides(s, ["controller.kp=7"]).controller.kp == (7.0,) * 4
+    # the scenario's per-joint values follow the robot: one value a joint of planar-3x3
+    three = with_overrides(load_scenario("paper-consistent"), ["robot.model=planar-3x3"])
+    assert three.disturbance.joints == (1.0,) * 6 and three.initial.dtheta == (0.0,) * 6
+    assert len(three.controller.kp) == 6
+    with pytest.raises(ScenarioError, match=r"initial.theta: expected a number or a list of 6 numbers"):
+        with_overrides(s, ["robot.model=planar-3x3"])  # paper's printed theta(0): four angles
 
 
 def test_the_robot_file_of_the_docs_checks_against_its_mjcf(tmp_path):
@@ -226,14 +233,59 @@ def test_the_robot_file_of_the_docs_checks_against_its_mjcf(tmp_path):
     )
 
 
-def test_a_robot_of_four_links_an_arm_is_checked_listed_and_refused_in_one_line(tmp_path, planar_robot):
-    path = planar_robot(tmp_path, 4)
+def test_a_robot_of_four_links_an_arm_written_from_scratch_runs_with_no_code(tmp_path, planar_robot):
+    """A robot file and the MJCF the test generates (4 links an arm, its own names, a home pose)
+    runs `dar run` on the paper's task: its nominal model is its MJCF in MuJoCo, its joint
+    reference its inverse kinematics, and it carries the bar."""
+    path = planar_robot(tmp_path, 4, home=True)
     robot = load_robot(str(path))
     assert robot.joints_per_arm == 4 and robot.dof == 8 and robot.kind == "planar"
     check_robot(robot)
     params = RobotParams(model=str(path))
     assert len(params.link_mass) == 8 and params.robot == robot
     out = dar("robots", str(path))
-    assert out.returncode == 0 and "4 joints per arm, planar" in out.stdout and "cannot run yet" in out.stdout
-    run = dar("run", "paper", "--set", f"robot.model={path}", "--out", str(tmp_path / "run"))
-    assert run.returncode == 2 and "has 2 planar arms of 4 joints; this version's compiled core" in run.stderr
+    assert out.returncode == 0 and "4 joints per arm, planar" in out.stdout and "cannot run" not in out.stdout
+    scenario = tmp_path / "four.toml"
+    scenario.write_text(
+        f'base = "grasp-aware"\nname = "four"\n[robot]\nmodel = "{path}"\nlink_length = 0.6\n'
+        "com_distance = 0.24\nlink_mass = 1.0\nlink_inertia = 0.03\n[time]\nduration = 4.0\n"
+    )
+    run = dar("run", str(scenario), "--controller", "dsc", "--out", str(tmp_path / "run"))
+    assert run.returncode == 0, run.stderr
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["status"] == "ok" and metrics["outcome"] == "carried", metrics["reason"]
+    assert len(metrics["e_max_carry"]) == 8 and max(metrics["e_max_carry"]) < 0.01
+    assert metrics["grasp_hold_fraction"] == 1.0 and metrics["payload_path_error_max"] < 5e-3
+
+
+@pytest.mark.parametrize("grasp", ["weld", "contact"])
+def test_planar_3x3_carry_carries_the_bar_with_dsc_and_computed_torque(tmp_path, grasp):
+    """The built-in planar-3x3's preset: both model-based laws carry the bar round the obstacle
+    in both grasp models, under the paper's disturbance (its figures: docs/robots.md)."""
+    out = tmp_path / "cmp"
+    run = dar(
+        "compare", "planar-3x3-carry", "--controllers", "dsc,computed-torque", "--set",
+        f'grasp.model="{grasp}"', "--no-video", "--out", str(out),
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    for law, bound in (("dsc", 0.01), ("computed-torque", 0.1)):
+        m = json.loads((out / law / "metrics.json").read_text())
+        assert m["status"] == "ok" and m["outcome"] == "carried", (law, m["reason"])
+        assert m["grasp_hold_fraction"] > 0.99 and max(m["e_max_carry"]) < bound, law
+        assert len(m["e_max_carry"]) == 6 and set(m["obstacle_clearance"]) >= {
+            f"link{j}" for j in range(1, 7)
+        }
+
+
+def test_the_readme_s_robot_file_is_the_builtin_planar_3x3(tmp_path):
+    """The mapping the README shows, beside a copy of the MJCF, reads as the built-in robot."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = re.search(r"### Another robot.*?```toml\n(.*?)```", text, flags=re.S).group(1)
+    builtin = load_robot("planar-3x3")
+    (tmp_path / "planar-3x3.xml").write_text(builtin.mjcf.read_text())
+    (tmp_path / "mine.toml").write_text(block)
+    mine = load_robot(str(tmp_path / "mine.toml"))
+    check_robot(mine)
+    assert (mine.arms, mine.payload, mine.planar, mine.name) == (
+        builtin.arms, builtin.payload, builtin.planar, builtin.name,
+    )  # fmt: skip

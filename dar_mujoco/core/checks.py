@@ -1,5 +1,10 @@
 """Plant-side compiled checks and read-outs: the welds' residual and the grasp forces from the
-arms' constraint force (the MuJoCo plants), the closed chain's residual (the analytic plant)."""
+arms' constraint force (the MuJoCo plants), the closed chain's residual (the analytic plant).
+
+The MuJoCo plants' checks read the true robot from a model row (layouts.MODEL, `geo` below): the
+paper's formulas on its GEO for a robot of the paper's shape, or the robot's own MJCF in MuJoCo
+built with the true numbers (dar_mujoco.core.nominal; its own MjData, never the plant's) for
+any other."""
 
 from __future__ import annotations
 
@@ -8,8 +13,9 @@ import math
 import numpy as np
 
 from .. import formulas
+from . import nominal as mujoco_model
 from .arm import inline, jacobian_rows, jit, tips
-from .layouts import GEO
+from .layouts import ARMS, GEO
 
 G = GEO.at
 _grasp_from_tips = inline(formulas.grasp_from_tip_force_entries)
@@ -17,15 +23,22 @@ _grasp_from_tips = inline(formulas.grasp_from_tip_force_entries)
 
 @jit
 def _weld_residual_sim(q, pose, geo, anchors, tip):
-    """|tip - grasp point| (m) of the worse weld of one simulation (q (4,), pose (3,), anchors
-    (2, 2) in the payload frame)."""
-    tips(q, geo, tip)
+    """|tip - grasp point| (m) of the worse weld of one simulation (q (n,), pose (3,), anchors
+    (2, 2) in the payload frame; geo: the true robot's model row)."""
+    if mujoco_model.is_mujoco(geo):
+        nom, _ = mujoco_model.row_nominal(geo)
+        points = mujoco_model.row_tips(geo)
+        mujoco_model.tip_points(nom, q, points)
+        stride = 3
+    else:
+        tips(q, geo, tip)
+        points, stride = tip, 2
     c, s = math.cos(pose[2]), math.sin(pose[2])
     worst = 0.0
-    for k in range(2):
+    for k in range(ARMS):
         ax, ay = anchors[k, 0], anchors[k, 1]
-        dx = tip[2 * k] - (pose[0] + c * ax - s * ay)
-        dy = tip[2 * k + 1] - (pose[1] + s * ax + c * ay)
+        dx = points[stride * k] - (pose[0] + c * ax - s * ay)
+        dy = points[stride * k + 1] - (pose[1] + s * ax + c * ay)
         worst = max(worst, math.sqrt(dx * dx + dy * dy))
     return worst
 
@@ -42,11 +55,40 @@ def weld_residual(q, pose, geo, anchors, tip):
 
 
 @jit
+def _mujoco_tip_forces(q, arm_force, geo, tip):
+    """tip (4,) = the planar forces (x1, y1, x2, y2) the payload exerts on the tips, from each
+    arm's J^T f_tip = arm_force over its own joints, in least squares (exact where the arm has
+    two joints): f = (J J^T)^-1 J tau, J the tip's rows x, y (the true robot's MuJoCo model)."""
+    n = q.shape[0]
+    per_arm = n // ARMS
+    nom, work = mujoco_model.row_nominal(geo)
+    jac = mujoco_model.row_jacobian(geo, n)
+    mujoco_model.tip_jacobians(nom, q, work, jac)
+    for k in range(ARMS):
+        x, y = 3 * k, 3 * k + 1
+        a11, a12, a22, b1, b2 = 0.0, 0.0, 0.0, 0.0, 0.0
+        for j in range(k * per_arm, (k + 1) * per_arm):
+            a11 += jac[x, j] * jac[x, j]
+            a12 += jac[x, j] * jac[y, j]
+            a22 += jac[y, j] * jac[y, j]
+            b1 += jac[x, j] * arm_force[j]
+            b2 += jac[y, j] * arm_force[j]
+        det = a11 * a22 - a12 * a12
+        tip[2 * k] = (a22 * b1 - a12 * b2) / det
+        tip[2 * k + 1] = (a11 * b2 - a12 * b1) / det
+
+
+@jit
 def grasp_force_from_constraint(q, arm_force, yaw, geo, jac, tip, out):
     """out (4,) = F = [F1, Fs1y, F2, Fs2y] in the payload frame from the joint-space constraint
-    force on the arms arm_force (4,) (MjData.qfrc_constraint at the arm joints): each arm's
-    J^T f_tip = arm_force gives the force f_tip the payload exerts on its tip. jac (4, 4) and
-    tip (4,): work arrays."""
+    force on the arms arm_force (n,) (MjData.qfrc_constraint at the arm joints): each arm's
+    J^T f_tip = arm_force gives the force f_tip the payload exerts on its tip. geo: the true
+    robot's model row; jac (4, 4) and tip (4,): work arrays."""
+    if mujoco_model.is_mujoco(geo):
+        _mujoco_tip_forces(q, arm_force, geo, tip)
+        c, s = math.cos(yaw), math.sin(yaw)
+        out[0], out[1], out[2], out[3] = _grasp_from_tips(tip[0], tip[1], tip[2], tip[3], c, s)
+        return
     jacobian_rows(q, geo, jac)
     for arm in range(2):
         a, b = 2 * arm, 2 * arm + 1

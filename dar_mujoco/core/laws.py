@@ -37,8 +37,8 @@ from numba.extending import intrinsic
 from . import arm
 from . import nominal as mujoco_model
 from .arm import coriolis_entries, inline, jacobian_rows, jit, tips
-from .layouts import GEO, IO, MODEL, MUJOCO_MODEL, NOMINAL_SLOTS, PAPER_MODEL, REF, Stop
-from .loop import BAD_COMMAND, all_finite, failed, finish, joint_at, skip
+from .layouts import GEO, IO, MODEL, PAPER_MODEL, REF, Stop
+from .loop import BAD_COMMAND, all_finite, failed, finish, skip
 
 __all__ = [
     "compile_entry", "grasp_torque", "law_call", "mass_solve", "mass_times", "model_k", "model_vector",
@@ -108,28 +108,13 @@ def grasp_torque(q, f1, fs1, f2, fs2, yaw, geo, jac, out):
         out[j] = jac[0, j] * tip[0] + jac[1, j] * tip[1] + jac[2, j] * tip[2] + jac[3, j] * tip[3]
 
 
-@inline
-def _field(model, pair, n, width):
-    """A per-joint work field of a model row at n joints (its pair: MODEL.joint_at), width floats."""
-    start = joint_at(pair, n)
-    return model[start : start + width]
+_field, _mujoco, _nominal = mujoco_model.row_field, mujoco_model.is_mujoco, mujoco_model.row_nominal
 
 
 @inline
 def _jac(model, n, rows):
     """The model row's Jacobian work space as (rows, n)."""
     return _field(model, MJ.jac, n, rows * n).reshape((rows, n))
-
-
-@inline
-def _mujoco(model):
-    return model[M.kind] == MUJOCO_MODEL
-
-
-@inline
-def _nominal(model):
-    """The MuJoCo model's Nominal and work buffer of a model row (core.nominal.from_slots)."""
-    return mujoco_model.from_slots(model[M.nominal : M.nominal + NOMINAL_SLOTS])
 
 
 @jit

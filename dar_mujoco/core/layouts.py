@@ -98,6 +98,16 @@ class Layout:
             self._resolved[n] = Layout(self.name, self.template, n, self.joints_last)
         return self._resolved[n]
 
+    def for_size(self, size: int) -> Layout:
+        """The layout whose vectors are `size` floats long (its joint count found from it)."""
+        zero, one = self.for_joints(0).size, self.for_joints(1).size
+        n, rest = divmod(size - zero, max(one - zero, 1))
+        if one == zero or rest or n < 0:
+            if size == self.size:
+                return self
+            raise ValueError(f"{self.name}: no joint count gives a vector of {size} floats")
+        return self.for_joints(n)
+
     @property
     def joint_at(self):
         """The offsets of the fields whose shape holds J as (a, b): a + b n at n joints (a

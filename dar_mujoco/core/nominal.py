@@ -25,8 +25,8 @@ from collections import namedtuple
 import numpy as np
 from numba import carray
 
-from .arm import cholesky_solve, jit
-from .layouts import ARMS, NOMINAL_SLOTS
+from .arm import cholesky_solve, inline, jit
+from .layouts import ARMS, MODEL, MUJOCO_MODEL, NOMINAL_SLOTS
 from .pointers import f64_at, pp, ppip, ppp, pppp, ppppi, pppppi
 
 FUNCTIONS = (
@@ -110,6 +110,42 @@ def from_slots(v):
         int(v[17]), v[_TIPS:_XPOS], int(v[_XPOS]), v[_BODIES:_WORK],
     )  # fmt: skip
     return nom, carray(f64_at(int(v[_WORK])), (5 * int(v[17]),))
+
+
+# -- a model row (layouts.MODEL): which model it is, its Nominal, its work fields -----------------
+
+_M, _MJ = MODEL.at, MODEL.joint_at
+
+
+@inline
+def is_mujoco(row):
+    """Whether a model row is a MuJoCo model's (else the paper's formulas on its GEO)."""
+    return row[_M.kind] == MUJOCO_MODEL
+
+
+@inline
+def row_nominal(row):
+    """The Nominal and work buffer of a MuJoCo model row (from_slots)."""
+    return from_slots(row[_M.nominal : _M.nominal + NOMINAL_SLOTS])
+
+
+@inline
+def row_field(row, pair, n, width):
+    """A per-joint field of a model row at n joints (its pair: MODEL.joint_at), width floats."""
+    start = pair[0] + pair[1] * n
+    return row[start : start + width]
+
+
+@inline
+def row_jacobian(row, n):
+    """A model row's Jacobian work field as (ARMS * 3, n): the tips' rows x, y, z."""
+    return row_field(row, _MJ.jac, n, 3 * ARMS * n).reshape((3 * ARMS, n))
+
+
+@inline
+def row_tips(row):
+    """A model row's tips work field (ARMS * 3,)."""
+    return row[_M.tip : _M.tip + 3 * ARMS]
 
 
 @jit
@@ -203,6 +239,16 @@ def tip_jacobians(nom, q, work, out):
     """out (tips * 3, n) = d(tip positions)/dq over the arms: the tips' rows x, y, z in order."""
     _position(nom, q)
     _jacobians(nom, work, out)
+
+
+@jit
+def tip_points(nom, q, pos):
+    """pos (tips * 3,) the tips' positions (m) at q."""
+    _position(nom, q)
+    for t in range(len(nom.tips)):
+        xpos = carray(f64_at(nom.site_xpos + 24 * int(nom.tips[t])), (3,))
+        for r in range(3):
+            pos[3 * t + r] = xpos[r]
 
 
 @jit

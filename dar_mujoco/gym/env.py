@@ -9,8 +9,9 @@ closed loop of `dar run`, a given number of control periods per step.
   that controller's command (the compiled law of `dar run --controller NAME`), before the
   actuator model; with `residual=None` it is the whole command (the law is `pd` with zero gains,
   which commands exactly zero). The torque is io's `residual` slot (dar_mujoco.core.layouts.IO).
-- **Observation.** A float64 Box (OBSERVATION, then CONTACT_OBSERVATION with the contact
-  grasp): q (4, rad), dq (4, rad/s), the reference q_ref and dq_ref at the next step's time,
+- **Observation.** A float64 Box (observation(joints), then CONTACT_OBSERVATION with the contact
+  grasp): q (rad), dq (rad/s), one a joint of the robot (4 for planar-2x2), the reference q_ref
+  and dq_ref at the next step's time,
   the phase (0 reach, 1 carry, 2 hold), the payload's pose (x, y m, yaw rad), and with
   grasp.model = "contact" the payload's height (m, from the grasp height). Non-finite entries
   (a simulation that diverged) read 0, and each is clipped to +-OBS_BOUND.
@@ -61,15 +62,16 @@ DEFAULT_SCENARIO = "paper-consistent"
 TORQUE_SCALE = 50.0  # N m per unit of action, by default
 TRACKING_SCALE = 0.01  # rad: a tracking error of this size costs w_tracking per step
 REWARD_WEIGHTS = {"tracking": 1.0, "action": 0.01, "slip": 1.0, "failure": 100.0}
-# the observation's entries, in order: (name, width)
-OBSERVATION = (
-    ("q", JOINTS),
-    ("dq", JOINTS),
-    ("q_ref", JOINTS),
-    ("dq_ref", JOINTS),
-    ("phase", 1),
-    ("payload", 3),
-)
+# the observation's entries, in order: (name, width; "J" the robot's joint count)
+OBSERVATION_FIELDS = (("q", "J"), ("dq", "J"), ("q_ref", "J"), ("dq_ref", "J"), ("phase", 1), ("payload", 3))
+
+
+def observation(joints: int) -> tuple[tuple[str, int], ...]:
+    """The observation's entries for a robot of `joints` joints, in order: (name, width)."""
+    return tuple((name, joints if width == "J" else width) for name, width in OBSERVATION_FIELDS)
+
+
+OBSERVATION = observation(JOINTS)  # the paper robot's
 CONTACT_OBSERVATION = (("payload_z", 1),)
 # the observation's bound, each entry: far past any state the carry reaches (rad, rad/s, m);
 # a state beyond it (a run diverging) reads as the bound
@@ -101,8 +103,13 @@ class Settings:
     contact: bool
 
     @property
+    def joints(self) -> int:
+        """The robot's joint count (both arms'): the action's size."""
+        return self.base.robot.robot.dof
+
+    @property
     def obs_size(self) -> int:
-        fields = OBSERVATION + (CONTACT_OBSERVATION if self.contact else ())
+        fields = observation(self.joints) + (CONTACT_OBSERVATION if self.contact else ())
         return sum(width for _, width in fields)
 
     @property
@@ -113,7 +120,7 @@ class Settings:
     def spaces(self) -> tuple[spaces.Box, spaces.Box]:
         """(observation space, action space) of one simulation."""
         obs = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.obs_size,), np.float64)
-        return obs, spaces.Box(-1.0, 1.0, (JOINTS,), np.float32)
+        return obs, spaces.Box(-1.0, 1.0, (self.joints,), np.float32)
 
     def scenario(self, seed: int) -> Scenario:
         """The episode's scenario for a seed: the vary fields drawn from it, and seed = seed."""
@@ -274,7 +281,8 @@ class Carry:
         self.plant = plant
         self.loop = Loop(list(scenarios), settings.controller, self.reference)
         self.stepper = Stepper(self.loop, plant)
-        self.residual = self.loop.io[:, IO.slice("residual")]  # a view: the torque added to the law's
+        io = IO.for_joints(self.loop.joints)
+        self.residual = self.loop.io[:, io.slice("residual")]  # a view: the torque added to the law's
         self.period = first.time.control_period
         self._z = _height_view(plant) if settings.contact else None
 
@@ -284,11 +292,11 @@ class Carry:
         return self.stepper.k * self.period
 
     def observe(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(observations (n, obs_size), q (n, 4), e (n, 4)) at the current step."""
+        """(observations (n, obs_size), q (n, joints), e (n, joints)) at the current step."""
         q, dq, pose, _ = self.plant.state_views()
         q_ref, dq_ref, phase = self.reference_now()
-        n = self.n
-        parts = [q, dq, np.broadcast_to(q_ref, (n, JOINTS)), np.broadcast_to(dq_ref, (n, JOINTS))]
+        n, joints = self.n, self.loop.joints
+        parts = [q, dq, np.broadcast_to(q_ref, (n, joints)), np.broadcast_to(dq_ref, (n, joints))]
         parts += [np.full((n, 1), phase), pose]
         if self._z is not None:
             parts.append(self._z().reshape(n, 1))
@@ -307,14 +315,15 @@ class Carry:
 
     def _tally(self) -> tuple[np.ndarray, ...]:
         tally = self.loop.tally
-        count = TALLY.view(tally, "count")[:, E_ALL].copy()
-        e_sq = TALLY.view(tally, "e_sq")[:, E_ALL].sum(axis=1)
-        grasped = TALLY.view(tally, "grasp_steps").sum(axis=1)
-        held = TALLY.view(tally, "held").sum(axis=1)
+        layout = TALLY.for_joints(self.loop.joints)
+        count = layout.view(tally, "count")[:, E_ALL].copy()
+        e_sq = layout.view(tally, "e_sq")[:, E_ALL].sum(axis=1)
+        grasped = layout.view(tally, "grasp_steps").sum(axis=1)
+        held = layout.view(tally, "held").sum(axis=1)
         return count, e_sq, grasped, held
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Run one environment step under the actions (n, 4) in [-1, 1] of the simulations
+        """Run one environment step under the actions (n, joints) in [-1, 1] of the simulations
         active; (reward, terminated, truncated) of each (n,)."""
         s, loop = self.settings, self.loop
         self.residual[:] = actions * s.torque_scale
@@ -324,7 +333,8 @@ class Carry:
         after = self._tally()
         count, e_sq, grasped, held = (b - a for a, b in zip(before, after, strict=True))
         periods = np.maximum(count, 1.0)
-        dropped = was_active & (TALLY.view(loop.tally, "drop_time") >= 0.0) if s.contact else None
+        drop_time = TALLY.for_joints(loop.joints).view(loop.tally, "drop_time")
+        dropped = was_active & (drop_time >= 0.0) if s.contact else None
         if dropped is not None:
             for i in np.flatnonzero(dropped & loop.active):
                 event = drop_event(loop.tally[i], loop.scenarios[i])
@@ -336,7 +346,7 @@ class Carry:
         terminated = was_active & ~loop.active
         truncated = was_active & loop.active & (self.stepper.k >= loop.steps)
         w = s.weights
-        cost = w["tracking"] * e_sq / (float(JOINTS) * periods) / TRACKING_SCALE**2
+        cost = w["tracking"] * e_sq / (float(loop.joints) * periods) / TRACKING_SCALE**2
         cost += w["action"] * np.mean(actions**2, axis=1)
         cost += w["slip"] * (grasped - held) / periods
         cost += w["failure"] * terminated
@@ -500,7 +510,7 @@ class DualArmCarryEnv(Uncopyable, gym.Env):
             raise GymError("step() before reset(): call reset() first")
         if self._done:
             raise GymError("step() after the episode ended: call reset() first")
-        a = check_actions(action, (JOINTS,))
+        a = check_actions(action, (self.settings.joints,))
         carry = self._carry
         reward, terminated, truncated = carry.step(a[None])
         obs, q, e = carry.observe()

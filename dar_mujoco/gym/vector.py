@@ -40,7 +40,7 @@ from gymnasium.vector.utils import batch_space
 
 from ..controllers import create
 from ..controllers.law import log_width
-from ..core.layouts import JOINTS, LOG
+from ..core.layouts import LOG
 from ..loop.scenario import Scenario
 from .env import (
     DEFAULT_SCENARIO,
@@ -96,7 +96,8 @@ class DualArmCarryVectorEnv(Uncopyable, VectorEnv):
             scenario, residual, control_steps_per_action, overrides, vary, torque_scale, reward_weights
         )
         self.num_envs = n = int(num_envs)
-        self._log_width = LOG.size + log_width(create(s.controller))  # a log row, for check_batch_log
+        joints = s.joints
+        self._log_width = LOG.for_joints(joints).size + log_width(create(s.controller), joints)  # a log row
         whole = isinstance(threads, (int, np.integer)) and not isinstance(threads, bool)
         if threads is not None and not (whole and threads >= 1):  # 2.7 is no thread count, nor "abc"
             raise GymError(f"threads: expected a whole number >= 1, got {threads!r}")
@@ -113,7 +114,7 @@ class DualArmCarryVectorEnv(Uncopyable, VectorEnv):
         self._started = False
         self._autoreset = np.zeros(n, dtype=bool)
         self._obs = np.zeros((n, s.obs_size))
-        self._q, self._e, self._t = np.zeros((n, JOINTS)), np.zeros((n, JOINTS)), np.zeros(n)
+        self._q, self._e, self._t = np.zeros((n, joints)), np.zeros((n, joints)), np.zeros(n)
 
     # -- seeds and cohorts ------------------------------------------------------------------------
 
@@ -188,7 +189,7 @@ class DualArmCarryVectorEnv(Uncopyable, VectorEnv):
         if not self._started:
             raise GymError("step() before reset(): call reset() first")
         n = self.num_envs
-        a = check_actions(actions, (n, JOINTS))
+        a = check_actions(actions, (n, self.settings.joints))
         reward = np.zeros(n)
         terminated, truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
         ended: dict[int, dict[str, Any]] = {}

@@ -38,7 +38,6 @@ from ..controllers import create as create_controller
 from ..controllers.law import Law
 from ..core import native
 from ..core.apply import APPLY_SEGMENT
-from ..core.arm import geometry
 from ..core.layouts import Stop
 from ..errors import DarError
 from ..robot.model import Indices, activate_grasp, set_contacts
@@ -51,6 +50,7 @@ from .plants import (
     quiet_mujoco_warnings,
     raised_warnings,
     scenario_model,
+    truth_rows,
 )
 from .reference import Reference
 from .results import RunResult
@@ -119,7 +119,7 @@ class BatchPlant(CompiledSegments, Plant):
         self._q, self._dq, self._pose = qpos[:, arm], qvel[:, dof], qpos[:, pay]
         self._ctrl = b.component(mujoco.mjtState.mjSTATE_CTRL)[:, consecutive(ix.actuators)]
         self.eq_active = b.component(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
-        self.geos = np.stack([geometry(sc.robot) for sc in self.scenarios])
+        self.geos, self._truth = truth_rows([sc.robot for sc in self.scenarios])
         self.anchors = np.zeros((self.n, 2, 2))
         self.payload_body = ix.payload_body
         self.contact = self.scenarios[0].grasp.model == "contact"

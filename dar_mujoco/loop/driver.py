@@ -28,15 +28,16 @@ from ..controllers import create as create_controller
 from ..controllers.base import Controller
 from ..controllers.law import Law
 from ..controllers.registry import ControllerError, PluginError, display_name, is_builtin, plugin_fault
-from ..core.layouts import AFTER_PHYSICS, JOINTS, LOG, LOG_CONTACT, RESULT, Layout, Stop
+from ..core.layouts import AFTER_PHYSICS, LOG, LOG_CONTACT, RESULT, Layout, Stop
 from ..core.loop import chattering_index, lag_factors, log_row, log_state, loop_io
 from ..core.tally import fresh_tally, tally_contact, tally_grasp, tally_state, tally_violation
 from ..errors import DarError, short_error, user_traceback
 from ..robot import analytic
+from ..robot.kinematics import kinematics
 from . import logstore
 from .logstore import PAGE, Scratch
 from .reference import Reference, RefSample
-from .results import DERIVED, DERIVED_TYPES, LOG_UNITS, RunResult
+from .results import DERIVED_TYPES, LOG_UNITS, RunResult, derived_shapes
 from .scenario import Scenario, TimeSettings, check_batch_log, log_bytes
 from .uncertainty import Disturbance, Sensor
 
@@ -49,7 +50,7 @@ DONE, STOP, RESIDUAL = RESULT.at
 
 
 def initial_state(scenario: Scenario, reference: Reference) -> tuple[np.ndarray, np.ndarray]:
-    """theta(0), theta_d(0) as (1, 4): the scenario's, or the reference's start."""
+    """theta(0), theta_d(0) as (1, joints): the scenario's, or the reference's start."""
     init = scenario.initial
     q0 = reference(0.0).q if isinstance(init.theta, str) else np.asarray(init.theta)
     return np.asarray(q0, dtype=float)[None, :], np.asarray(init.dtheta, dtype=float)[None, :]
@@ -59,7 +60,7 @@ def random_streams(scenario: Scenario) -> tuple[Sensor, np.random.Generator]:
     """The run's sensor (its noise streams) and the controller's generator, drawn in that order
     from one generator seeded by scenario.seed: the one derivation a single run and a batch share."""
     rng = np.random.default_rng(scenario.seed)
-    sensor = Sensor(scenario.sensor, np.random.default_rng(rng.integers(2**63)))
+    sensor = Sensor(scenario.sensor, np.random.default_rng(rng.integers(2**63)), scenario.robot.robot.dof)
     return sensor, np.random.default_rng(rng.integers(2**63))
 
 
@@ -115,14 +116,17 @@ class Log:
         extras: dict[str, tuple[int, ...]],
         contact: bool = False,
         scratch_dir=None,
+        layout: Layout = LOG,
     ) -> None:
         self.rows = time.log_rows
+        self.layout = layout  # layouts.LOG at the robot's joint count
         self.extras = Layout("extras", extras)  # the compiled law's logged state
-        self.width = width = LOG.size + self.extras.size
+        self.width = width = layout.size + self.extras.size
         self.scratch: Scratch | None = None
         if n == 1 and log_bytes(time, 1, width) > logstore.STREAM_BYTES:
-            floats = width + sum(int(np.prod(shape)) for shape in DERIVED.values())
-            self.scratch = Scratch(self.rows * floats * 8 + (1 + len(DERIVED)) * PAGE, scratch_dir)
+            derived = derived_shapes(layout.shapes["q"][0])
+            floats = width + sum(int(np.prod(shape)) for shape in derived.values())
+            self.scratch = Scratch(self.rows * floats * 8 + (1 + len(derived)) * PAGE, scratch_dir)
             self.buf = self.scratch.array((n, self.rows, width))
         else:
             self.buf = np.zeros((n, self.rows, width))
@@ -136,9 +140,10 @@ class Log:
         count = -(-steps // self.every)
         out = {}
         rows = self.buf[i, :count]
-        columns = [(LOG, key, rows[:, : LOG.size]) for key in LOG.shapes]
-        at = list(LOG.shapes).index(LOG_CONTACT[0])  # the law's logged state before the contact columns
-        columns[at:at] = [(self.extras, key, rows[:, LOG.size :]) for key in self.extras.shapes]
+        log = self.layout
+        columns = [(log, key, rows[:, : log.size]) for key in log.shapes]
+        at = list(log.shapes).index(LOG_CONTACT[0])  # the law's logged state before the contact columns
+        columns[at:at] = [(self.extras, key, rows[:, log.size :]) for key in self.extras.shapes]
         for layout, key, block in columns:
             if key in LOG_CONTACT and not self.contact:
                 continue
@@ -166,8 +171,10 @@ class Loop:
         self.scenarios, self.reference = scenarios, reference
         self.n = n = len(scenarios)
         first = scenarios[0]
+        self.joints = joints = first.robot.robot.dof  # a batch shares its robot (batch.shared_key)
+        log_layout = LOG.for_joints(joints)
         self.time = tm = first.time
-        check_batch_log(tm, self.n)  # before anything is allocated
+        check_batch_log(tm, self.n, log_layout.size)  # before anything is allocated
         self.steps, self.grasp_k = tm.control_steps, first.grasp_step
         self.times = np.arange(self.steps) * tm.control_period
         self.controller = ctl = create_controller(controller) if isinstance(controller, str) else controller
@@ -181,12 +188,13 @@ class Loop:
         reset_controller(ctl, self.name, first, reference, self.q0, self.dq0, streams[0][1])
         self.law = ctl.law if isinstance(ctl, Law) else None
         self.disturbances = [Disturbance(sc.disturbance, 1) for sc in scenarios]
-        self.u = np.zeros((n, JOINTS))
+        self.u = np.zeros((n, joints))
         self.io = loop_io(
             n,
             np.array([sc.actuator.deadzone for sc in scenarios]),
             [sc.actuator.saturation for sc in scenarios],
             [lag_factors(sc.actuator.bandwidth_hz, tm.timestep) for sc in scenarios],
+            joints=joints,
         )
         self.limits = np.array([sc.grasp.violation_limit for sc in scenarios])
         # the true robots' friction coefficient and m g / 2 (N), for the per-step grasp tally
@@ -194,11 +202,12 @@ class Loop:
             [[sc.robot.friction_coefficient, sc.robot.payload_weight_share] for sc in scenarios]
         )
         self.assumed_load = np.repeat(self.friction[:, 1:], 2, axis=1)  # (n, 2): m g / 2 each grasp
-        self.tally = fresh_tally(n)  # every step accounted (dar_mujoco.core.tally)
+        self.tally = fresh_tally(n, joints=joints)  # every step accounted (dar_mujoco.core.tally)
         self.contact = first.grasp.model == "contact"  # a batch shares it (batch.shared_key)
         extras = {key: self.law.layout.shapes[key] for key in ctl.log} if self.law is not None else {}
-        check_batch_log(tm, self.n, LOG.size + self.law.logged if self.law is not None else LOG.size)
-        self.log = Log(n, tm, extras, self.contact, scratch_dir)
+        logged = self.law.logged if self.law is not None else 0
+        check_batch_log(tm, self.n, log_layout.size + logged)
+        self.log = Log(n, tm, extras, self.contact, scratch_dir, log_layout)
         self.units = dict(ctl.log) if self.law is not None else {}  # the law's logged columns' units
         self.results = RESULT.zeros(n)
         self.failure: list[str] = []  # what a plugin did wrong (raised, misshapen), if it did
@@ -219,12 +228,14 @@ class Loop:
         rows = self.controller.reference_rows(refs) if self.law is not None else None
         if any(s.active for s in self.sensors):
             noise = [sensor.block(b1 - b0) for sensor in self.sensors]
-            noise_q, noise_dq = (_simulation_major([x[w] for x in noise], b1 - b0, JOINTS) for w in (0, 1))
+            width = self.joints
+            noise_q, noise_dq = (_simulation_major([x[w] for x in noise], b1 - b0, width) for w in (0, 1))
         else:
-            noise_q = noise_dq = np.zeros((0, n, JOINTS))
+            noise_q = noise_dq = np.zeros((0, n, self.joints))
         t = (times[:, None] + np.arange(sub) * self.time.timestep).ravel()
         tables = [d.tables(t) for d in self.disturbances]
-        joint, payload = (_stack(tables, which, width, t.size, n) for which, width in ((0, JOINTS), (1, 3)))
+        widths = ((0, self.joints), (1, 3))  # the joints' torques, the payload's planar wrench
+        joint, payload = (_stack(tables, which, width, t.size, n) for which, width in widths)
         phases = np.ascontiguousarray(refs.phase, dtype=float)
         return Block(b0, np.ascontiguousarray(times), refs, phases, rows, noise_q, noise_dq, joint, payload)
 
@@ -357,11 +368,11 @@ def _plugin_step(loop: Loop, t: float, qm, dqm, ref: RefSample, ctrl) -> int:
         loop.failure.append(plugin_fault(exc))
         loop.failure_trace = user_traceback(exc)
         return Stop.PLUGIN_RAISED
-    out, wrong = _real_array(out, "the torque from the controller's compute", f"({loop.n}, {JOINTS})")
+    out, wrong = _real_array(out, "the torque from the controller's compute", f"({loop.n}, {loop.joints})")
     if wrong is None:
         extras, wrong = _checked_extras(extras, loop.n, loop.extras_layout)
     if wrong is None:
-        wrong = _misshapen(out, extras, loop.n)
+        wrong = _misshapen(out, extras, loop.n, loop.joints)
     if wrong is not None:
         loop.failure.append(wrong)
         return Stop.PLUGIN_RAISED
@@ -427,11 +438,11 @@ def _checked_extras(extras: Any, n: int, layout: dict | None) -> tuple[dict[str,
     return out, None
 
 
-def _misshapen(out: np.ndarray, extras: dict[str, np.ndarray], n: int) -> str | None:
+def _misshapen(out: np.ndarray, extras: dict[str, np.ndarray], n: int, joints: int) -> str | None:
     """What is wrong with the shapes a plugin returned (None when nothing is): compute's torque
-    must be (n, 4) and each extra have the leading axis n."""
-    if out.shape != (n, JOINTS):
-        return f"the controller's compute returned shape {out.shape}, expected ({n}, {JOINTS})"
+    must be (n, joints) and each extra have the leading axis n."""
+    if out.shape != (n, joints):
+        return f"the controller's compute returned shape {out.shape}, expected ({n}, {joints})"
     for key, value in extras.items():
         if value.ndim == 0 or value.shape[0] != n:
             return f"the controller's extras()[{key!r}] has shape {value.shape}, expected ({n}, ...)"
@@ -698,9 +709,9 @@ def derived(
     *,
     scratch: Scratch | None = None,
 ) -> dict[str, Any]:
-    """The log with the columns (DERIVED) computed from the logged state after the run: all rows
-    at once (ref: the reference at log["t"] when the caller has it already), or, with a scratch
-    file, logstore.CHUNK_ROWS at a time into arrays of it."""
+    """The log with the columns (results.derived_shapes) computed from the logged state after the
+    run: all rows at once (ref: the reference at log["t"] when the caller has it already), or,
+    with a scratch file, logstore.CHUNK_ROWS at a time into arrays of it."""
     out, vertical = dict(log), _vertical(log)
     if scratch is None:
         out.update(
@@ -713,7 +724,7 @@ def derived(
         out.update(
             {
                 key: scratch.array((rows, *shape), DERIVED_TYPES.get(key, float))
-                for key, shape in DERIVED.items()
+                for key, shape in derived_shapes(log["q"].shape[1]).items()
             }
         )
         for rows_k in logstore.row_chunks(rows):
@@ -738,14 +749,14 @@ def _vertical(log: dict[str, Any]) -> np.ndarray | None:
 def _derived_rows(
     q: np.ndarray, grasp_force: np.ndarray, vertical: np.ndarray | None, ref: RefSample, scenario: Scenario
 ) -> dict[str, Any]:
-    """The DERIVED columns of log rows with joint angles q, grasp forces grasp_force, each
+    """The derived columns of log rows with joint angles q, grasp forces grasp_force, each
     grasp's measured vertical load (None: m g / 2) and reference ref."""
     return dict(
         q_ref=ref.q,
         dq_ref=ref.dq,
         e=q - ref.q,
         payload_ref=ref.payload,
-        tips=analytic.tip_positions(q, scenario.robot),
+        tips=kinematics(scenario.robot).tips(q),
         tips_ref=ref.tips,
         mu_required=analytic.friction_required(grasp_force.reshape(-1, 4), scenario.robot, vertical),
         phase=ref.phase,

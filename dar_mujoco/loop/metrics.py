@@ -20,6 +20,7 @@ import numpy as np
 from ..core.layouts import PHASES, SETTLE_THRESHOLDS, TALLY, WINDOWS, DropCause
 from ..core.tally import DROP_DEPTH, DROP_GAP, SETTLE_TIME, TORQUE_SETTLE
 from ..robot import analytic
+from ..robot.kinematics import kinematics
 from . import logstore
 
 if TYPE_CHECKING:
@@ -67,46 +68,50 @@ def _seg_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
 
 
 def obstacle_clearance(q: np.ndarray, payload: np.ndarray, scenario) -> dict[str, float]:
-    """Smallest distance (m) from the obstacle's surface to each link's axis and to the payload."""
+    """Smallest distance (m) from the obstacle's surface to each link's axis (link1 .. linkN in
+    the joints' order) and to the payload."""
     p = scenario.robot
     centre = np.asarray(scenario.reference.obstacle_center, dtype=float)
     radius = scenario.task.obstacle_radius
-    bases = p.base_positions
-    tips = analytic.tip_positions(q, p)
+    points = kinematics(p).points(q)  # (rows, arms, joints an arm + 1, 2)
+    per_arm = points.shape[-2] - 1
     out = {}
-    for arm in (0, 1):
-        a = 2 * arm
-        elbow = bases[arm] + p.link_length[a] * np.stack([np.cos(q[:, a]), np.sin(q[:, a])], axis=-1)
-        out[f"link{a + 1}"] = float(
-            _seg_distance(centre, np.broadcast_to(bases[arm], elbow.shape), elbow).min()
-        )
-        out[f"link{a + 2}"] = float(_seg_distance(centre, elbow, tips[:, arm]).min())
+    for arm in range(points.shape[-3]):
+        for link in range(per_arm):
+            segment = (points[:, arm, link], points[:, arm, link + 1])
+            out[f"link{arm * per_arm + link + 1}"] = float(_seg_distance(centre, *segment).min())
     ends = analytic.payload_ends(payload, p)
     out["payload"] = float(_seg_distance(centre, ends[:, 1], ends[:, 0]).min())
     return {k: v - radius for k, v in out.items()}
 
 
+def _view(tally: np.ndarray, key: str) -> np.ndarray:
+    """Field `key` of a tally vector (TALLY at its robot's joint count, found from its size)."""
+    return TALLY.for_size(tally.shape[-1]).view(tally, key)
+
+
 def _errors(tally: np.ndarray, window: str, empty: float | None = float("nan")) -> tuple[list, list]:
     """(e_max, e_rms) per joint (rad) over a window of the tally; `empty` when it is empty."""
     w = WINDOWS.index(window)
-    count = TALLY.view(tally, "count")[w]
+    count = _view(tally, "count")[w]
     if count == 0:
-        return [empty] * 4, [empty] * 4
-    e_max, e_sq = TALLY.view(tally, "e_max")[w], TALLY.view(tally, "e_sq")[w]
+        joints = _view(tally, "e_max").shape[-1]
+        return [empty] * joints, [empty] * joints
+    e_max, e_sq = _view(tally, "e_max")[w], _view(tally, "e_sq")[w]
     return [float(v) for v in e_max], [float(v) for v in np.sqrt(e_sq / count)]
 
 
 def _grasp(tally: np.ndarray, phase: int) -> dict[str, Any]:
     """The grasp statistics of one phase (NaN and None when the grasp was never on in it)."""
-    v = {key: TALLY.view(tally, key)[phase] for key in ("grasp_steps", "held", "first_slip")}
+    v = {key: _view(tally, key)[phase] for key in ("grasp_steps", "held", "first_slip")}
     if v["grasp_steps"] == 0:
         return {key: float("nan") for key in GRASP_KEYS[:-1]} | {"first_slip_time": None}
     return {
         "grasp_hold_fraction": float(v["held"] / v["grasp_steps"]),
-        "squeeze_min": float(TALLY.view(tally, "squeeze_min")[phase]),
-        "squeeze_max": float(TALLY.view(tally, "squeeze_max")[phase]),
-        "mu_required_max": float(TALLY.view(tally, "mu_required_max")[phase]),
-        "friction_margin_min": float(TALLY.view(tally, "margin_min")[phase]),
+        "squeeze_min": float(_view(tally, "squeeze_min")[phase]),
+        "squeeze_max": float(_view(tally, "squeeze_max")[phase]),
+        "mu_required_max": float(_view(tally, "mu_required_max")[phase]),
+        "friction_margin_min": float(_view(tally, "margin_min")[phase]),
         "first_slip_time": float(v["first_slip"]) if v["first_slip"] >= 0 else None,
     }
 
@@ -124,10 +129,10 @@ DROP_CAUSES = {
 def drop_event(tally: np.ndarray, scenario: Scenario) -> tuple[float, DropCause] | None:
     """When the contact grasp's payload dropped (s) and why, from the tally (TALLY.size,);
     None when it did not (or the grasp is the weld)."""
-    t = float(TALLY.view(tally, "drop_time"))
+    t = float(_view(tally, "drop_time"))
     if scenario.grasp.model != "contact" or t < 0:
         return None
-    return t, DropCause(int(TALLY.view(tally, "drop_cause")))
+    return t, DropCause(int(_view(tally, "drop_cause")))
 
 
 def drop_reason(event: tuple[float, DropCause]) -> str:
@@ -140,7 +145,7 @@ def payload_outcome(tally: np.ndarray, scenario: Scenario, status: str) -> str:
     """One of OUTCOMES, for a run that ended with status `status` (its status before a drop)."""
     if drop_event(tally, scenario) is not None:
         return "dropped"
-    if TALLY.view(tally, "grasp_steps").sum() == 0:
+    if _view(tally, "grasp_steps").sum() == 0:
         return "not_grasped"
     return "carried" if status == "ok" else "unfinished"
 
@@ -152,7 +157,7 @@ def _contact(tally: np.ndarray, scenario: Scenario) -> dict[str, Any]:
     rad: the largest |payload_roll| and |payload_pitch|) and slip_max (m, the largest
     displacement of a contact point across the payload's face) while held, from the grasp to
     the drop."""
-    if not np.isfinite(float(TALLY.view(tally, "z_min"))):  # never grasped
+    if not np.isfinite(float(_view(tally, "z_min"))):  # never grasped
         return {
             "payload_dropped": False, "drop_time": None, "drop_cause": None, "payload_drop_max": 0.0,
             "payload_tilt_max": [0.0, 0.0], "slip_max": 0.0,
@@ -162,16 +167,16 @@ def _contact(tally: np.ndarray, scenario: Scenario) -> dict[str, Any]:
         "payload_dropped": event is not None,
         "drop_time": None if event is None else event[0],
         "drop_cause": None if event is None else event[1].name.lower(),
-        "payload_drop_max": max(0.0, -float(TALLY.view(tally, "z_min"))),
-        "payload_tilt_max": [float(v) for v in TALLY.view(tally, "tilt_max")],
-        "slip_max": float(TALLY.view(tally, "slip_max")),
+        "payload_drop_max": max(0.0, -float(_view(tally, "z_min"))),
+        "payload_tilt_max": [float(v) for v in _view(tally, "tilt_max")],
+        "slip_max": float(_view(tally, "slip_max")),
     }
 
 
 def _settle_times(tally: np.ndarray) -> dict[str, list]:
     """Per threshold (rad, as a string key) and joint, the last time in the reach that |e|
     exceeded it (s): 0.0 if it never did, None if it still did at the reach's last step."""
-    last, end = TALLY.view(tally, "settle"), float(TALLY.view(tally, "reach_end"))
+    last, end = _view(tally, "settle"), float(_view(tally, "reach_end"))
     out = {}
     for m, threshold in enumerate(SETTLE_THRESHOLDS):
         out[str(threshold)] = [None if end < 0 or t >= end else max(float(t), 0.0) for t in last[m]]
@@ -204,29 +209,29 @@ def compute_metrics(
     metrics["simulated_time_s"] = simulated_time
     metrics["real_time_factor"] = simulated_time / wall_time if wall_time > 0 else float("inf")
     metrics["chattering_index"] = chattering_index
-    if TALLY.view(tally, "count")[0] == 0:
+    if _view(tally, "count")[0] == 0:
         return metrics
     metrics["e_max"], metrics["e_rms"] = _errors(tally, "settled")
     metrics["e_max_all"], metrics["e_rms_all"] = _errors(tally, "all")
     metrics["e_max_carry"], metrics["e_rms_carry"] = _errors(tally, "carry")
-    count, sq, peak = TALLY.view(tally, "torque")
+    count, sq, peak = _view(tally, "torque")
     metrics["torque_peak"] = float(peak) if count else float("nan")
     metrics["torque_rms"] = float(np.sqrt(sq / count)) if count else float("nan")
     metrics.update(_grasp(tally, CARRY))
     metrics["grasp_weight_share_n"] = scenario.robot.payload_weight_share
-    margins = TALLY.view(tally, "margin_min")[TALLY.view(tally, "grasp_steps") > 0]
+    margins = _view(tally, "margin_min")[_view(tally, "grasp_steps") > 0]
     metrics["grasp_margin_min"] = float(margins.min()) if margins.size else float("nan")
     phases = {}
     for p, name in enumerate(PHASES):
         e_max, e_rms = _errors(tally, name, None)  # None: the run never reached the phase
-        steps = int(TALLY.view(tally, "count")[WINDOWS.index(name)])
+        steps = int(_view(tally, "count")[WINDOWS.index(name)])
         phases[name] = {"e_max": e_max, "e_rms": e_rms, "steps": steps}
-        if TALLY.view(tally, "grasp_steps")[p] > 0:
+        if _view(tally, "grasp_steps")[p] > 0:
             grasp = _grasp(tally, p)
             phases[name].update(grasp, grasp_margin_min=grasp["friction_margin_min"])
     metrics["phases"] = phases
     metrics["settle_time"] = _settle_times(tally)
-    metrics["grasp_violation_max"] = float(TALLY.view(tally, "violation_max"))
+    metrics["grasp_violation_max"] = float(_view(tally, "violation_max"))
     if scenario.grasp.model == "contact":
         metrics.update(_contact(tally, scenario))
     metrics.update(finals or {})

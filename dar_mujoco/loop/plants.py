@@ -26,10 +26,12 @@ from ..core import native
 from ..core.arm import geometry
 from ..core.checks import grasp_force_from_constraint, weld_residual
 from ..core.contacts import contact_layout, read_pads
+from ..core.laws import model_vector
 from ..core.layouts import Stop
 from ..core.loop import lag_substep, lagging
 from ..core.segment import Context, run_segment
 from ..errors import DarError
+from ..params import RobotParams
 from ..robot import analytic, chain
 from ..robot.model import CONTACT_NAMES, Indices, activate_grasp, compile_spec, load_spec, set_contacts
 from .reference import Reference
@@ -239,6 +241,19 @@ def consecutive(idx: np.ndarray) -> slice:
     return slice(int(view[0]), int(view[-1]) + 1)
 
 
+def truth_rows(robots: list[RobotParams]) -> tuple[np.ndarray, list]:
+    """The true robots' model rows (one a simulation, layouts.MODEL) the plants' checks read
+    (dar_mujoco.core.checks), and what they point at: the paper's formulas on each robot's
+    GEO for the paper's shape, else each robot's MJCF in MuJoCo built with its true numbers
+    (dar_mujoco.robot.nominal, its own MjData: never the plant's)."""
+    if robots[0].robot.paper_shape:
+        return np.stack([model_vector(geometry(p)) for p in robots]), []
+    from ..robot.nominal import NominalModel
+
+    models = [NominalModel(p) for p in robots]
+    return np.stack([m.model_row() for m in models]), models
+
+
 class CompiledSegments:
     """What the MuJoCo plants share to run segments compiled (dar_mujoco.core.segment): the
     context of a loop, filled from the loop's arrays, the block's tables and the plant's own
@@ -315,7 +330,7 @@ class MujocoPlant(CompiledSegments, Plant):
                 raise PlantError(f"the contact grasp reads mjData's contacts natively: {native.problem()}")
             self._layout = contact_layout()
         self._default_eq_data = self.model.eq_data.copy()
-        self.geos = geometry(scenario.robot)[None]  # the true robot, for the weld residual
+        self.geos, self._truth = truth_rows([scenario.robot])  # the true robot, for the checks
         self.anchors = np.zeros((1, 2, 2))  # the welds' grasp points in the payload frame, m
         self._force = np.zeros((1, 4))  # the grasp force of the last period's first physics step
         self._jac, self._tip = np.empty((4, 4)), np.empty(4)  # the checks' work arrays
@@ -513,6 +528,7 @@ class AnalyticPlant(_IntegratedPlant):
     state_name = "analytic"
 
     def __init__(self, scenario: Scenario, reference: Reference, n: int = 1):
+        _paper_shape_only(self.name, scenario)
         super().__init__(scenario, reference, n)
         self._cg = chain.chain_geometry(self.params)
         # the disturbance of a period when there is none
@@ -586,6 +602,7 @@ class PaperPlant(_IntegratedPlant):
     state_name = "paper-model"
 
     def __init__(self, scenario: Scenario, reference: Reference, n: int = 1):
+        _paper_shape_only(self.name, scenario)
         super().__init__(scenario, reference, n)
         self._geo = geometry(self.params)
         self._centre = np.asarray(scenario.task.grasp_center, dtype=float)
@@ -652,6 +669,17 @@ class PaperPlant(_IntegratedPlant):
     @property
     def payload_pose(self) -> np.ndarray:
         return self._pose.copy()
+
+
+def _paper_shape_only(name: str, scenario: Scenario) -> None:
+    """The analytic and paper plants integrate the paper's formulas of two planar 2-link arms:
+    PlantError, in one line, for another robot."""
+    robot = scenario.robot.robot
+    if not robot.paper_shape:
+        raise PlantError(
+            f"the {name} plant integrates the paper's model of two planar 2-link arms; robot "
+            f"{robot.name!r} ({robot.joints_per_arm} joints an arm) runs on the mujoco plant"
+        )
 
 
 PLANTS: dict[str, type[Plant]] = {cls.name: cls for cls in (MujocoPlant, AnalyticPlant, PaperPlant)}

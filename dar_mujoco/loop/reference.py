@@ -15,6 +15,14 @@ Three phases, in seconds from the start of the run:
 Joint references come from the tips by the inverse kinematics of dar_mujoco.robot.analytic (elbows
 out), unwrapped to stay continuous; their rates and accelerations from J^-1. Every quantity is
 analytic (no finite differences) and vectorised over any leading axes of t.
+
+A robot of another shape than the paper's has no closed-form inverse kinematics: its joint
+reference is computed once, at construction, by dar_mujoco.robot.ik on its nominal MuJoCo model
+(damped least squares, a redundant arm's spare joints drawn toward the pose it starts in) at
+nodes about check_step apart in each phase (the phase's own formulas at both of its ends, so a
+rate that jumps at a phase change jumps there), from the pose ik.reach finds from the robot's
+home pose; between nodes q, dq and ddq come from the quintic Hermite polynomial of the two
+nodes' q, dq and ddq (exact at the nodes, its error O(h^6) in q for nodes h apart).
 """
 
 from __future__ import annotations
@@ -92,8 +100,13 @@ class Reference:
         half = params.payload_length / 2
         self._grip = np.array([[half, 0.0], [-half, 0.0]])
         self._check_grasp_match()
-        # The unwrapping anchor: each joint reference is kept within pi of its value at t = 0.
-        self._q0 = self._check_protocol(check_step)
+        if params.robot.paper_shape:
+            self._grid = None
+            # The unwrapping anchor: each joint reference is kept within pi of its value at t = 0.
+            self._q0 = self._check_protocol(check_step)
+        else:
+            self._grid = _JointGrid(self, check_step)
+            self._q0 = self._grid.q0
 
     @property
     def duration(self) -> float:
@@ -106,11 +119,14 @@ class Reference:
         if not np.all(np.isfinite(t)) or np.any(t < 0):
             raise ValueError(f"reference: t must be finite and >= 0, got {t.min()!r} .. {t.max()!r}")
         tips, dtips, ddtips, payload, dpayload, ddpayload, phase = self._cartesian(t)
-        q = _unwrap(analytic.inverse_kinematics(tips, self.params), self._q0)
-        dq = analytic.joint_velocities(q, dtips, self.params)
-        # ddtips = J ddq + Jdot dq, solved for ddq.
-        rhs = ddtips.reshape(t.shape + (4,)) - analytic.tip_bias_acceleration(q, dq, self.params)
-        ddq = analytic.solve_tip_jacobian(q, rhs, self.params)
+        if self._grid is not None:
+            q, dq, ddq = self._grid(t, phase)
+        else:
+            q = _unwrap(analytic.inverse_kinematics(tips, self.params), self._q0)
+            dq = analytic.joint_velocities(q, dtips, self.params)
+            # ddtips = J ddq + Jdot dq, solved for ddq.
+            rhs = ddtips.reshape(t.shape + (4,)) - analytic.tip_bias_acceleration(q, dq, self.params)
+            ddq = analytic.solve_tip_jacobian(q, rhs, self.params)
         return RefSample(
             t=t,
             q=q,
@@ -128,10 +144,12 @@ class Reference:
 
     # -- the Cartesian reference -------------------------------------------------------------
 
-    def _cartesian(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Tips (..., 2, 2) and payload (..., 3) with their first two derivatives, and the phase."""
+    def _cartesian(self, t: np.ndarray, phase: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """Tips (..., 2, 2) and payload (..., 3) with their first two derivatives, and the phase
+        (that of t, or `phase`: a phase's formulas at its ends)."""
         spec = self.spec
-        phase = np.where(t < spec.grasp_time, 0, np.where(t < spec.carry_end, 1, 2))
+        if phase is None:
+            phase = np.where(t < spec.grasp_time, 0, np.where(t < spec.carry_end, 1, 2))
         reach = phase[..., None, None] == 0
 
         # Reach, eq. 45: e = exp(-a t^2) and its time derivatives.
@@ -242,3 +260,69 @@ class Reference:
                 analytic.inverse_kinematics(tip, self.params)
             except KinematicsError as err:
                 raise KinematicsError(f"reference: at t = {ti:.6g} s, {err}") from None
+
+
+class _JointGrid:
+    """The joint reference of a robot without closed-form inverse kinematics, at nodes computed
+    once (see the module docstring); call it with t and its phase for (q, dq, ddq)."""
+
+    def __init__(self, ref: Reference, step: float) -> None:
+        from ..robot.ik import joint_path, reach
+        from ..robot.nominal import NominalModel
+
+        nominal, spec = NominalModel(ref.params), ref.spec
+        bounds = (0.0, spec.grasp_time, spec.carry_end, max(spec.duration, spec.carry_end))
+        self.segments: list[tuple[np.ndarray, ...]] = []
+        q, posture = None, None
+        for phase in range(3):
+            a, b = bounds[phase], bounds[phase + 1]
+            t = np.linspace(a, b, max(int(math.ceil((b - a) / step)), 1) + 1) if b > a else np.array([a])
+            tips, dtips, ddtips = ref._cartesian(t, np.full(t.shape, phase))[:3]
+            if q is None:
+                posture = reach(nominal, tips[0], np.asarray(ref.params.robot.home, dtype=float))
+                q = posture
+            try:
+                qs, dqs, ddqs = joint_path(nominal, t, tips, dtips, ddtips, q, posture=posture)
+            except KinematicsError as exc:
+                raise KinematicsError(f"reference: {exc}") from None
+            steps = np.abs(np.diff(qs, axis=0))
+            if steps.size and steps.max() > MAX_JOINT_STEP:
+                i, j = np.argwhere(steps > MAX_JOINT_STEP)[0]
+                raise KinematicsError(
+                    f"reference: between t = {t[i]:.6g} s and t = {t[i + 1]:.6g} s joint {j + 1} jumps by "
+                    f"{steps[i, j]:.3g} rad (more than {MAX_JOINT_STEP} rad: a near-singular point)"
+                )
+            self.segments.append((t, qs, dqs, ddqs))
+            q = qs[-1]
+        self.q0 = self.segments[0][1][0].copy()
+
+    def __call__(self, t: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self.q0.size
+        flat_t, flat_phase = np.ravel(t), np.ravel(phase)
+        out = [np.empty((flat_t.size, n)) for _ in range(3)]
+        for k, (nodes, q, dq, ddq) in enumerate(self.segments):
+            pick = flat_phase == k
+            if pick.any():
+                for o, v in zip(out, _hermite(flat_t[pick], nodes, q, dq, ddq), strict=True):
+                    o[pick] = v
+        return tuple(o.reshape(np.shape(t) + (n,)) for o in out)
+
+
+def _hermite(t: np.ndarray, nodes: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray):
+    """q, dq, ddq at times t (m,) from the quintic Hermite polynomials through the nodes' values
+    (nodes (T,), values (T, n)); times outside the nodes take the nearest end's values."""
+    if nodes.size == 1:
+        return (np.broadcast_to(v[0], (t.size, v.shape[1])).copy() for v in (q, dq, ddq))
+    t = np.clip(t, nodes[0], nodes[-1])
+    i = np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, nodes.size - 2)
+    h = (nodes[i + 1] - nodes[i])[:, None]
+    s = ((t - nodes[i])[:, None]) / h
+    c0, c1, c2 = q[i], dq[i] * h, ddq[i] * h * h / 2
+    r0 = q[i + 1] - c0 - c1 - c2
+    r1 = dq[i + 1] * h - c1 - 2 * c2
+    r2 = ddq[i + 1] * h * h - 2 * c2
+    c3, c4, c5 = 10 * r0 - 4 * r1 + r2 / 2, -15 * r0 + 7 * r1 - r2, 6 * r0 - 3 * r1 + r2 / 2
+    pos = c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5))))
+    rate = c1 + s * (2 * c2 + s * (3 * c3 + s * (4 * c4 + s * 5 * c5)))
+    acc = 2 * c2 + s * (6 * c3 + s * (12 * c4 + s * 20 * c5))
+    return pos, rate / h, acc / (h * h)

@@ -18,8 +18,10 @@ import numpy as np
 
 from .. import __version__
 from ..controllers.registry import logged_units
-from ..core.layouts import JOINTS, LOG
+from ..core.layouts import ARMS, JOINTS, LOG
 from ..errors import DarError, short_error
+from ..robots import DEFAULT as DEFAULT_ROBOT
+from ..robots import RobotError, load_robot
 from . import logstore
 from .scenario import (
     MAX_LOG_BYTES,
@@ -112,17 +114,38 @@ LOG_UNITS = {
     "grasp_violation": "m", "phase": "0 reach, 1 carry, 2 hold", "payload_z": "m", "pad_force": "N",
 }  # fmt: skip
 LOG_KEYS = ("t", "q", "q_ref", "e", "u_applied")  # what every run logs, and the figures read
+
+
 # The columns `derived` computes from the logged state after the run, their shapes and types:
 # with the buffer, what a long run's scratch file holds (logstore; 8 bytes an element).
-DERIVED = {
-    "q_ref": (JOINTS,), "dq_ref": (JOINTS,), "e": (JOINTS,), "payload_ref": (3,), "tips": (2, 2),
-    "tips_ref": (2, 2), "mu_required": (2,), "phase": (),
-}  # fmt: skip
+def derived_shapes(joints: int) -> dict[str, tuple[int, ...]]:
+    """The DERIVED columns' row shapes for a robot of `joints` joints."""
+    return {
+        "q_ref": (joints,), "dq_ref": (joints,), "e": (joints,), "payload_ref": (3,), "tips": (ARMS, 2),
+        "tips_ref": (ARMS, 2), "mu_required": (ARMS,), "phase": (),
+    }  # fmt: skip
+
+
+DERIVED = derived_shapes(JOINTS)  # the paper robot's
 DERIVED_TYPES = {"phase": np.int64}  # the others float64
-# Each column of a log the loop writes, as (shape of a row): what load_run checks a log against
-# (a column another version did not write may be absent; one that is there has its shape). A
-# law's own columns are the law's to log in any shape.
-LOG_SHAPES = {**LOG.shapes, **DERIVED}
+
+
+def log_shapes(joints: int) -> dict[str, tuple[int, ...]]:
+    """Each column of a log the loop writes for a robot of `joints` joints, as (shape of a row):
+    what load_run checks a log against (a column another version did not write may be absent;
+    one that is there has its shape). A law's own columns are the law's to log in any shape."""
+    return {**LOG.for_joints(joints).shapes, **derived_shapes(joints)}
+
+
+def _joints_of(doc: dict[str, Any], log: dict[str, Any]) -> int:
+    """The joint count of the robot a run's scenario names (its q's width where that robot
+    cannot be read here)."""
+    robot = doc.get("robot")
+    model = robot.get("model", DEFAULT_ROBOT) if isinstance(robot, dict) else DEFAULT_ROBOT
+    try:
+        return load_robot(str(model)).dof
+    except RobotError:
+        return log["q"].shape[1] if log["q"].ndim == 2 else JOINTS
 
 
 def _run_dir_problem(doc: dict[str, Any], metrics: Any, log: dict[str, Any]) -> str | None:
@@ -150,10 +173,11 @@ def _run_dir_problem(doc: dict[str, Any], metrics: Any, log: dict[str, Any]) -> 
     other = next((k for k, v in log.items() if len(v) != len(log["t"])), None)
     if other is not None:
         return f"log.npz: {other} has {len(log[other])} rows but t has {len(log['t'])}"
+    shapes = log_shapes(_joints_of(doc, log))
     for key, value in log.items():  # what every reader of a log may count on
         if value.dtype.kind not in "biuf":
             return f"log.npz: {key} holds {value.dtype} values, not real numbers"
-        shape = LOG_SHAPES.get(key)
+        shape = shapes.get(key)
         if shape is not None and value.shape[1:] != shape:
             expected = ", ".join(map(str, (len(value), *shape)))
             return f"log.npz: {key} has shape {value.shape}, not ({expected}{',' if not shape else ''})"
@@ -445,7 +469,8 @@ def summary_markdown(results: list[RunResult]) -> str:
             + " |"
         )
     notes = [f"- {_shown(r.controller)}: {r.status}: {_shown(r.reason)}" for r in results if r.status != "ok"]
-    joints = ", ".join(str(j + 1) for j in range(JOINTS))
+    count = max((r.scenario.robot.robot.dof for r in results), default=JOINTS)
+    joints = ", ".join(str(j + 1) for j in range(count))
     lines += ["", f"Per-joint values are [joint {joints}]; phases, settle times and more in metrics.json."]
     beliefs = dict.fromkeys(line for r in results if (line := mismatch(r.scenario)))
     lines += [f"\n{line}" for line in beliefs]

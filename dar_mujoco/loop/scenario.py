@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 
 from ..controller_settings import ControllerSettings
-from ..core.layouts import ARMS, JOINTS, LOG
+from ..core.layouts import ARMS, LOG
 from ..errors import DarError, ParamsError
-from ..params import RobotParams, TaskGeometry
+from ..params import RobotParams, TaskGeometry, _per_link
 from ..robots import Robot
 from .reference_spec import ReferenceSpec
 
@@ -133,19 +133,24 @@ def check_batch_log(tm: TimeSettings, n: int, width: int = LOG.size) -> None:
 
 @dataclass(frozen=True)
 class InitialState:
-    """[initial]: theta(0) as four angles (rad), or "reference" for IK of the reach start."""
+    """[initial]: theta(0) as one angle a joint (rad), or "reference" for IK of the reach start."""
 
     theta: Any = "reference"
-    dtheta: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    dtheta: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if isinstance(self.theta, str):
             _require(
-                "theta", self.theta == "reference", f'must be {JOINTS} angles or "reference"', self.theta
+                "theta", self.theta == "reference", 'must be one angle a joint or "reference"', self.theta
             )
         else:
             object.__setattr__(self, "theta", _joint_values("theta", self.theta))
         object.__setattr__(self, "dtheta", _joint_values("dtheta", self.dtheta))
+
+    def for_joints(self, joints: int) -> InitialState:
+        """This state for a robot of `joints` joints (ParamsError where a list has another length)."""
+        theta = self.theta if isinstance(self.theta, str) else _joint_values("theta", self.theta, joints)
+        return dataclasses.replace(self, theta=theta, dtheta=_joint_values("dtheta", self.dtheta, joints))
 
 
 GRASP_MODELS = ("weld", "contact")
@@ -202,7 +207,7 @@ class DisturbanceSettings:
     start: float = 3.0
     end: float = 5.0
     frequency: float = 1.0
-    joints: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    joints: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
         _require(
@@ -214,6 +219,10 @@ class DisturbanceSettings:
         _require("end", self.end >= self.start, "must be >= disturbance.start", self.end)
         _require("frequency", self.frequency >= 0, "must be >= 0", self.frequency)
         object.__setattr__(self, "joints", _joint_values("joints", self.joints))
+
+    def for_joints(self, joints: int) -> DisturbanceSettings:
+        """These settings for a robot of `joints` joints (ParamsError where a list has another length)."""
+        return dataclasses.replace(self, joints=_joint_values("joints", self.joints, joints))
 
 
 @dataclass(frozen=True)
@@ -353,11 +362,13 @@ def _require(name: str, ok: Any, what: str, value: Any) -> None:
         raise ParamsError(f"{name}: {what}, got {value!r}")
 
 
-def _joint_values(name: str, value: Any) -> tuple[float, float, float, float]:
-    arr = np.asarray(value, dtype=float) if not isinstance(value, str) else None
-    if arr is None or arr.shape not in ((), (JOINTS,)) or not np.all(np.isfinite(arr)):
-        raise ParamsError(f"{name}: expected a finite number or {JOINTS} numbers, got {value!r}")
-    return tuple(float(v) for v in np.broadcast_to(arr, (JOINTS,)))  # type: ignore[return-value]
+def _joint_values(name: str, value: Any, joints: int | None = None) -> tuple[float, ...]:
+    """One finite value a joint: a number for all, or a list (of `joints`, when given; the
+    parameters' per-link rule, dar_mujoco.params)."""
+    values = _per_link(name, value, joints, "joint")
+    if not all(math.isfinite(v) for v in values):
+        raise ParamsError(f"{name}: expected finite numbers, got {value!r}")
+    return values
 
 
 def _plain(value: Any) -> Any:
@@ -474,23 +485,24 @@ def from_dict(doc: dict[str, Any], *, base: Scenario | None = None, document: bo
         for name, cls in SECTIONS.items()
         if name not in ("robot", "nominal")
     }
-    try:
-        sections["controller"] = sections["controller"].for_joints(robot.robot.dof)
-    except ParamsError as exc:
-        raise ScenarioError(f"controller.{exc}, for robot {robot.model!r}") from None
+    for name in ("controller", "initial", "disturbance"):  # one value a joint of this robot
+        try:
+            sections[name] = sections[name].for_joints(robot.robot.dof)
+        except ParamsError as exc:
+            raise ScenarioError(f"{name}.{exc}, for robot {robot.model!r}") from None
     scenario = dataclasses.replace(base, **top, robot=robot, nominal=nominal, **sections)
     _cross_check(scenario)
     return scenario
 
 
 def robot_refusal(robot: Robot) -> str | None:
-    """Why this version cannot run the robot (None where it can): its compiled core runs two
-    planar arms of JOINTS / ARMS joints each (dar_mujoco.core.layouts)."""
-    if robot.planar and robot.dof == JOINTS and len(robot.arms) == ARMS:
+    """Why this version cannot run the robot (None where it can): its loop runs two planar arms
+    (hinges about z, the payload in the plane) of any joint count."""
+    if robot.planar and len(robot.arms) == ARMS:
         return None
     return (
         f"{robot.name!r} has {len(robot.arms)} {robot.kind} arms of {robot.joints_per_arm} joints; this "
-        f"version's compiled core runs two planar arms of {JOINTS // ARMS} joints (planar-2x2's shape)"
+        f"version runs two planar arms (of any joint count)"
     )
 
 

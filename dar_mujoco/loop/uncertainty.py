@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.layouts import JOINTS
 from .scenario import DisturbanceSettings, SensorSettings
 
 
 class Disturbance:
-    """T_d(t) as joint torques (n, 4) N m and a payload force (n, 3) (fx, fy, mz).
+    """T_d(t) as joint torques (n, joints) N m (settings.joints: one weight a joint) and a payload
+    force (n, 3) (fx, fy, mz).
 
     Held constant over each physics step (its value at the step's start) on every plant.
     amplitude_scale (n,) scales each simulation's disturbance (1 by default).
@@ -43,7 +43,7 @@ class Disturbance:
         return np.where(window, shape, 0.0)
 
     def tables(self, t: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """(joint torques (k, n, 4) N m, payload forces (k, n, 3)) at times t (k,); None for
+        """(joint torques (k, n, joints) N m, payload forces (k, n, 3)) at times t (k,); None for
         the one the disturbance's kind leaves at zero."""
         kind = self.settings.kind
         if kind in ("sine", "step"):
@@ -64,8 +64,10 @@ class Sensor:
     simulations of a batch.
     """
 
-    def __init__(self, settings: SensorSettings, rngs: np.random.Generator | list[np.random.Generator]):
-        self.settings = settings
+    def __init__(
+        self, settings: SensorSettings, rngs: np.random.Generator | list[np.random.Generator], joints: int
+    ):
+        self.settings, self.joints = settings, joints
         rngs = [rngs] if isinstance(rngs, np.random.Generator) else list(rngs)
         self._streams = [rng.spawn(2) for rng in rngs]
         self.n = len(rngs)
@@ -75,12 +77,12 @@ class Sensor:
         return self.settings.noise_std > 0 or self.settings.velocity_noise_std > 0
 
     def block(self, steps: int) -> tuple[np.ndarray, np.ndarray]:
-        """Noise on q and on dq for the next `steps` control steps, (steps, n, 4) each."""
+        """Noise on q and on dq for the next `steps` control steps, (steps, n, joints) each."""
         out = []
         for which, std in enumerate((self.settings.noise_std, self.settings.velocity_noise_std)):
-            arr = np.zeros((steps, self.n, JOINTS))
+            arr = np.zeros((steps, self.n, self.joints))
             if std > 0:
                 for i, streams in enumerate(self._streams):
-                    arr[:, i, :] = streams[which].normal(0.0, std, (steps, JOINTS))
+                    arr[:, i, :] = streams[which].normal(0.0, std, (steps, self.joints))
             out.append(arr)
         return out[0], out[1]

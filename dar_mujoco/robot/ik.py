@@ -72,3 +72,27 @@ def joint_path(
     fdd = np.gradient(dq, t, axis=0, edge_order=2) if count > 2 else np.zeros_like(out)
     ddq = np.einsum("kjm,km->kj", pinv, ddtips.reshape(count, m) - jdq) + np.einsum("kij,kj->ki", null, fdd)
     return out, dq, ddq
+
+
+REACH_STEPS = 50  # samples of the straight line from the home pose's tips to the first point
+
+
+def reach(nominal: NominalModel, tips: np.ndarray, q_home: np.ndarray) -> np.ndarray:
+    """The joint angles (n,) that put the tips at tips (tips, d), found from the pose q_home
+    along the straight line from its tips (so that the answer keeps q_home's branch: elbow up
+    or down), with q_home as the posture of a redundant robot. KinematicsError, in one line,
+    where the point cannot be reached."""
+    tips = np.asarray(tips, dtype=float)
+    d = tips.shape[-1]
+    start = nominal.tip_positions(q_home)[:, :d]
+    s = np.linspace(0.0, 1.0, REACH_STEPS)[:, None, None]
+    line = start + s * (tips - start)
+    zero = np.zeros_like(line)
+    try:
+        q, _, _ = joint_path(nominal, s[:, 0, 0], line, zero, zero, q_home, posture=q_home)
+    except KinematicsError:
+        raise KinematicsError(
+            f"the tips' first point {np.round(tips, 6).tolist()} cannot be reached from the robot's "
+            "home pose (out of reach, or through a singular pose; a robot file's [[arms]] home sets it)"
+        ) from None
+    return q[-1]

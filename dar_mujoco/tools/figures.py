@@ -28,6 +28,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from ..core.layouts import ARMS  # noqa: E402
 from ..errors import DarError  # noqa: E402
 from ..files import WRITE_ERRNOS, release, temporary_folder  # noqa: E402
 from ..loop.results import RunResult  # noqa: E402
@@ -60,7 +61,12 @@ OBSTACLE_COLOUR = "0.35"
 ARM_STYLES = ("-", "-.")  # arm 1 (right), arm 2 (left): actual paths
 EXPECTED_STYLES = ("--", ":")  # their expected paths
 GRASP_STYLES = ("-", "--")  # grasp 1 (arm 1's tip), grasp 2
-JOINT_NAMES = (r"$\theta_1$", r"$\theta_2$", r"$\theta_3$", r"$\theta_4$")
+
+
+def _joint_name(i: int) -> str:
+    return rf"$\theta_{{{i + 1}}}$"
+
+
 ERROR_FLOOR = 1e-9  # rad: the errors figure's lower edge (an error of exactly 0 has no log)
 INSET_WINDOW = 0.5  # s: the joints' inset magnifies [0, INSET_WINDOW]
 ENVELOPE_BINS = 600  # a longer series is drawn as its min-max band and mean over this many bins
@@ -276,6 +282,17 @@ def _grid(style: str, rows=2, cols=2, size="grid", **kw):
     return fig, np.atleast_1d(axes).ravel()
 
 
+def _joint_grid(runs: Sequence[_Run], style: str, **kw):
+    """A panel a joint: a row an arm, its joints base to tip across (the paper's 2 x 2 for its
+    robot); the figure as wide as the joints an arm need. Returns (fig, axes, columns)."""
+    joints = runs[0].log["q"].shape[1]
+    cols = max(joints // ARMS, 1)
+    width, height = SIZES[style]["grid"]
+    size = (width * max(cols, 2) / 2, height)
+    fig, axes = plt.subplots(ARMS, cols, figsize=size, layout="constrained", **kw)
+    return fig, np.atleast_1d(axes).ravel(), cols
+
+
 def _references(runs: Sequence[_Run]) -> list[tuple[_Run, str]]:
     """The distinct references of the runs (the longest log of each), with a label each."""
     groups: dict[tuple, _Run] = {}
@@ -350,7 +367,7 @@ def _inset_corner(ax, lines) -> list[float]:
 
 def _joints(runs: Sequence[_Run], style: str):
     """Fig. 6: joint angles against their references, an inset magnifying [0, INSET_WINDOW]."""
-    fig, axes = _grid(style, sharex=True)
+    fig, axes, cols = _joint_grid(runs, style, sharex=True)
     refs = _references(runs)
     for i, ax in enumerate(axes):
         lines, series = [], []  # series: each line's whole (t, y), for the inset
@@ -362,8 +379,8 @@ def _joints(runs: Sequence[_Run], style: str):
         for run in runs:
             series.append((run.log["t"], run.log["q"][:, i]))
             lines.append(ax.plot(*_thin(*series[-1]), color=run.colour, label=run.label)[0])
-        _panel(ax, i, JOINT_NAMES[i], style)
-        ax.set_ylabel(f"{JOINT_NAMES[i]} (rad)")
+        _panel(ax, i, _joint_name(i), style)
+        ax.set_ylabel(f"{_joint_name(i)} (rad)")
         inset = ax.inset_axes(_inset_corner(ax, lines))
         lo, hi = np.inf, -np.inf
         for line, (x, y) in zip(lines, series, strict=True):
@@ -380,7 +397,7 @@ def _joints(runs: Sequence[_Run], style: str):
             ax.indicate_inset_zoom(inset, edgecolor="0.4")
         inset.tick_params(labelsize="x-small")
         inset.grid(alpha=0.3)
-    for ax in axes[2:]:
+    for ax in axes[-cols:]:
         ax.set_xlabel("t (s)")
     _finish(fig, f"Joint angles (Fig. 6); insets: the first {INSET_WINDOW:g} s", style,
             _unique_handles(axes[0].get_lines()), ncols=len(refs) + len(runs))  # fmt: skip
@@ -390,7 +407,7 @@ def _joints(runs: Sequence[_Run], style: str):
 def _errors(runs: Sequence[_Run], style: str):
     """Fig. 7: |e| per joint on a log scale (thin translucent lines: where one controller
     chatters the other shows through), the grasp and the end of the carry dotted."""
-    fig, axes = _grid(style, sharex=True)
+    fig, axes, cols = _joint_grid(runs, style, sharex=True)
     for i, ax in enumerate(axes):
         for run in runs:
             e = np.maximum(np.abs(run.log["e"][:, i]), ERROR_FLOOR)
@@ -398,9 +415,9 @@ def _errors(runs: Sequence[_Run], style: str):
         for run in {r.scenario.reference: r for r in runs}.values():
             for edge in (run.scenario.grasp_time, run.scenario.reference.carry_end):
                 ax.axvline(edge, color="0.5", lw=0.8, ls=":")
-        _panel(ax, i, JOINT_NAMES[i], style)
+        _panel(ax, i, _joint_name(i), style)
         ax.set_ylabel(f"|e{i + 1}| (rad)")
-    for ax in axes[2:]:
+    for ax in axes[-cols:]:
         ax.set_xlabel("t (s); dotted: grasp, end of carry")
     handles = [Line2D([], [], color=r.colour, label=r.label) for r in runs]
     _finish(fig, "Joint errors |theta - theta_ref| (Fig. 7), log scale", style, handles)
@@ -468,7 +485,9 @@ def _torques(runs: Sequence[_Run], style: str):
     """Applied torques: the whole run on the left (its start-up peak sets the scale), the
     carry and hold on the right on their own axes (from the grasp on)."""
     joints = runs[0].log["u_applied"].shape[1]
-    fig, axes = plt.subplots(joints, 2, figsize=SIZES[style]["tall"], layout="constrained", sharex="col")
+    width, height = SIZES[style]["tall"]
+    size = (width, height * max(joints, ARMS * 2) / (ARMS * 2))  # the paper's four rows: its size
+    fig, axes = plt.subplots(joints, 2, figsize=size, layout="constrained", sharex="col")
     start = min(_grasp_times(runs))
     for i in range(joints):
         left, right = axes[i]
@@ -488,8 +507,8 @@ def _torques(runs: Sequence[_Run], style: str):
         _panel(right, 2 * i + 1, f"u{i + 1}, from the grasp", style)
         left.set_ylabel(f"$u_{i + 1}$ (N m)")
         right.set_ylabel(f"$u_{i + 1}$ (N m)")
-    axes[3, 0].set_xlabel("t (s)")
-    axes[3, 1].set_xlabel("t (s), from the grasp")
+    axes[-1, 0].set_xlabel("t (s)")
+    axes[-1, 1].set_xlabel("t (s), from the grasp")
     handles = [Line2D([], [], color=r.colour, label=r.label) for r in runs]
     _finish(fig, "Joint torques applied; bands: min to max of each time bin (chattering)", style, handles)
     return fig

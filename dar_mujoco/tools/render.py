@@ -52,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.layouts import JOINTS
+from ..core.layouts import ARMS
 from ..errors import DarError
 from ..files import atomic, hidden_prefix, long_name
 from ..loop.results import compare_run_dirs, expand_run_dirs  # noqa: F401 (render's names too)
@@ -76,7 +76,8 @@ MAX_FRAMES = 10**6
 TRAIL_S = 1.0  # s of logged tip path drawn behind each tip
 TRAIL_SEGMENTS = 24  # segments per tip trail
 PHASES = ("reach", "carry", "hold")
-LOG_KEYS = {"t": (), "q": (JOINTS,), "payload": (3,), "tips": (2, 2), "e": (JOINTS,), "phase": ()}
+# the columns a replay reads, each row's shape (J: the run's robot's joint count)
+LOG_KEYS = {"t": (), "q": ("J",), "payload": (3,), "tips": (ARMS, 2), "e": ("J",), "phase": ()}
 VIDEO_SUFFIXES = (".mp4", ".gif")
 # One encoder thread and nearest-neighbour chroma: the least CPU per frame (the renderer needs
 # the cores; about 2 ms a 640x480 frame here). Files stay small: flat graphics compress well.
@@ -281,10 +282,11 @@ def _load_log(folder: Path):
 
     result = load_run(folder)
     log = result.log
-    n = len(log.get("t", ()))
+    n, joints = len(log.get("t", ())), result.scenario.robot.robot.dof
+    shapes = {key: tuple(joints if d == "J" else d for d in shape) for key, shape in LOG_KEYS.items()}
     bad = [
         key
-        for key, shape in LOG_KEYS.items()
+        for key, shape in shapes.items()
         if key not in log or log[key].shape != (n, *shape) or not np.issubdtype(log[key].dtype, np.number)
     ]
     if n == 0 or bad:

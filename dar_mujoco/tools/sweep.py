@@ -312,7 +312,7 @@ def _chunk_name(controller: str, start: int) -> str:
 
 def load_sweep(folder: Path | str):
     """A finished sweep's results.csv as a pandas DataFrame (one row per sample and controller:
-    the drawn fields, controller, seed, every metric, per-joint ones as KEY_1 .. KEY_4, and the
+    the drawn fields, controller, seed, every metric, per-joint ones as KEY_1 .. KEY_<joints>, and the
     status), what was swept (sweep.json: samples, controllers, seed, vary) in df.attrs["sweep"].
     SweepError when `folder` holds no finished sweep. Needs pandas (the `analysis` extra)."""
     from ..loop.results import _pandas
@@ -656,11 +656,17 @@ def _number(text: str) -> float:
         return float("nan")
 
 
+def _is_joint_column(column: str, key: str) -> bool:
+    """Whether column is per-joint metric key's KEY_J (J from 1)."""
+    base, _, joint = column.rpartition("_")
+    return base == key and joint.isdigit()
+
+
 def _metric(row: dict[str, str], key: str) -> float:
     """One number per row: per-joint metrics by their worst joint."""
     if key in row:
         return _number(row[key])
-    joints = [_number(row[f"{key}_{j}"]) for j in range(1, 5) if f"{key}_{j}" in row]
+    joints = [_number(value) for column, value in row.items() if _is_joint_column(column, key)]
     return max(joints) if joints and all(math.isfinite(v) for v in joints) else float("nan")
 
 

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from ..controllers.law import log_width
-from ..core.layouts import JOINTS, LOG, PHASES
+from ..core.layouts import LOG, PHASES
 from ..errors import DarError, short_error
 from ..files import WRITE_ERRNOS, cannot_write, process_is_dead, process_record, write_text
 from ..loop.metrics import GRASP_KEYS
@@ -58,7 +58,7 @@ AGGREGATES = ("mean", "max", "quantile")
 DIRECTIONS = ("minimize", "maximize")
 SAMPLERS = ("tpe", "cmaes", "random")
 JOINT_REDUCERS = {"max": np.max, "mean": np.mean}
-# The per-joint metrics of a results.csv row (KEY_1 .. KEY_<JOINTS>) and of a phase (metrics["phases"]).
+# The per-joint metrics of a results.csv row (KEY_1 .. KEY_<joints>) and of a phase (metrics["phases"]).
 JOINT_METRICS = ("e_max", "e_rms", "e_max_carry", "e_rms_carry")
 PHASE_KEYS = ("e_max", "e_rms", *GRASP_KEYS, "grasp_margin_min")
 FAILED_DRAWS = "failed_draws"  # the constraint every study has: draws diverged, dropped or invalid
@@ -72,11 +72,14 @@ TOP = 10  # summary.md's table of the best trials
 HOLDOUT = 200  # fresh draws of the held-out sweep summary.md suggests
 WORKER = f"{socket.gethostname()}:{os.getpid()}"  # who ran a trial (trials.csv's worker)
 PROCESS = "process"  # a trial's user attribute: its worker as files.process_record, and its number
-COLUMNS = tuple(
-    c
-    for key in sw.ROW_METRICS[2:] + sw.CONTACT_METRICS
-    for c in ([f"{key}_{j}" for j in range(1, JOINTS + 1)] if key in JOINT_METRICS else [key])
-)
+# results.csv's columns but the per-joint ones (KEY_1 .. KEY_<the robot's joints>: _joint_column)
+COLUMNS = tuple(key for key in sw.ROW_METRICS[2:] + sw.CONTACT_METRICS if key not in JOINT_METRICS)
+
+
+def _joint_column(text: str) -> bool:
+    """Whether text is a per-joint metric's column, KEY_J (J from 1)."""
+    base, _, joint = text.rpartition("_")
+    return base in JOINT_METRICS and joint.isdigit() and int(joint) >= 1
 
 
 class TuneError(DarError):
@@ -112,7 +115,8 @@ class Measure:
         base, _, joint = key.rpartition("_")
         if base in JOINT_METRICS and joint.isdigit():
             values = source.get(base)
-            return _float(values[int(joint) - 1]) if isinstance(values, list) else float("nan")
+            inside = isinstance(values, list) and int(joint) <= len(values)
+            return _float(values[int(joint) - 1]) if inside else float("nan")
         return _float(source.get(key))
 
 
@@ -137,14 +141,14 @@ def parse_measure(text: str, option: str, phase: str | None = None) -> Measure:
     elif text in JOINT_METRICS:
         raise TuneError(
             f"{option} {text!r}: a per-joint metric; use max({text}), mean({text}) or "
-            f"{text}_1 .. {text}_{JOINTS}"
+            f"{text}_1 .. {text}_<joints>"
         )
-    elif text in COLUMNS:
+    elif text in COLUMNS or _joint_column(text):
         reduce, key = None, text
     else:
         raise TuneError(
             f"{option} {text!r}: not a column of results.csv; use one of {', '.join(COLUMNS)}, "
-            f"or max(KEY) / mean(KEY) over joints"
+            f"KEY_J (joint J of {', '.join(JOINT_METRICS)}) or max(KEY) / mean(KEY) over joints"
         )
     base = key.rpartition("_")[0] if key not in PHASE_KEYS and key[-1:].isdigit() else key
     return Measure(text, key, reduce, phase if phase and base in PHASE_KEYS else None)
@@ -337,7 +341,8 @@ def check_plan(plan: TunePlan) -> None:
     if plan.phase is not None and plan.phase not in PHASES:
         raise TuneError(f"--phase: expected one of {', '.join(PHASES)}, got {plan.phase!r}")
     draw_samples(plan.base, plan.specs, plan.samples, plan.seed)  # --vary and --samples
-    size = log_bytes(plan.base.time, plan.samples, LOG.size + log_width(law))
+    joints = plan.base.robot.robot.dof
+    size = log_bytes(plan.base.time, plan.samples, LOG.for_joints(joints).size + log_width(law, joints))
     if size > MAX_LOG_BYTES:  # a trial's draws run as one batch, which holds every draw's log
         raise TuneError(
             f"--samples {plan.samples}: a trial runs its draws as one batch, whose logs would take "
