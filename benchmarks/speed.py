@@ -182,6 +182,7 @@ def run(quick: bool = False) -> str:
         "targets": {**TARGETS, "analytic_to_mujoco": 5.0, "plugin_to_pd": PLUGIN_TARGET},
     }
     figures["scaling"] = scaling(quick)
+    figures["robots"] = robots(quick)
     write_result("speed", figures)
     lines = [
         f"### Speed (`paper`, {duration:g} s = {steps} physics steps, median of {repeats} interleaved "
@@ -230,7 +231,47 @@ def run(quick: bool = False) -> str:
         f"| `rbfn-dsc`, {k} neurons | {v['us_per_step']:.2f} | {v['ratio_to_raw']:.2f} |"
         for k, v in sc["neurons"].items()
     ]
+    lines += [
+        "",
+        "Other robots (their nominal model, the robot's MJCF, evaluated by MuJoCo's C functions in "
+        "the loop; medians, each against the C replay of its own torques):",
+        "",
+        "| scenario | controller | joints | us/step | C replay us/step | ratio to C replay |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    lines += [
+        f"| `{key.split(':')[0]}` | `{key.split(':')[1]}` | {v['joints']} | {v['us_per_step']:.2f} "
+        f"| {v['c_replay_us_per_step']:.2f} | {v['ratio_to_raw']:.2f} |"
+        for key, v in figures["robots"].items()
+    ]
     return "\n".join(lines)
+
+
+ROBOT_RUNS = (("planar-3x3-carry", "dsc"), ("planar-3x3-carry", "computed-torque"))
+
+
+def robots(quick: bool) -> dict:
+    """The closed loop of robots other than the paper's against the C replay of its torques."""
+    repeats = 3 if quick else 7
+    out = {}
+    for name, controller in ROBOT_RUNS:
+        scenario = load_scenario(name)
+        if quick:
+            scenario = with_overrides(scenario, ["time.duration=2.5"])
+        simulate(with_overrides(scenario, ["time.duration=0.01"]), controller)  # compile first
+        steps = scenario.time.control_steps * scenario.time.substeps
+        replay = CReplay(scenario, controller)
+        walls, replays = [], []
+        for _ in range(repeats):
+            replays.append(replay.time())
+            walls.append(simulate(scenario, controller).metrics["wall_time_s"])
+        out[f"{name}:{controller}"] = {
+            "joints": scenario.robot.robot.dof,
+            "us_per_step": _median(walls) / steps * 1e6,
+            "c_replay_us_per_step": _median(replays) / steps * 1e6,
+            "ratio_to_raw": _median([w / c for w, c in zip(walls, replays, strict=True)]),
+        }
+    return out
 
 
 def scaling(quick: bool) -> dict:

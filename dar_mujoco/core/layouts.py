@@ -221,7 +221,7 @@ REF = Layout(
 # the tips (ARMS x 3), the squeeze direction, a joint torque, the tips' Jacobian (ARMS x 3 rows
 # x, y, z; the paper's model uses its first ARMS x PLANE rows as x1, y1, x2, y2).
 PAPER_MODEL, MUJOCO_MODEL = 0, 1
-NOMINAL_SLOTS = 24  # core.nominal.slots fills them (and checks the count)
+NOMINAL_SLOTS = 25  # core.nominal.slots fills them (and checks the count)
 MODEL = Layout(
     "model",
     {

@@ -48,7 +48,8 @@ def addresses() -> tuple[int, ...] | None:
 # The integers a call takes (one tuple): the functions' addresses (FUNCTIONS' order), the MjModel
 # and MjData, the addresses of the arms' first qpos and qvel entries, the arms' first dof, their
 # joint count n, the model's nv, the tips' site ids (ARMS floats), the address of mjData's
-# site_xpos and the bodies the tip sites sit on (ARMS floats).
+# site_xpos, the bodies the tip sites sit on (ARMS floats) and the address of the position cache
+# (n + 1 floats: the stage the data is at for the angles that follow, _position).
 Nominal = namedtuple(
     "Nominal",
     [
@@ -63,13 +64,15 @@ Nominal = namedtuple(
         "tips",
         "site_xpos",
         "tip_bodies",
+        "cache",
     ],
 )
 # A Nominal and the address of its work buffer as floats (a MODEL row's `nominal`,
 # dar_mujoco.core.layouts): where the tips, site_xpos, the tips' bodies and the work sit.
 _TIPS = len(FUNCTIONS) + 7
 _XPOS, _BODIES = _TIPS + ARMS, _TIPS + ARMS + 1
-_WORK = _BODIES + ARMS
+_CACHE = _BODIES + ARMS
+_WORK = _CACHE + 1
 if _WORK + 1 != NOMINAL_SLOTS or len(FUNCTIONS) != 11:
     raise ImportError("core.nominal: layouts.NOMINAL_SLOTS and the Nominal tuple disagree")
 
@@ -79,11 +82,12 @@ def nominal_work(nv: int) -> int:
     return 5 * nv
 
 
-def make(functions, model, data, qpos, qvel, dof, n, nv, tips, site_xpos, bodies) -> Nominal:
-    """A Nominal (tips and bodies: ARMS site and body ids, held as floats as in the slots)."""
+def make(functions, model, data, qpos, qvel, dof, n, nv, tips, site_xpos, bodies, cache) -> Nominal:
+    """A Nominal (tips and bodies: ARMS site and body ids, held as floats as in the slots;
+    cache: the address of n + 1 zeroed floats the caller keeps)."""
     return Nominal(
         *functions, model, data, qpos, qvel, dof, n, nv, np.asarray(tips, dtype=float), site_xpos,
-        np.asarray(bodies, dtype=float),
+        np.asarray(bodies, dtype=float), cache,
     )  # fmt: skip
 
 
@@ -94,7 +98,8 @@ def slots(nom: Nominal, work: np.ndarray) -> np.ndarray:
         raise ValueError("nominal work: a C-contiguous float64 buffer of nominal_work(nv) floats is needed")
     out = np.zeros(NOMINAL_SLOTS)
     out[:_TIPS] = nom[:_TIPS]
-    out[_TIPS:_XPOS], out[_XPOS], out[_BODIES:_WORK] = nom.tips, nom.site_xpos, nom.tip_bodies
+    out[_TIPS:_XPOS], out[_XPOS], out[_BODIES:_CACHE] = nom.tips, nom.site_xpos, nom.tip_bodies
+    out[_CACHE] = nom.cache
     out[_WORK] = work.ctypes.data
     if np.any(out[:_TIPS] != np.array(nom[:_TIPS], dtype=np.int64)):
         raise ValueError("nominal slots: an integer does not fit a float exactly")
@@ -107,7 +112,7 @@ def from_slots(v):
     nom = Nominal(
         int(v[0]), int(v[1]), int(v[2]), int(v[3]), int(v[4]), int(v[5]), int(v[6]), int(v[7]), int(v[8]),
         int(v[9]), int(v[10]), int(v[11]), int(v[12]), int(v[13]), int(v[14]), int(v[15]), int(v[16]),
-        int(v[17]), v[_TIPS:_XPOS], int(v[_XPOS]), v[_BODIES:_WORK],
+        int(v[17]), v[_TIPS:_XPOS], int(v[_XPOS]), v[_BODIES:_CACHE], int(v[_CACHE]),
     )  # fmt: skip
     return nom, carray(f64_at(int(v[_WORK])), (5 * int(v[17]),))
 
@@ -153,14 +158,51 @@ def _address(a):
     return a.ctypes.data
 
 
+# the stages of the data for the cached angles (the cache's first float; 0: none)
+POSITIONED, INERTIA, FACTORED = 1.0, 2.0, 3.0
+
+
 @jit
 def _position(nom, q):
-    """The arms at q (the payload where the data has it), positions and the composite frames."""
+    """The arms at q (the payload where the data has it), positions and the composite frames;
+    nothing where the data is at q already (the cache: its stage, then the angles; every change
+    of the arms' qpos goes through here, so that the cache never lies)."""
+    cache = carray(f64_at(nom.cache), (nom.n + 1,))
+    if cache[0] >= POSITIONED:
+        same = True
+        for j in range(nom.n):
+            if cache[1 + j] != q[j]:
+                same = False
+                break
+        if same:
+            return
     qpos = carray(f64_at(nom.qpos), (nom.n,))
+    cache[0] = 0.0
     for j in range(nom.n):
         qpos[j] = q[j]
+        cache[1 + j] = q[j]
     pp(nom.kinematics, nom.model, nom.data)
     pp(nom.comPos, nom.model, nom.data)
+    cache[0] = POSITIONED
+
+
+@jit
+def _inertia(nom):
+    """M (mj_crb) at the positioned angles, once for them."""
+    cache = carray(f64_at(nom.cache), (1,))
+    if cache[0] < INERTIA:
+        pp(nom.crb, nom.model, nom.data)
+        cache[0] = INERTIA
+
+
+@jit
+def _factor(nom):
+    """M's factor (mj_factorM) at the positioned angles, once for them."""
+    _inertia(nom)
+    cache = carray(f64_at(nom.cache), (1,))
+    if cache[0] < FACTORED:
+        pp(nom.factorM, nom.model, nom.data)
+        cache[0] = FACTORED
 
 
 @jit
@@ -175,7 +217,7 @@ def _spread(nom, v, x):
 def mass_times(nom, q, v, work, out):
     """out = M(q) v over the arms (v, out: (n,))."""
     _position(nom, q)
-    pp(nom.crb, nom.model, nom.data)
+    _inertia(nom)
     x, y = work[: nom.nv], work[nom.nv : 2 * nom.nv]
     _spread(nom, v, x)
     pppp(nom.mulM, nom.model, nom.data, _address(y), _address(x))
@@ -187,8 +229,7 @@ def mass_times(nom, q, v, work, out):
 def mass_solve(nom, q, v, work, out):
     """out = M(q)^-1 v over the arms (the payload's tree apart)."""
     _position(nom, q)
-    pp(nom.crb, nom.model, nom.data)
-    pp(nom.factorM, nom.model, nom.data)
+    _factor(nom)
     x, y = work[: nom.nv], work[nom.nv : 2 * nom.nv]
     _spread(nom, v, y)
     ppppi(nom.solveM, nom.model, nom.data, _address(x), _address(y), 1)
@@ -200,7 +241,7 @@ def mass_solve(nom, q, v, work, out):
 def mass_matrix(nom, q, work, out):
     """out (n, n) = M(q), the arms' block (work: at least nv * nv floats here)."""
     _position(nom, q)
-    pp(nom.crb, nom.model, nom.data)
+    _inertia(nom)
     full = work[: nom.nv * nom.nv]
     ppp(nom.fullM, nom.model, nom.data, _address(full))
     for a in range(nom.n):

@@ -66,4 +66,5 @@ class Kinematics:
             mujoco.mj_kinematics(m, d)
             out[r, :, :per_arm] = d.xpos[links][..., :2]
             out[r, :, per_arm] = d.site_xpos[ix.tip_sites][:, :2]
+        nominal.invalidate()  # its data moved here, not through core.nominal
         return out.reshape(q.shape[:-1] + out.shape[1:])

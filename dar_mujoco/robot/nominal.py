@@ -40,12 +40,13 @@ class NominalModel:
                     f"robot {self.robot.name!r}: the arms' {name} are not consecutive in its MJCF"
                 )
         self.data.eq_active[:] = 0  # the welds off: the arms alone
+        self.cache = np.zeros(n + 1)  # the stage the data is at, and for which angles (core.nominal)
         mujoco.mj_forward(self.model, self.data)
         self.nom = core.make(
             functions, self.model._address, self.data._address,
             self.data.qpos[ix.arm_qpos[0] :].ctypes.data, self.data.qvel[ix.arm_dof[0] :].ctypes.data,
             int(ix.arm_dof[0]), n, int(self.model.nv), ix.tip_sites,
-            self.data.site_xpos.ctypes.data, self.model.site_bodyid[ix.tip_sites],
+            self.data.site_xpos.ctypes.data, self.model.site_bodyid[ix.tip_sites], self.cache.ctypes.data,
         )  # fmt: skip
         self.work = np.zeros(max(core.nominal_work(self.model.nv), self.model.nv**2))
         self.n = n
@@ -59,6 +60,10 @@ class NominalModel:
             layout.zeros(), kind=MUJOCO_MODEL, nominal=core.slots(self.nom, self.work),
             joint_damping=self.params.damping,
         )  # fmt: skip
+
+    def invalidate(self) -> None:
+        """Forget the positioned angles: for a caller that moved this model's data itself."""
+        self.cache[0] = 0.0
 
     def _q(self, q) -> np.ndarray:
         q = np.ascontiguousarray(q, dtype=float)
