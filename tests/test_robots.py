@@ -289,3 +289,23 @@ def test_the_readme_s_robot_file_is_the_builtin_planar_3x3(tmp_path):
     assert (mine.arms, mine.payload, mine.planar, mine.name) == (
         builtin.arms, builtin.payload, builtin.planar, builtin.name,
     )  # fmt: skip
+
+
+def test_planar_3x3_runs_every_command_check_model_a_sweep_a_video_and_a_viewer_export(tmp_path):
+    """The other commands on the built-in planar-3x3: its model check, a sweep of 8 draws on the
+    batch, a video of a run and its viewer export."""
+    check = dar("check-model", "--robot", "planar-3x3", "--states", "10")
+    assert check.returncode == 0 and "all rows hold" in check.stdout, check.stderr
+    short = ["--set", "time.duration=2.3"]
+    sweep = dar(
+        "sweep", "planar-3x3-carry", "--samples", "8", "--controllers", "dsc", "--vary",
+        "robot.payload_mass=uniform:1.2:1.8", *short, "--out", str(tmp_path / "sweep"),
+    )  # fmt: skip
+    assert sweep.returncode == 0, sweep.stderr
+    assert "| dsc | 8 | 0 | 0 | 0 |" in (tmp_path / "sweep" / "summary.md").read_text()
+    run = dar("run", "planar-3x3-carry", "--controller", "dsc", *short, "--out", str(tmp_path / "run"))
+    assert run.returncode == 0, run.stderr
+    video = dar("render", str(tmp_path / "run"), "--size", "160x120", "--fps", "5")
+    assert video.returncode == 0 and (tmp_path / "run" / "video.mp4").stat().st_size > 0, video.stderr
+    export = dar("view", str(tmp_path / "run"), "--export", str(tmp_path / "site"))
+    assert export.returncode == 0 and (tmp_path / "site" / "index.html").is_file(), export.stderr
