@@ -291,9 +291,10 @@ def test_the_readme_s_robot_file_is_the_builtin_planar_3x3(tmp_path):
     )  # fmt: skip
 
 
-def test_planar_3x3_runs_every_command_check_model_a_sweep_a_video_and_a_viewer_export(tmp_path):
+def test_planar_3x3_runs_every_command_check_model_sweep_video_viewer_and_tune(tmp_path):
     """The other commands on the built-in planar-3x3: its model check, a sweep of 8 draws on the
-    batch, a video of a run and its viewer export."""
+    batch, a video of a run and its viewer export, a tune of 3 trials on its sixth joint (and a
+    seventh refused in one line)."""
     check = dar("check-model", "--robot", "planar-3x3", "--states", "10")
     assert check.returncode == 0 and "all rows hold" in check.stdout, check.stderr
     short = ["--set", "time.duration=2.3"]
@@ -309,3 +310,13 @@ def test_planar_3x3_runs_every_command_check_model_a_sweep_a_video_and_a_viewer_
     assert video.returncode == 0 and (tmp_path / "run" / "video.mp4").stat().st_size > 0, video.stderr
     export = dar("view", str(tmp_path / "run"), "--export", str(tmp_path / "site"))
     assert export.returncode == 0 and (tmp_path / "site" / "index.html").is_file(), export.stderr
+    tune = [
+        "tune", "planar-3x3-carry", "--controller", "computed-torque", "--param",
+        "controller.kp=loguniform:500:5000", "--trials", "3", "--samples", "2", *short,
+    ]  # fmt: skip
+    wrong = dar(*tune, "--objective", "e_max_carry_7", "--out", str(tmp_path / "tune7"))
+    assert wrong.returncode == 2 and "robot 'planar-3x3' has 6 joints" in wrong.stderr
+    assert not (tmp_path / "tune7").exists()
+    done = dar(*tune, "--objective", "e_max_carry_6", "--out", str(tmp_path / "tune"))
+    assert done.returncode == 0, done.stderr
+    assert "complete 3" in (tmp_path / "tune" / "summary.md").read_text()

@@ -313,6 +313,15 @@ def check_plan(plan: TunePlan) -> None:
             )
     if not fields:
         raise TuneError("dar tune: give at least one --param FIELD=SPEC")
+    joints = plan.base.robot.robot.dof
+    measures = [("--objective", m) for m in plan.objectives] + [
+        ("--constraint", c.measure) for c in plan.constraints
+    ]
+    for option, measure in measures:  # a joint the robot does not have: every trial NaN
+        if _joint_column(measure.key) and int(measure.key.rpartition("_")[2]) > joints:
+            raise TuneError(
+                f"{option} {measure.text!r}: robot {plan.base.robot.robot.name!r} has {joints} joints"
+            )
     if len(set(fields)) != len(fields):
         raise TuneError(f"--param: a field is given twice ({', '.join(fields)})")
     both = set(fields) & {s.field for s in plan.specs}
