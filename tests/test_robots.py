@@ -261,7 +261,8 @@ def test_a_robot_of_four_links_an_arm_written_from_scratch_runs_with_no_code(tmp
 @pytest.mark.parametrize("grasp", ["weld", "contact"])
 def test_planar_3x3_carry_carries_the_bar_with_dsc_and_computed_torque(tmp_path, grasp):
     """The built-in planar-3x3's preset: both model-based laws carry the bar round the obstacle
-    in both grasp models, under the paper's disturbance (its figures: docs/robots.md)."""
+    in both grasp models, under the paper's disturbance, every link clear of the obstacle (the
+    home pose picks the posture the spare joints are drawn to; its figures: docs/robots.md)."""
     out = tmp_path / "cmp"
     run = dar(
         "compare", "planar-3x3-carry", "--controllers", "dsc,computed-torque", "--set",
@@ -272,9 +273,9 @@ def test_planar_3x3_carry_carries_the_bar_with_dsc_and_computed_torque(tmp_path,
         m = json.loads((out / law / "metrics.json").read_text())
         assert m["status"] == "ok" and m["outcome"] == "carried", (law, m["reason"])
         assert m["grasp_hold_fraction"] > 0.99 and max(m["e_max_carry"]) < bound, law
-        assert len(m["e_max_carry"]) == 6 and set(m["obstacle_clearance"]) >= {
-            f"link{j}" for j in range(1, 7)
-        }
+        links = {f"link{j}" for j in range(1, 7)}
+        assert len(m["e_max_carry"]) == 6 and set(m["obstacle_clearance"]) >= links
+        assert min(m["obstacle_clearance"].values()) > 0.1  # every link and the bar pass the obstacle
 
 
 def test_the_readme_s_robot_file_is_the_builtin_planar_3x3(tmp_path):
