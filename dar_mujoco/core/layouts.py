@@ -190,10 +190,11 @@ AFTER_PHYSICS = (Stop.GRASP_TORN, Stop.MUJOCO_WARNING, Stop.PLANT_STATE)
 
 # -- the robot as the compiled core sees it ------------------------------------------------------
 
-# The arms' joints the kernels are compiled for: two planar 2-link arms (the robot planar-2x2 and
-# any robot file of its shape; dar_mujoco.robots describes a robot, and the scenario refuses one
-# of another shape). Per-grasp planar quantities (a tip's x, y; a grasp's [squeeze, tangential])
-# are 2 x 2 below: two grasps, two axes.
+# The paper robot's joint count (two planar 2-link arms, planar-2x2): the default of the layouts
+# whose shapes hold J (Layout.for_joints gives them at another robot's count; the robot's own
+# description, dar_mujoco.robots, has its count) and the count of the paper's formulas' vectors
+# (GEO, the analytic plants'). Per-grasp planar quantities (a tip's x, y; a grasp's [squeeze,
+# tangential]) are 2 x 2 below: two grasps, two axes.
 JOINTS = 4
 ARMS, PLANE = 2, 2
 

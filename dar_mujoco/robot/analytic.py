@@ -24,16 +24,10 @@ from .. import formulas
 from ..core.arm import geometry
 from ..errors import KinematicsError
 from ..params import RobotParams
-from ..robots import Robot
 from . import chain
 
 # Two links of one arm: (first joint, second joint) indices into theta.
 ARM_JOINTS = ((0, 1), (2, 3))
-
-
-def applies(robot: Robot) -> bool:
-    """Whether the paper's model describes the robot: two planar arms of 2 links each."""
-    return robot.planar and len(robot.arms) == len(ARM_JOINTS) and robot.joints_per_arm == len(ARM_JOINTS[0])
 
 
 # The elbows-out branch of the printed theta(0): theta2 > 0 on arm 1, theta4 < 0 on arm 2.

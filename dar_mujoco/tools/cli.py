@@ -627,7 +627,6 @@ MAX_CHECK_STATES = 10**6  # random states per row of dar check-model: about 10 m
 
 
 def _cmd_check_model(args: argparse.Namespace) -> int:
-    from ..robot import analytic
     from ..robot.check import check_model, check_nominal, format_table
 
     if not 1 <= args.states <= MAX_CHECK_STATES:
@@ -641,7 +640,7 @@ def _cmd_check_model(args: argparse.Namespace) -> int:
             else str(exc)
         ) from None
     robot, rows = params.robot, []
-    if analytic.applies(robot):
+    if robot.paper_shape:
         rows = check_model(params, states=args.states, seed=args.seed)
         against = "the corrected analytic model, and the nominal model against the plant"
     else:
