@@ -99,6 +99,18 @@ WRONG_FILES = [
     ),
     (lambda t: t + "[[arms]]\n", "arms: expected 2 [[arms]] tables"),
     (lambda t: t + "= broken", "not valid TOML"),
+    (
+        _swap('weld = "my_grasp1"', 'weld = "my_grasp1"\nhome = [1.0]'),
+        "arms[1].home: expected one finite angle (rad) per joint, got [1.0]",
+    ),
+    (
+        _swap('weld = "my_grasp2"', 'weld = "my_grasp2"\nhome = "up"'),
+        "arms[2].home: expected one finite angle",
+    ),
+    (
+        _swap('weld = "my_grasp2"', 'weld = "my_grasp2"\nhoem = [0, 0]'),
+        "arms[2].hoem: unknown key (did you mean 'home'?)",
+    ),
 ]
 
 
