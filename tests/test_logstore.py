@@ -15,7 +15,7 @@ import pytest
 from dar_mujoco.loop import logstore
 from dar_mujoco.loop.driver import DERIVED_TYPES, _derived_rows
 from dar_mujoco.loop.reference import Reference
-from dar_mujoco.loop.results import DERIVED, RunResult, write_files, write_log
+from dar_mujoco.loop.results import RunResult, derived_shapes, write_files, write_log
 from dar_mujoco.loop.runner import simulate
 from dar_mujoco.loop.scenario import load_scenario, log_bytes, with_overrides
 
@@ -101,9 +101,10 @@ def test_the_derived_columns_are_as_declared():
     reference = Reference(scenario.reference, scenario.nominal)
     t = np.linspace(0.0, 0.3, 7)
     cols = _derived_rows(reference(t).q, np.ones((7, 2, 2)), None, reference(t), scenario)
-    assert {k: v.shape[1:] for k, v in cols.items()} == DERIVED
+    declared = derived_shapes(scenario.robot.robot.dof)
+    assert {k: v.shape[1:] for k, v in cols.items()} == declared
     assert {k: v.dtype for k, v in cols.items()} == {
-        k: np.dtype(DERIVED_TYPES.get(k, float)) for k in DERIVED
+        k: np.dtype(DERIVED_TYPES.get(k, float)) for k in declared
     }
 
 

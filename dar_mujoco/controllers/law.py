@@ -36,12 +36,12 @@ from numba import njit
 from numba.core.dispatcher import Dispatcher
 
 from ..controller_settings import ControllerSettings
-from ..core.arm import geometry
-from ..core.laws import compile_entry, entry_key, law_call, model_vector, reference_rows
+from ..core.laws import compile_entry, entry_key, law_call, reference_rows
 from ..core.layouts import IO, JOINTS, REF, J, Layout
 from ..core.loop import loop_io
 from ..errors import DarError, short_error, user_traceback
 from ..params import RobotParams, _per_link
+from ..robot.rows import model_rows
 from .base import reference_grasp_force
 from .registry import ControllerError
 
@@ -424,19 +424,13 @@ class Law:
 
 
 def nominal_rows(nominal: RobotParams, n: int) -> tuple[np.ndarray, Any]:
-    """The model rows (n, MODEL size) of n simulations' nominal model, and what they point at:
-    the paper's corrected formulas for a robot of its shape (no mujoco), else the robot's MJCF
-    in MuJoCo with the nominal numbers (dar_mujoco.robot.nominal: its C functions by address,
-    an MjData a simulation)."""
-    if nominal.robot.paper_shape:
-        return np.tile(model_vector(geometry(nominal)), (n, 1)), None
-    from ..robot.nominal import NominalRows  # the MuJoCo model, for another robot only
-
+    """The model rows (n, MODEL size) of n simulations' nominal model and what they point at
+    (dar_mujoco.robot.rows: the paper's formulas for its shape, else the robot's MJCF in MuJoCo,
+    an MjData a simulation); a model that cannot be built is the controller's error."""
     try:
-        rows = NominalRows(nominal, n)
+        return model_rows([nominal] * n)
     except DarError as exc:
         raise ControllerError(f"the nominal model of robot {nominal.robot.name!r}: {exc}") from None
-    return rows.rows, rows
 
 
 def compiled(function: Callable) -> Dispatcher:

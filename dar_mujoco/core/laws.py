@@ -112,9 +112,9 @@ _field, _mujoco, _nominal = mujoco_model.row_field, mujoco_model.is_mujoco, mujo
 
 
 @inline
-def _jac(model, n, rows):
-    """The model row's Jacobian work space as (rows, n)."""
-    return _field(model, MJ.jac, n, rows * n).reshape((rows, n))
+def _paper_jac(model):
+    """The model row's Jacobian work space as the paper's 4 x 4 d(x1, y1, x2, y2)/dq."""
+    return _field(model, MJ.jac, 4, 16).reshape((4, 4))
 
 
 @jit
@@ -143,7 +143,7 @@ def _mujoco_grasp_torque(q, tip, model, out):
     tips' Jacobian rows x and y."""
     n = q.shape[0]
     nom, work = _nominal(model)
-    jac = _jac(model, n, 6)
+    jac = mujoco_model.row_jacobian(model, n)
     mujoco_model.tip_jacobians(nom, q, work, jac)
     for j in range(n):
         out[j] = jac[0, j] * tip[0] + jac[1, j] * tip[1] + jac[3, j] * tip[2] + jac[4, j] * tip[3]
@@ -155,7 +155,7 @@ def reference_grasp_torque(q, ref, model, out):
     before the grasp), N m; ref: the reference row's record."""
     f = ref.force
     if not _mujoco(model):
-        grasp_torque(q, f[0], f[1], f[2], f[3], ref.yaw, model, _jac(model, 4, 4), out)
+        grasp_torque(q, f[0], f[1], f[2], f[3], ref.yaw, model, _paper_jac(model), out)
     elif f[0] == 0.0 and f[1] == 0.0 and f[2] == 0.0 and f[3] == 0.0:
         out[:] = 0.0
     else:
@@ -207,7 +207,7 @@ def _mujoco_squeeze_direction(q, model, out):
     """out = g = d|p1 - p2|/dq on MuJoCo's model (the tips in space)."""
     n = q.shape[0]
     nom, work = _nominal(model)
-    jac, tip = _jac(model, n, 6), model[M.tip : M.tip + 6]
+    jac, tip = mujoco_model.row_jacobian(model, n), mujoco_model.row_tips(model)
     mujoco_model.tip_positions(nom, q, work, tip, jac)
     d0, d1, d2 = tip[0] - tip[3], tip[1] - tip[4], tip[2] - tip[5]
     dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
@@ -223,7 +223,7 @@ def squeeze_direction(q, model, out):
     if _mujoco(model):
         _mujoco_squeeze_direction(q, model, out)
     else:
-        _squeeze_direction(q, model, _jac(model, 4, 4), model[M.tip : M.tip + 4], out)
+        _squeeze_direction(q, model, _paper_jac(model), model[M.tip : M.tip + 4], out)
 
 
 @jit

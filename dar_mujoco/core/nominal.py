@@ -27,6 +27,7 @@ from numba import carray
 
 from .arm import cholesky_solve, inline, jit
 from .layouts import ARMS, MODEL, MUJOCO_MODEL, NOMINAL_SLOTS
+from .loop import joint_at
 from .pointers import f64_at, pp, ppip, ppp, pppp, ppppi, pppppi
 
 FUNCTIONS = (
@@ -137,7 +138,7 @@ def row_nominal(row):
 @inline
 def row_field(row, pair, n, width):
     """A per-joint field of a model row at n joints (its pair: MODEL.joint_at), width floats."""
-    start = pair[0] + pair[1] * n
+    start = joint_at(pair, n)
     return row[start : start + width]
 
 

@@ -41,6 +41,7 @@ from ..core.apply import APPLY_SEGMENT
 from ..core.layouts import Stop
 from ..errors import DarError
 from ..robot.model import Indices, activate_grasp, set_contacts
+from ..robot.rows import model_rows
 from .driver import Loop, drive, outcomes
 from .plants import (
     WATCHED_WARNING_IDS,
@@ -50,7 +51,6 @@ from .plants import (
     quiet_mujoco_warnings,
     raised_warnings,
     scenario_model,
-    truth_rows,
 )
 from .reference import Reference
 from .results import RunResult
@@ -119,7 +119,7 @@ class BatchPlant(CompiledSegments, Plant):
         self._q, self._dq, self._pose = qpos[:, arm], qvel[:, dof], qpos[:, pay]
         self._ctrl = b.component(mujoco.mjtState.mjSTATE_CTRL)[:, consecutive(ix.actuators)]
         self.eq_active = b.component(mujoco.mjtState.mjSTATE_EQ_ACTIVE)
-        self.geos, self._truth = truth_rows([sc.robot for sc in self.scenarios])
+        self.geos, self._truth = model_rows([sc.robot for sc in self.scenarios])  # the true robots
         self.anchors = np.zeros((self.n, 2, 2))
         self.payload_body = ix.payload_body
         self.contact = self.scenarios[0].grasp.model == "contact"

@@ -26,14 +26,13 @@ from ..core import native
 from ..core.arm import geometry
 from ..core.checks import grasp_force_from_constraint, weld_residual
 from ..core.contacts import contact_layout, read_pads
-from ..core.laws import model_vector
 from ..core.layouts import Stop
 from ..core.loop import lag_substep, lagging
 from ..core.segment import Context, run_segment
 from ..errors import DarError
-from ..params import RobotParams
 from ..robot import analytic, chain
 from ..robot.model import CONTACT_NAMES, Indices, activate_grasp, compile_spec, load_spec, set_contacts
+from ..robot.rows import model_rows
 from .reference import Reference
 from .scenario import Scenario
 
@@ -241,19 +240,6 @@ def consecutive(idx: np.ndarray) -> slice:
     return slice(int(view[0]), int(view[-1]) + 1)
 
 
-def truth_rows(robots: list[RobotParams]) -> tuple[np.ndarray, list]:
-    """The true robots' model rows (one a simulation, layouts.MODEL) the plants' checks read
-    (dar_mujoco.core.checks), and what they point at: the paper's formulas on each robot's
-    GEO for the paper's shape, else each robot's MJCF in MuJoCo built with its true numbers
-    (dar_mujoco.robot.nominal, its own MjData: never the plant's)."""
-    if robots[0].robot.paper_shape:
-        return np.stack([model_vector(geometry(p)) for p in robots]), []
-    from ..robot.nominal import NominalModel
-
-    models = [NominalModel(p) for p in robots]
-    return np.stack([m.model_row() for m in models]), models
-
-
 class CompiledSegments:
     """What the MuJoCo plants share to run segments compiled (dar_mujoco.core.segment): the
     context of a loop, filled from the loop's arrays, the block's tables and the plant's own
@@ -330,7 +316,7 @@ class MujocoPlant(CompiledSegments, Plant):
                 raise PlantError(f"the contact grasp reads mjData's contacts natively: {native.problem()}")
             self._layout = contact_layout()
         self._default_eq_data = self.model.eq_data.copy()
-        self.geos, self._truth = truth_rows([scenario.robot])  # the true robot, for the checks
+        self.geos, self._truth = model_rows([scenario.robot])  # the true robot, for the checks
         self.anchors = np.zeros((1, 2, 2))  # the welds' grasp points in the payload frame, m
         self._force = np.zeros((1, 4))  # the grasp force of the last period's first physics step
         self._jac, self._tip = np.empty((4, 4)), np.empty(4)  # the checks' work arrays

@@ -119,14 +119,14 @@ LOG_KEYS = ("t", "q", "q_ref", "e", "u_applied")  # what every run logs, and the
 # The columns `derived` computes from the logged state after the run, their shapes and types:
 # with the buffer, what a long run's scratch file holds (logstore; 8 bytes an element).
 def derived_shapes(joints: int) -> dict[str, tuple[int, ...]]:
-    """The DERIVED columns' row shapes for a robot of `joints` joints."""
+    """The derived columns' row shapes (the loop computes them from the logged state after a
+    run: driver.derived) for a robot of `joints` joints."""
     return {
         "q_ref": (joints,), "dq_ref": (joints,), "e": (joints,), "payload_ref": (3,), "tips": (ARMS, 2),
         "tips_ref": (ARMS, 2), "mu_required": (ARMS,), "phase": (),
     }  # fmt: skip
 
 
-DERIVED = derived_shapes(JOINTS)  # the paper robot's
 DERIVED_TYPES = {"phase": np.int64}  # the others float64
 
 

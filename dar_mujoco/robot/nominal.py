@@ -101,14 +101,3 @@ class NominalModel:
         out = np.empty((3 * len(self.robot.tips), self.n))
         core.tip_jacobians(self.nom, self._q(q), self.work, out)
         return out
-
-
-class NominalRows:
-    """The model rows (n, MODEL size) of n simulations of one robot's nominal model, each with
-    its own MjData (one model shared), so that simulations on different threads never share
-    one; holds what the rows point at."""
-
-    def __init__(self, params: RobotParams, n: int):
-        first = NominalModel(params)
-        self.models = [first] + [NominalModel(params, first.model) for _ in range(n - 1)]
-        self.rows = np.stack([m.model_row() for m in self.models])[:n]  # n = 0: none
